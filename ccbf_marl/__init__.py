@@ -1,0 +1,25 @@
+"""ccbf_marl: consensus-based control barrier functions (CCBF) for robot swarms.
+
+Public names only; see DESIGN.md §2 and the README.
+"""
+
+from ccbf_marl import barriers
+from ccbf_marl.barriers import ConsensusBarrier, or_constraint, probability_constraint, task_success
+from ccbf_marl.dynamics import SingleIntegrator, Unicycle
+from ccbf_marl.errors import BarrierError, CCBFError, CCBFWarning, ConfigError, GuaranteeWarning
+
+__all__ = [
+    "BarrierError",
+    "CCBFError",
+    "CCBFWarning",
+    "ConfigError",
+    "ConsensusBarrier",
+    "GuaranteeWarning",
+    "SingleIntegrator",
+    "Unicycle",
+    "barriers",
+    "or_constraint",
+    "probability_constraint",
+    "task_success",
+]
+__version__ = "0.1.0"

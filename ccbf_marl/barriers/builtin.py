@@ -1,0 +1,157 @@
+"""The paper's barriers: the "OR" constraint (§V-A), the probability constraint (§V-B), Example 1.
+
+The two base-station barriers are *radial*: φ_i depends on ``s_i = ‖p_i − o‖²`` only and the single Φ
+is monotone, so robot i's sampled-time condition ``Φ(n·(w_i + φ_i(x_i⁺) − φ_i(x_i))) ≥ ρ·Φ(n·w_i)``
+(DESIGN.md §3) is exactly ``s_i⁺ ≤ D_i²``: a disc about ``o``. :meth:`sampled_sq_radius` returns it, and
+the filter projects onto it in closed form.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ccbf_marl.barriers.core import ConsensusBarrier, Term
+from ccbf_marl.barriers.links import GaussianLink, ProbabilityModel
+from ccbf_marl.errors import ConfigError, check_open_unit, check_positive
+from ccbf_marl.types import FloatArray, Locals, States
+
+
+def _center(center) -> FloatArray:
+    c = np.asarray(center, dtype=float)
+    if c.shape != (2,) or not np.all(np.isfinite(c)):
+        raise ConfigError(f"center must be a finite (x, y) pair, got {center!r}")
+    return c
+
+
+def _margin(margin: float) -> float:
+    m = float(margin)
+    if not (0.0 <= m < 1e-2):
+        raise ConfigError(f"margin must lie in [0, 0.01), got {margin!r}")
+    return m
+
+
+class OrBarrier(ConsensusBarrier):
+    """At least one robot within ``radius`` of ``center`` (eqs. 17–21), with a margin.
+
+    ``φ_i = max(r² − ‖p_i − o‖², 0)``, generalised derivative ``d_φ = −2(p_i − o)`` inside the disc and
+    0 outside (eq. 20), ``Φ(c) = c − margin``. Φ is linear, so concave and increasing: Theorems 1 and 2
+    both apply. The margin (DESIGN.md §3) keeps the last robot in the disc from converging to its edge
+    and being rounded out after tens of seconds.
+    """
+
+    def __init__(self, center, radius: float, margin: float = 1e-6) -> None:
+        self.center = _center(center)
+        self.radius = check_positive("radius", radius)
+        self.margin = _margin(margin)
+        o, r2, eps = self.center, self.radius**2, self.margin
+
+        def inner(x: States) -> FloatArray:
+            return np.maximum(r2 - np.sum((x[:, :2] - o) ** 2, axis=1), 0.0)[:, None]
+
+        def inner_jac(x: States) -> FloatArray:
+            rel = x[:, :2] - o
+            inside = np.sum(rel**2, axis=1) <= r2
+            j = np.zeros((x.shape[0], 1, x.shape[1]))
+            j[:, 0, :2] = np.where(inside[:, None], -2.0 * rel, 0.0)
+            return j
+
+        term = Term(outer=lambda c: c[..., 0] - eps, outer_grad=np.ones_like, inner=inner,
+                    inner_jac=inner_jac, concave=True, monotone="increasing",
+                    sample_range=(-10.0 * r2, 10.0 * r2), name="or")
+        super().__init__([term], name="or_constraint")
+
+    def sampled_sq_radius(self, x: States, w: Locals, rho: float, n: int):
+        wi = w[:, 0, 0]
+        phi = self.phi(x)[:, 0, 0]
+        # Φ(n(w + φ⁺ − φ)) ≥ ρΦ(nw)  ⟺  φ⁺ ≥ τ,  Φ⁻¹(R) = R + ε
+        tau = (rho * (n * wi - self.margin) + self.margin) / n - wi + phi
+        d2 = np.where(tau <= 0.0, np.inf, self.radius**2 - tau)
+        return self.center, d2
+
+
+class RadialProbabilityBarrier(ConsensusBarrier):
+    """``1 − Π_i(1 − p(x_i)) − q − margin ≥ 0`` (eqs. 22–25) for a :class:`GaussianLink` p."""
+
+    def __init__(self, link: GaussianLink, q: float, margin: float) -> None:
+        self.link, self.q, self.margin = link, q, margin
+        self.center = np.asarray(link.center)
+        _probability_init(self, link, q, margin)
+
+    def sampled_sq_radius(self, x: States, w: Locals, rho: float, n: int):
+        wi = w[:, 0, 0]
+        phi = self.phi(x)[:, 0, 0]
+        top = 1.0 - self.q - self.margin
+        rhs = rho * (top - np.exp(n * wi))                 # ρΦ(nw)
+        arg = top - rhs                                    # Φ(c) ≥ rhs ⟺ e^c ≤ arg
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tau = np.log(arg) / n - wi + phi               # condition: φ⁺ ≤ τ
+            # φ⁺ = log(1 − p_max e^{−s/R²}) ≤ τ ⟺ s ≤ −R² log((1 − e^τ)/p_max)
+            d2 = -self.link.radius**2 * np.log(-np.expm1(tau) / self.link.p_max)
+        d2 = np.where(tau >= 0.0, np.inf, d2)
+        d2 = np.where(arg > 0.0, d2, -1.0)
+        return self.center, d2
+
+
+def _probability_init(self: ConsensusBarrier, link: ProbabilityModel, q: float, margin: float) -> None:
+    top = 1.0 - q - margin
+
+    def inner(x: States) -> FloatArray:
+        return np.log1p(-link(x))[:, None]
+
+    def inner_jac(x: States) -> FloatArray:
+        return (-link.gradient(x) / (1.0 - link(x))[:, None])[:, None, :]
+
+    term = Term(outer=lambda c: top - np.exp(c[..., 0]), outer_grad=lambda c: -np.exp(c),
+                inner=inner, inner_jac=inner_jac, concave=True, monotone="decreasing",
+                sample_range=(-30.0, 1.0), name="probability")
+    ConsensusBarrier.__init__(self, [term], name="probability_constraint")
+
+
+def or_constraint(center, radius: float, margin: float = 1e-6) -> OrBarrier:
+    """At least one robot within ``radius`` of ``center`` (§V-A, eqs. 17–21)."""
+    return OrBarrier(center, radius, margin)
+
+
+def probability_constraint(link_probability: ProbabilityModel, q: float, margin: float = 1e-6
+                           ) -> ConsensusBarrier:
+    """Swarm success probability ``1 − Π_i(1 − p(x_i)) ≥ q`` (§V-B, eqs. 22–25).
+
+    ``Φ(c) = 1 − q − margin − e^c`` and ``φ_i = log(1 − p(x_i))``. Φ is monotone decreasing (Theorem 2)
+    and also concave (Theorem 1). A :class:`GaussianLink` gets the closed-form sampled filter; any other
+    model with ``__call__`` and ``gradient`` gets the numerical one.
+    """
+    q = check_open_unit("q", q)
+    margin = _margin(margin)
+    if not (callable(link_probability) and hasattr(link_probability, "gradient")):
+        raise ConfigError(f"link_probability must be callable with a .gradient(x) method, "
+                          f"got {link_probability!r}")
+    if isinstance(link_probability, GaussianLink):
+        return RadialProbabilityBarrier(link_probability, q, margin)
+    barrier = ConsensusBarrier.__new__(ConsensusBarrier)
+    _probability_init(barrier, link_probability, q, margin)
+    return barrier
+
+
+def task_success(task_probability: ProbabilityModel, q: float) -> ConsensusBarrier:
+    """Example 1 (eqs. 10–12, sign erratum of DESIGN.md corrected): the task succeeds with probability ≥ q.
+
+    With ``a_i = 1 − p_i``: ``B = 1 − q − ½(Σ_i a_i)² + ½Σ_i a_i²`` =
+    ``1 − q − Σ_{i<j} a_i a_j``. For two robots this is eq. (10), ``1 − (1−p_1)(1−p_2) − q``; for more it
+    is a conservative version (``Π a_i ≤ Σ_{i<j} a_i a_j`` for ``a ∈ [0, 1]``), so ``B ≥ 0`` still implies
+    success ≥ q. ``Φ_1(c) = 1 − q − c²/2`` with ``φ_i1 = a_i`` and ``Φ_2(c) = c/2`` with ``φ_i2 = a_i²``:
+    both concave (Theorem 1).
+    """
+    q = check_open_unit("q", q)
+    p = task_probability
+
+    def jac1(x):
+        return -p.gradient(x)[:, None, :]
+
+    def jac2(x):
+        return (-2.0 * (1.0 - p(x))[:, None] * p.gradient(x))[:, None, :]
+
+    t1 = Term(outer=lambda c: 1.0 - q - 0.5 * c[..., 0] ** 2, outer_grad=lambda c: -c,
+              inner=lambda x: (1.0 - p(x))[:, None], inner_jac=jac1, concave=True, name="sum")
+    t2 = Term(outer=lambda c: 0.5 * c[..., 0], outer_grad=lambda c: 0.5 * np.ones_like(c),
+              inner=lambda x: ((1.0 - p(x)) ** 2)[:, None], inner_jac=jac2, concave=True, name="squares")
+    return ConsensusBarrier([t1, t2], name="task_success")
