@@ -131,9 +131,12 @@ class SingleIntegrator:
 
     def clip(self, u: Controls) -> tuple[Controls, BoolArray]:
         """Scale rows with ``‖u‖ > speed`` back onto the speed disc (direction kept)."""
+        # Rows within 1e-12 (relative) of the disc are left alone: rescaling them would only move the
+        # rounding, and clip must be idempotent so that a filtered action passes the env unchanged.
         norm = np.linalg.norm(u, axis=-1, keepdims=True)
-        over = norm[..., 0] > self.speed
-        scale = np.where(norm > self.speed, self.speed / np.where(norm > 0, norm, 1.0), 1.0)
+        limit = self.speed * (1.0 + 1e-12)
+        over = norm[..., 0] > limit
+        scale = np.where(norm > limit, self.speed / np.where(norm > 0, norm, 1.0), 1.0)
         return u * scale, over
 
     def step(self, x: States, u: Controls, dt: float) -> States:

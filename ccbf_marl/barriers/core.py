@@ -196,7 +196,8 @@ class ConsensusBarrier:
         b = -gamma * self.estimates(y, n)
         return a, b
 
-    def sampled_sq_radius(self, x: States, w: Locals, rho: float, n: int) -> tuple[FloatArray, FloatArray] | None:
+    def sampled_sq_radius(self, x: States, w: Locals, rho: float, n: int
+                          ) -> tuple[FloatArray, FloatArray] | None:
         """Closed form of the sampled condition, where the barrier has one.
 
         Returns ``(center (2,), D² (n,))`` such that robot i's sampled condition (DESIGN.md §3) holds

@@ -1,0 +1,241 @@
+"""The per-robot safety filter of eq. (16), for all robots in one call.
+
+Robot i's decision uses only its own state ``x_i``, its own consensus value (``y_i``, or the mixed
+``w_i`` that its neighbours' messages gave it) and its own nominal action: every array below is
+processed row by row and no row reads another (``tests/ccbf_marl/test_locality.py`` proves it).
+
+Modes:
+
+* ``"continuous"`` — eq. (16) as written: ``min ‖u − k‖²`` s.t.
+  ``Σ_m ∇Φ_m(n y_im)ᵀ (∂φ_im/∂x) g(x_i) u ≥ −γ Σ_m Φ_m(n y_im)``, u in its bounds. Enforced once per
+  step this keeps ``B ≥ 0`` only for small enough ``n·γ·dt`` (DESIGN.md §3): it warns when
+  ``n·γ·dt ≥ 1``.
+* ``"sampled"`` (default) — the exact sampled-time condition of DESIGN.md §3:
+  ``Σ_m Φ_m(n·(w_im + φ_im(x_i⁺(u)) − φ_im(x_i))) ≥ ρ·Σ_m Φ_m(n·w_im)``, ``ρ = exp(−n·γ·dt)``, with
+  ``x_i⁺(u)`` the model's own one-step map. For the unicycle the filter keeps ω (clipped) and picks
+  the admissible v nearest the nominal; for the single integrator it projects u onto the admissible
+  set. Radial barriers (the built-ins) give a disc, projected onto in closed form; any other barrier
+  gets a bisection along the segment from the fallback (which is admissible whenever the robot's
+  estimate is ≥ 0) to the nominal.
+* ``"off"`` — no filtering; the nominal is still sanitised (non-finite → fallback, out of bounds →
+  clipped) so nothing invalid reaches the env.
+
+Every answer is re-verified against the original condition and the bounds; a row that fails gets the
+model's fallback (unicycle: stop and keep turning; single integrator: stand still) and a status.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from ccbf_marl.barriers import ConsensusBarrier
+from ccbf_marl.dynamics import Dynamics, SingleIntegrator, Unicycle
+from ccbf_marl.errors import ConfigError, GuaranteeWarning, check_choice, check_positive
+from ccbf_marl.solvers import (
+    CLIPPED,
+    INFEASIBLE,
+    INVALID_NOMINAL,
+    OK,
+    SOLVER_FAILED,
+    OSQPBoxHalfspace,
+    line_disc_interval,
+    project_box_halfspace,
+    project_disc_halfspace,
+    project_two_discs,
+)
+from ccbf_marl.types import BoolArray, Controls, FloatArray, IntArray, Locals, States
+
+MODES = ("sampled", "continuous", "off")
+SOLVERS = ("auto", "closed_form", "osqp")
+BISECTION_STEPS = 60          # 2⁻⁶⁰ of the segment: below float resolution
+VERIFY_RTOL = 1e-12           # rounding slack of the verification, far below the barrier margins
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """What the filter decided, row per robot.
+
+    Attributes:
+        u: ``(n, c)`` the filtered actions: finite and within the model's bounds, always.
+        status: ``(n,)`` codes of :data:`ccbf_marl.solvers.STATUS_NAMES`.
+        intervened: ``(n,)`` the filter changed the (sanitised, clipped) nominal.
+        clipped: ``(n,)`` the nominal was out of bounds and was clipped first.
+        delta: ``(n,)`` ``‖u − clip(nominal)‖`` (0 where the nominal was invalid).
+        estimate: ``(n,)`` the robot's estimate ``Σ_m Φ_m(n·z_i)`` the decision used.
+    """
+
+    u: Controls
+    status: IntArray
+    intervened: BoolArray
+    clipped: BoolArray
+    delta: FloatArray
+    estimate: FloatArray
+
+
+class SafetyFilter:
+    """Eq. (16) for all robots of a swarm (module docstring).
+
+    Args:
+        barrier: the swarm barrier.
+        dynamics: the robots' model (the env's own, so predictions are exact).
+        n_robots: n, the swarm size every robot knows.
+        gamma: γ of eq. (16), ``> 0``.
+        dt: control period in seconds, ``> 0``.
+        mode: ``"sampled"``, ``"continuous"`` or ``"off"``.
+        solver: ``"auto"`` (closed forms), ``"closed_form"``, or ``"osqp"`` (continuous mode with a
+            box-bounded model only: the sampled condition is not a QP).
+    """
+
+    def __init__(self, barrier: ConsensusBarrier, dynamics: Dynamics, n_robots: int, gamma: float = 5.0,
+                 dt: float = 0.05, mode: str = "sampled", solver: str = "auto") -> None:
+        if not isinstance(barrier, ConsensusBarrier):
+            raise ConfigError(f"barrier must be a ConsensusBarrier, got {type(barrier).__name__}")
+        if not isinstance(dynamics, (Unicycle, SingleIntegrator)):
+            raise ConfigError(f"dynamics must be Unicycle or SingleIntegrator, got {type(dynamics).__name__}")
+        if int(n_robots) != n_robots or n_robots < 1:
+            raise ConfigError(f"n_robots must be an integer >= 1, got {n_robots!r}")
+        self.barrier, self.dynamics, self.n = barrier, dynamics, int(n_robots)
+        self.gamma = check_positive("gamma", gamma)
+        self.dt = check_positive("dt", dt)
+        self.mode = check_choice("mode", mode, MODES)
+        self.solver = check_choice("solver", solver, SOLVERS)
+        if solver == "osqp" and mode != "continuous":
+            raise ConfigError(f"solver='osqp' solves the QP of mode='continuous'; mode={mode!r} has no QP "
+                              "(the sampled condition is solved exactly in closed form). Use solver='auto'.")
+        if solver == "osqp" and not isinstance(dynamics, Unicycle):
+            raise ConfigError("solver='osqp' needs box-bounded controls (Unicycle); the single integrator's "
+                              "speed disc is handled by solver='auto'.")
+        self.rho = float(np.exp(-self.n * self.gamma * self.dt))
+        if mode == "continuous" and self.n * self.gamma * self.dt >= 1.0:
+            warnings.warn(
+                f"mode='continuous' with n·γ·dt = {self.n}·{self.gamma}·{self.dt} = "
+                f"{self.n * self.gamma * self.dt:.3g} >= 1: the once-per-step enforcement of eq. (16) does "
+                "not keep B(x) >= 0 (DESIGN.md §3). Use mode='sampled' or a smaller dt or γ.",
+                GuaranteeWarning, stacklevel=2)
+        self._osqp: OSQPBoxHalfspace | None = None
+
+    # -- the public call ---------------------------------------------------------------------------
+    def __call__(self, x: States, z: Locals, u_nominal: Controls, phi: Locals | None = None) -> FilterResult:
+        """Filter all robots' nominal actions.
+
+        Args:
+            x: ``(n, d)`` states. z: ``(n, M, l)``: the mixed ``w`` in sampled mode, ``y`` in continuous.
+            u_nominal: ``(n, c)`` nominal actions (may hold NaN/inf: those rows get the fallback).
+            phi: ``φ(x)`` if the caller has it (saves one evaluation).
+        """
+        x, z, u_nom = self._check(x, z, u_nominal)
+        valid = np.all(np.isfinite(u_nom), axis=1)
+        fallback = self.dynamics.fallback(u_nom)
+        u_c, clipped = self.dynamics.clip(np.where(valid[:, None], u_nom, fallback))
+        clipped &= valid
+        failed = np.zeros(self.n, dtype=bool)
+        if self.mode == "off":
+            u, ok = u_c, np.ones(self.n, dtype=bool)
+        elif self.mode == "continuous":
+            u, ok, failed = self._continuous(x, z, u_c)
+        else:
+            phi = self.barrier.phi(x) if phi is None else phi
+            u, ok = self._sampled(x, z, u_c, phi)
+        bad = ~ok | ~valid
+        u = np.where(bad[:, None], fallback, u)
+        if not (np.all(np.isfinite(u)) and not self.dynamics.clip(u)[1].any()):
+            # cannot happen by construction; a bug must not reach the env silently
+            raise RuntimeError(f"safety filter produced an invalid action: {u}")
+        status = np.full(self.n, OK, dtype=np.int8)
+        status[clipped] = CLIPPED
+        status[~ok] = INFEASIBLE
+        status[~ok & failed] = SOLVER_FAILED
+        status[~valid] = INVALID_NOMINAL
+        delta = np.where(valid, np.linalg.norm(u - u_c, axis=1), 0.0)
+        intervened = valid & (delta > 0.0)
+        estimate = self.barrier.estimates(z, self.n)
+        return FilterResult(u, status, intervened, clipped, delta, estimate)
+
+    def condition_holds(self, x: States, w: Locals, u: Controls, phi: Locals | None = None) -> BoolArray:
+        """The sampled condition of DESIGN.md §3, evaluated exactly with the model's one-step map."""
+        phi = self.barrier.phi(x) if phi is None else phi
+        x_next = self.dynamics.step(x, u, self.dt)
+        lhs = self.barrier.outer(self.n * (w + self.barrier.phi(x_next) - phi)).sum(axis=-1)
+        rhs = self.rho * self.barrier.outer(self.n * w).sum(axis=-1)
+        return lhs >= rhs - VERIFY_RTOL * (1.0 + np.abs(lhs) + np.abs(rhs))
+
+    # -- modes -------------------------------------------------------------------------------------
+    def _check(self, x, z, u):
+        x = np.asarray(x, dtype=float)
+        z = np.asarray(z, dtype=float)
+        u = np.asarray(u, dtype=float)
+        d, c = self.dynamics.state_dim, self.dynamics.control_dim
+        shape_z = (self.n, self.barrier.n_terms, self.barrier.width)
+        for name, arr, shape in (("x", x, (self.n, d)), ("z", z, shape_z), ("u_nominal", u, (self.n, c))):
+            if arr.shape != shape:
+                raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+        return x, z, u
+
+    def _continuous(self, x, y, u_c):
+        a, b = self.barrier.continuous_rows(x, y, self.gamma, self.n)
+        A = np.einsum("id,idc->ic", a, self.dynamics.g(x))
+        failed = np.zeros(self.n, dtype=bool)
+        if isinstance(self.dynamics, SingleIntegrator):
+            u, ok = project_disc_halfspace(u_c, np.zeros(2), self.dynamics.speed, A, b)
+        elif self.solver == "osqp":
+            lo, hi = self.dynamics.control_low, self.dynamics.control_high
+            feasible = np.einsum("ic,ic->i", A, np.where(A > 0, hi, lo)) >= b
+            if self._osqp is None:
+                self._osqp = OSQPBoxHalfspace(self.n, self.dynamics.control_dim, lo, hi)
+            u, verified, _ = self._osqp.solve(u_c, A, np.where(feasible, b, -np.inf))
+            ok = feasible & verified
+            failed = feasible & ~verified
+        else:
+            u, ok = project_box_halfspace(u_c, self.dynamics.control_low, self.dynamics.control_high, A, b)
+        tol = VERIFY_RTOL * (1.0 + np.abs(b) + np.linalg.norm(A, axis=1) * np.linalg.norm(u, axis=1))
+        ok &= np.einsum("ic,ic->i", A, u) >= b - tol
+        return u, ok, failed
+
+    def _sampled(self, x, w, u_c, phi):
+        radial = self.barrier.sampled_sq_radius(x, w, self.rho, self.n)
+        if radial is None:
+            u, ok = self._bisect(x, w, u_c, phi)
+        elif isinstance(self.dynamics, Unicycle):
+            center, d2 = radial
+            d = self.dynamics.displacement(x, u_c[:, 1], self.dt)
+            vlo, vhi, ok = line_disc_interval(x[:, :2] - center, d, d2)
+            lo, hi = np.maximum(vlo, 0.0), np.minimum(vhi, self.dynamics.v_max)
+            ok &= lo <= hi
+            v = np.clip(u_c[:, 0], lo, np.where(ok, hi, lo))
+            u = np.stack([np.where(ok, v, 0.0), u_c[:, 1]], axis=1)
+        else:
+            center, d2 = radial
+            with np.errstate(invalid="ignore"):
+                r1 = np.where(d2 >= 0.0, np.sqrt(np.maximum(d2, 0.0)), np.nan) / self.dt
+            c1 = (center - x[:, :2]) / self.dt
+            u, ok = project_two_discs(u_c, np.zeros(2), self.dynamics.speed, c1, r1)
+            ok &= d2 >= 0.0
+            u = np.where(ok[:, None], u, 0.0)
+        ok &= np.all(np.isfinite(u), axis=1)
+        u = np.where(ok[:, None], u, self.dynamics.fallback(u_c))
+        ok &= self.condition_holds(x, w, u, phi)
+        return u, ok
+
+    def _bisect(self, x, w, u_c, phi):
+        """Admissible point nearest the nominal on the segment fallback → nominal (any barrier)."""
+        u0 = self.dynamics.fallback(u_c)
+        if self.dynamics.clip(u0)[1].any():
+            raise RuntimeError("fallback out of bounds")  # pragma: no cover - by construction
+
+        def at(s):
+            return u0 + s[:, None] * (u_c - u0)
+
+        ones = np.ones(self.n)
+        ok_nom = self.condition_holds(x, w, u_c, phi)
+        ok0 = self.condition_holds(x, w, u0, phi)
+        lo, hi = np.zeros(self.n), ones.copy()
+        for _ in range(BISECTION_STEPS):
+            mid = 0.5 * (lo + hi)
+            good = self.condition_holds(x, w, at(mid), phi)
+            lo = np.where(good, mid, lo)
+            hi = np.where(good, hi, mid)
+        s = np.where(ok_nom, 1.0, lo)
+        return at(s), ok_nom | ok0
