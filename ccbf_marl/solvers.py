@@ -11,6 +11,11 @@ OSQP stays available (``solver="osqp"``) for the general case and as a cross-che
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import os
+import sys
+
 import numpy as np
 import osqp
 import scipy.sparse as sp
@@ -127,15 +132,16 @@ def project_two_discs(z: FloatArray, c0: FloatArray, r0: FloatArray, c1: FloatAr
     """
     r0 = np.broadcast_to(r0, z.shape[:1]).astype(float)
     r1 = np.broadcast_to(r1, z.shape[:1]).astype(float)
-    r0 = np.where(np.isfinite(r0), r0 * (1.0 - SHRINK), r0)
-    r1 = np.where(np.isfinite(r1), r1 * (1.0 - SHRINK), r1)
     c0 = np.broadcast_to(c0, z.shape)
     c1 = np.broadcast_to(c1, z.shape)
+    already = _in_disc(z, c0, r0) & _in_disc(z, c1, r1)    # keeps the projection idempotent
+    r0 = np.where(np.isfinite(r0), r0 * (1.0 - SHRINK), r0)
+    r1 = np.where(np.isfinite(r1), r1 * (1.0 - SHRINK), r1)
     p = _project_disc(z, c0, r0)
     q = _project_disc(z, c1, r1)
     p_ok, q_ok = _in_disc(p, c1, r1), _in_disc(q, c0, r0)
-    u = np.where(p_ok[:, None], p, q)
-    ok = p_ok | q_ok
+    u = np.where(already[:, None], z, np.where(p_ok[:, None], p, q))
+    ok = already | p_ok | q_ok
     rows = np.flatnonzero(~ok)
     if rows.size:
         a, b, ra, rb = c0[rows], c1[rows], r0[rows], r1[rows]
@@ -192,6 +198,33 @@ def project_disc_halfspace(z: FloatArray, c: FloatArray, r: FloatArray, a: Float
     return u, ok
 
 
+_LIBC = ctypes.CDLL(None) if sys.platform != "win32" else None
+
+
+@contextlib.contextmanager
+def quiet_c_stdout():
+    """Silence C-level stdout for the duration (fd 1 → /dev/null).
+
+    OSQP 1.x prints "Polishing not needed - no active set detected at optimal point" on every solve
+    with an empty active set, ignoring ``verbose=False`` (osqp/osqp issue #785, open). A controller
+    that solves every 50 ms must not spam the user's terminal, so the adapter solves inside this.
+    """
+    if _LIBC is None:  # pragma: no cover - no fd juggling on Windows
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        _LIBC.fflush(None)
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
 class OSQPBoxHalfspace:
     """All robots' ``min ‖u_i − z_i‖²`` s.t. ``a_i·u_i ≥ b_i``, ``lo ≤ u_i ≤ hi`` as one block-diagonal
     OSQP problem, set up once and updated each call (the sparsity pattern is fixed, explicit zeros kept).
@@ -225,7 +258,8 @@ class OSQPBoxHalfspace:
         Ax = np.stack([a.ravel(), np.ones(a.size)], axis=1).ravel()
         self._l[: self.n] = b
         self.prob.update(q=-z.ravel(), l=self._l, Ax=Ax)
-        res = self.prob.solve(raise_error=False)
+        with quiet_c_stdout():
+            res = self.prob.solve(raise_error=False)
         status = str(res.info.status)
         x = np.asarray(res.x, dtype=float).reshape(self.n, self.c)
         good = res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
