@@ -7,10 +7,12 @@ from ccbf_marl import barriers
 from ccbf_marl.barriers import ConsensusBarrier, or_constraint, probability_constraint, task_success
 from ccbf_marl.dynamics import SingleIntegrator, Unicycle
 from ccbf_marl.errors import BarrierError, CCBFError, CCBFWarning, ConfigError, GuaranteeWarning
+from ccbf_marl.shield import CCBFShield
 
 __all__ = [
     "BarrierError",
     "CCBFError",
+    "CCBFShield",
     "CCBFWarning",
     "ConfigError",
     "ConsensusBarrier",

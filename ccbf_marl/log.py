@@ -1,0 +1,129 @@
+"""Violation logging: structured per-step records and the episode summary.
+
+Records are kept as column arrays per step (vectorised over robots) and turned into dicts only when
+written, so logging a 1000-robot swarm costs no per-robot Python. By default a robot's row is kept on
+a step where something happened: the swarm barrier is violated, the filter intervened, or its status
+is not ``ok``; ``log_all=True`` keeps every row.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ccbf_marl.solvers import FALLBACK_STATUSES, INVALID_NOMINAL, STATUS_NAMES
+
+FIELDS = ("episode", "step", "robot", "barrier_true", "barrier_estimate", "status", "intervened", "delta_u",
+          "violation")
+
+
+@dataclass
+class EpisodeStats:
+    """Running totals for one episode (robot-steps unless named otherwise)."""
+
+    steps: int = 0
+    robot_steps: int = 0
+    violation_steps: int = 0
+    min_barrier: float = float("inf")
+    min_estimate: float = float("inf")
+    interventions: int = 0
+    delta_u_sum: float = 0.0
+    fallbacks: int = 0
+    invalid_nominals: int = 0
+    clipped: int = 0
+
+    def add(self, barrier_true: float, violated: bool, estimate: np.ndarray, status: np.ndarray,
+            intervened: np.ndarray, delta: np.ndarray, clipped: np.ndarray) -> None:
+        self.steps += 1
+        self.robot_steps += status.size
+        self.violation_steps += int(violated)
+        self.min_barrier = min(self.min_barrier, barrier_true)
+        self.min_estimate = min(self.min_estimate, float(np.min(estimate)))
+        self.interventions += int(intervened.sum())
+        self.delta_u_sum += float(delta.sum())
+        self.fallbacks += int(np.isin(status, FALLBACK_STATUSES).sum())
+        self.invalid_nominals += int((status == INVALID_NOMINAL).sum())
+        self.clipped += int(clipped.sum())
+
+    def summary(self) -> dict:
+        """The episode summary that the last step's info carries (plain floats and ints)."""
+        rs = max(self.robot_steps, 1)
+        return {
+            "steps": self.steps,
+            "violation_steps": self.violation_steps,
+            "violation_rate": self.violation_steps / max(self.steps, 1),
+            "min_barrier": self.min_barrier,
+            "min_estimate": self.min_estimate,
+            "intervention_rate": self.interventions / rs,
+            "mean_delta_u": self.delta_u_sum / rs,
+            "fallbacks": self.fallbacks,
+            "invalid_nominals": self.invalid_nominals,
+            "clipped": self.clipped,
+        }
+
+
+@dataclass
+class ViolationLog:
+    """Per-step records ``(episode, step, robot, B, estimate, status, intervened, ‖Δu‖, violation)``.
+
+    Args:
+        log_all: keep every robot's row on every step, not only the notable ones.
+        max_rows: stop recording after this many rows (``None``: unbounded), so a long run's memory
+            stays flat; ``dropped`` counts what was not kept.
+    """
+
+    log_all: bool = False
+    max_rows: int | None = 1_000_000
+    rows: int = 0
+    dropped: int = 0
+    _chunks: list = field(default_factory=list)
+
+    def record(self, episode: int, step: int, barrier_true: float, estimate: np.ndarray, status: np.ndarray,
+               intervened: np.ndarray, delta: np.ndarray, violated: bool) -> None:
+        keep = np.ones(status.size, bool) if (self.log_all or violated) else (intervened | (status != 0))
+        idx = np.flatnonzero(keep)
+        if not idx.size:
+            return
+        if self.max_rows is not None and self.rows + idx.size > self.max_rows:
+            room = max(self.max_rows - self.rows, 0)
+            self.dropped += idx.size - room
+            idx = idx[:room]
+            if not idx.size:
+                return
+        self._chunks.append((episode, step, barrier_true, violated, idx, estimate[idx].copy(),
+                             status[idx].copy(), intervened[idx].copy(), delta[idx].copy()))
+        self.rows += idx.size
+
+    def records(self) -> list[dict]:
+        """All kept rows as dicts with the keys :data:`FIELDS`."""
+        out = []
+        for ep, step, b, viol, idx, est, st, itv, dl in self._chunks:
+            for k in range(idx.size):
+                out.append({"episode": ep, "step": step, "robot": int(idx[k]), "barrier_true": b,
+                            "barrier_estimate": float(est[k]), "status": STATUS_NAMES[st[k]],
+                            "intervened": bool(itv[k]), "delta_u": float(dl[k]), "violation": bool(viol)})
+        return out
+
+    def write(self, path: str | Path) -> Path:
+        """Write the records as CSV (``.csv``) or JSON lines (``.jsonl``), chosen by the suffix."""
+        path = Path(path)
+        if path.suffix not in (".csv", ".jsonl"):
+            raise ValueError(f"log path must end in .csv or .jsonl, got {str(path)!r}")
+        rows = self.records()
+        with path.open("w", newline="") as fh:
+            if path.suffix == ".csv":
+                writer = csv.DictWriter(fh, fieldnames=FIELDS)
+                writer.writeheader()
+                writer.writerows(rows)
+            else:
+                for row in rows:
+                    fh.write(json.dumps(row) + "\n")
+        return path
+
+    def clear(self) -> None:
+        self._chunks.clear()
+        self.rows = self.dropped = 0

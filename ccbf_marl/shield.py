@@ -1,0 +1,187 @@
+"""``CCBFShield``: CCBF as a per-robot safety shield around a PettingZoo ``ParallelEnv``.
+
+The wrapper only overrides ``reset``/``step`` (and the observation spaces); the maths is in
+:class:`~ccbf_marl.shield_core.ShieldCore`. Each step it takes the policies' nominal actions, lets every
+robot mix its neighbours' y-messages and filter its own action (eqs. 15–16, or DESIGN.md §3), passes
+the filtered actions to the env, and updates the consensus with the robots' new states.
+
+Observations. Policies see the env's local observation with the shield's fields appended
+(``Y`` = ``M·l`` consensus entries, ``k`` = the env's neighbour slots):
+
+======================  ===========================================================================
+index (after env's D)   content
+======================  ===========================================================================
+0 … Y−1                 own consensus value ``y_i`` (flattened ``(M, l)``)
+Y                       own estimate ``Σ_m Φ_m(n·y_im)`` of B
+Y+1 … Y+kY              neighbours' messages ``y_j`` in the env's neighbour slots, zeros where masked
+======================  ===========================================================================
+
+all clipped to ``±OBS_CLIP`` (1e3; the built-in barriers stay orders of magnitude inside). No global
+quantity reaches a policy: ``barrier_true`` is only in ``info``, for logging.
+
+Infos. ``infos[a]["cost"]`` is the env's; ``infos[a]["shield"]`` holds ``barrier_true`` (B(x) after the
+step, computed centrally, for logging only), ``barrier_estimate`` (the robot's estimate after the
+step's consensus update: the same instant), ``intervened``, ``action_nominal`` (as received),
+``action_filtered`` (what the env received), ``delta_u`` (‖filtered − clipped nominal‖), ``status``
+(``ok``, ``clipped``, ``infeasible``, ``solver_failed``, ``invalid_nominal``) and ``fallback``. The last
+step's shield info also holds ``episode``, the summary of :class:`~ccbf_marl.log.EpisodeStats`.
+
+Bad input. A NaN/inf nominal → ``invalid_nominal``, the model's fallback, counted, the episode goes
+on. Out of bounds → clipped, then filtered, counted (``clipped``). Wrong shape, a non-numeric action,
+an unknown agent or a missing live agent → ``ValueError`` naming it. The env never receives a NaN,
+infinite or out-of-bounds action from the shield (``SafetyFilter`` re-checks every row).
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo.utils.env import ParallelEnv
+from pettingzoo.utils.wrappers import BaseParallelWrapper
+
+from ccbf_marl.barriers import ConsensusBarrier
+from ccbf_marl.errors import GuaranteeWarning
+from ccbf_marl.log import EpisodeStats, ViolationLog
+from ccbf_marl.protocol import missing_members
+from ccbf_marl.shield_core import ShieldCore
+from ccbf_marl.solvers import FALLBACK_STATUSES, STATUS_NAMES
+
+OBS_CLIP = 1e3
+
+
+class CCBFShield(BaseParallelWrapper):
+    """Shield every robot of a swarm env with CCBF (module docstring).
+
+    Args:
+        env: a ParallelEnv whose ``unwrapped`` offers :mod:`ccbf_marl.protocol`.
+        barrier: the barrier to enforce; ``None`` takes ``env.unwrapped.barrier``.
+        gamma: γ of eq. (16), ``> 0``.
+        k_L: consensus gain of eq. (15), ``> 0``.
+        mode: ``"sampled"`` (exact in discrete time, default), ``"continuous"`` (eq. 16 as written) or
+            ``"off"`` (no filtering; same consensus, estimates and logging, nominal only sanitised).
+        solver: ``"auto"``, ``"closed_form"`` or ``"osqp"`` (continuous mode).
+        log_all: keep every robot-step in :attr:`log`, not only notable ones.
+    """
+
+    def __init__(self, env: ParallelEnv, barrier: ConsensusBarrier | None = None, gamma: float = 5.0,
+                 k_L: float = 5.0, mode: str = "sampled", solver: str = "auto", log_all: bool = False) -> None:
+        super().__init__(env)
+        base = env.unwrapped
+        missing = missing_members(base)
+        if missing:
+            raise TypeError(f"CCBFShield: {type(base).__name__} lacks the protocol member(s) {missing} "
+                            "(see ccbf_marl.protocol)")
+        self.barrier = base.barrier if barrier is None else barrier
+        self._agents = list(env.possible_agents)
+        self._row = {a: i for i, a in enumerate(self._agents)}
+        n = len(self._agents)
+        self.core = ShieldCore(self.barrier, base.dynamics, n, base.dt, gamma=gamma, k_L=k_L, mode=mode,
+                               solver=solver)
+        self.mode, self.gamma, self.k_L = mode, gamma, k_L
+        self.log = ViolationLog(log_all=log_all)
+        self.stats = EpisodeStats()
+        self.episode = -1
+        self._t = 0
+        self._K = self.barrier.n_terms * self.barrier.width
+        self._k = int(base.neighbours)
+        extra = self._K * (1 + self._k) + 1
+        self._obs_spaces = {}
+        for a in self._agents:
+            inner = env.observation_space(a)
+            if not isinstance(inner, spaces.Box) or len(inner.shape) != 1:
+                raise TypeError(f"CCBFShield needs flat Box observations, got {inner} for {a}")
+            low = np.concatenate([inner.low, np.full(extra, -OBS_CLIP, np.float32)])
+            high = np.concatenate([inner.high, np.full(extra, OBS_CLIP, np.float32)])
+            self._obs_spaces[a] = spaces.Box(low, high, dtype=np.float32)
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._obs_spaces[agent]
+
+    # -- observations and infos ----------------------------------------------------------------------
+    def _observe(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        base = self.env.unwrapped
+        y = self.core.y.reshape(len(self._agents), self._K)
+        slots, mask = base.neighbour_slots, base.neighbour_mask
+        nbr = (y[slots] * mask[..., None]).reshape(len(self._agents), -1)   # messages in the slots
+        extra = np.concatenate([y, self.core.estimates[:, None], nbr], axis=1)
+        extra = np.clip(extra, -OBS_CLIP, OBS_CLIP).astype(np.float32)
+        return {a: np.concatenate([o, extra[self._row[a]]]) for a, o in obs.items()}
+
+    def _parse(self, actions: dict[str, Any]) -> np.ndarray:
+        live = self.env.agents
+        if not live:
+            raise RuntimeError("CCBFShield.step called before reset() or after the episode ended; "
+                               "call reset() first")
+        unknown = [a for a in actions if a not in self._row]
+        if unknown:
+            raise ValueError(f"CCBFShield: actions for unknown agent(s) {unknown}; agents are "
+                             f"{self._agents[0]} … {self._agents[-1]}")
+        missing = [a for a in live if a not in actions]
+        if missing:
+            raise ValueError(f"CCBFShield: no action for live agent(s) {missing}; every live agent must act")
+        c = self.core.filter.dynamics.control_dim
+        u = np.zeros((len(self._agents), c))
+        for a in live:
+            try:
+                r = np.asarray(actions[a], dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"CCBFShield: action of {a} must be numeric, got {actions[a]!r}") from None
+            if r.shape != (c,):
+                raise ValueError(f"CCBFShield: action of {a} must have shape ({c},), got shape {r.shape}")
+            u[self._row[a]] = r
+        return u
+
+    # -- PettingZoo API ------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        obs, infos = self.env.reset(seed=seed, options=options)
+        self.core.reset(self.env.unwrapped.poses)
+        self.stats = EpisodeStats()
+        self.episode += 1
+        self._t = 0
+        b = float(self.barrier.value(self.env.unwrapped.poses))
+        est = self.core.estimates
+        for a, info in infos.items():
+            info["shield"] = {"barrier_true": b, "barrier_estimate": float(est[self._row[a]]),
+                              "intervened": False, "status": "ok", "fallback": False}
+        return self._observe(obs), infos
+
+    def step(self, actions: dict[str, Any]):
+        u_nom = self._parse(actions)
+        base = self.env.unwrapped
+        res = self.core.decide(base.poses, base.communication_edges(), u_nom)
+        live = list(self.env.agents)
+        filtered = {a: res.u[self._row[a]] for a in live}
+        obs, rewards, terms, truncs, infos = self.env.step(filtered)
+        self.core.observe(base.poses)
+        self._t += 1
+        b = float(self.barrier.value(base.poses))
+        est = self.core.estimates
+        violated = any(info.get("cost", 0.0) > 0.0 for info in infos.values()) or b < 0.0
+        self.stats.add(b, violated, est, res.status, res.intervened, res.delta, res.clipped)
+        self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated)
+        fallback = np.isin(res.status, FALLBACK_STATUSES)
+        if fallback.any() and self.mode != "off":
+            names = [self._agents[i] for i in np.flatnonzero(fallback)[:10]]
+            warnings.warn(f"CCBFShield step {self._t}: no admissible action for {names} "
+                          f"({STATUS_NAMES[int(res.status[fallback][0])]}); they got the fallback. An "
+                          "assumption of the guarantee broke (see the log).", GuaranteeWarning, stacklevel=2)
+        done = not self.env.agents
+        summary = self.stats.summary() if done else None
+        for a in infos:
+            i = self._row[a]
+            info = infos[a]
+            info["shield"] = {
+                "barrier_true": b, "barrier_estimate": float(est[i]), "intervened": bool(res.intervened[i]),
+                "action_nominal": u_nom[i].copy(), "action_filtered": res.u[i].copy(),
+                "delta_u": float(res.delta[i]), "status": STATUS_NAMES[res.status[i]],
+                "fallback": bool(fallback[i]),
+            }
+            if summary is not None:
+                info["shield"]["episode"] = summary
+        return self._observe(obs), rewards, terms, truncs, infos
+
+    def __str__(self) -> str:
+        return f"CCBFShield<{self.mode}, γ={self.gamma}, k_L={self.k_L}>({self.env})"

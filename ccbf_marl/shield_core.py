@@ -1,0 +1,76 @@
+"""CCBF for one swarm on arrays: the consensus filter (15) and the safety filter (16) in step order.
+
+One control step (DESIGN.md §1, §3)::
+
+    w = mix(y; messages (y_j, deg_j) from j ∈ N_i)        # each robot, from its neighbours only
+    u_i = filter(x_i, w_i or y_i, nominal_i)              # each robot, its own row only
+    -- the env moves: x → x⁺ --
+    y_i ← w_i + φ_i(x_i⁺) − φ_i(x_i)                      # each robot, its own state only
+
+No PettingZoo here: :class:`ccbf_marl.CCBFShield` is the thin dict layer on top.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from ccbf_marl.barriers import ConsensusBarrier
+from ccbf_marl.consensus import ConsensusFilter
+from ccbf_marl.dynamics import Dynamics
+from ccbf_marl.errors import GuaranteeWarning
+from ccbf_marl.safety_filter import FilterResult, SafetyFilter
+from ccbf_marl.types import BoolArray, Controls, Edges, FloatArray, Locals, States
+
+
+class ShieldCore:
+    """Consensus + safety filter for ``n`` robots (module docstring).
+
+    Args:
+        barrier, dynamics: the swarm barrier and the robots' model.
+        n_robots: n.
+        dt: control period (s). gamma: γ of eq. (16). k_L: consensus gain of eq. (15).
+        mode: ``"sampled"``, ``"continuous"`` or ``"off"``. solver: see :class:`SafetyFilter`.
+    """
+
+    def __init__(self, barrier: ConsensusBarrier, dynamics: Dynamics, n_robots: int, dt: float,
+                 gamma: float = 5.0, k_L: float = 5.0, mode: str = "sampled", solver: str = "auto") -> None:
+        self.barrier = barrier
+        self.filter = SafetyFilter(barrier, dynamics, n_robots, gamma=gamma, dt=dt, mode=mode, solver=solver)
+        self.consensus = ConsensusFilter(barrier, k_L=k_L, dt=dt)
+        self.n = n_robots
+        self.mode = mode
+
+    def reset(self, x: States) -> Locals:
+        """Start the consensus at ``y(0) = φ(x(0))``; warns if the start voids the guarantee."""
+        y = self.consensus.reset(np.asarray(x, dtype=float))
+        est = self.estimates
+        if self.mode != "off" and est.min() < 0.0:
+            where = np.flatnonzero(est < 0.0)
+            warnings.warn(
+                f"the swarm starts outside B₊: robots {where.tolist()[:10]} have estimates Φ(n·y_i(0)) < 0 "
+                f"(min {est.min():.3g}). Theorem 2's hypothesis y(0) ∈ B₊ fails and the filter may find no "
+                "safe action for them; start every robot where its own φ keeps Φ(n·φ_i) ≥ 0.",
+                GuaranteeWarning, stacklevel=3)
+        return y
+
+    def decide(self, x: States, edges: Edges, u_nominal: Controls, edge_mask: BoolArray | None = None
+               ) -> FilterResult:
+        """Mix the neighbours' messages and filter every robot's nominal action."""
+        w = self.consensus.mix(edges, edge_mask)
+        z = self.consensus.y if self.mode == "continuous" else w
+        return self.filter(x, z, u_nominal, phi=self.consensus.phi)
+
+    def observe(self, x_next: States) -> Locals:
+        """The innovation step after the env moved."""
+        return self.consensus.update(np.asarray(x_next, dtype=float))
+
+    @property
+    def y(self) -> Locals:
+        return self.consensus.y
+
+    @property
+    def estimates(self) -> FloatArray:
+        """``(n,)`` each robot's estimate ``Σ_m Φ_m(n·y_im)`` of B at the current instant."""
+        return self.barrier.estimates(self.consensus.y, self.n)

@@ -1,0 +1,396 @@
+"""# Swarm communication (``swarm_comm_v0``)
+
+| | |
+|---|---|
+| Import | ``from envs import swarm_comm_v0`` |
+| API | ``parallel_env(**config)`` (``ParallelEnv``), ``env(**config)`` (AEC), ``raw_env`` (the class) |
+| Agents | ``robot_0 … robot_{n-1}``, ``n = n_robots`` (default 8); a fixed set |
+| Action space | ``Box(control_low, control_high, (2,), float32)`` |
+| Observation space | ``Box((7 + 3k,), float32)``, finite bounds, ``k = neighbours`` |
+| State space | ``Box((4n + 4,), float32)`` |
+
+A swarm of unicycle (or single-integrator) robots starts scattered about a base station and is asked
+to reach a destination that lies outside the base station's range, while at least one robot (disk
+model) or the swarm as a whole (probability model) must keep its link to the base station: the
+setting of the paper's Figs. 2–4. The task conflicts with the safety requirement on purpose; the env
+reports violations as a cost and leaves their prevention to a shield (``ccbf_marl.CCBFShield``).
+
+## Agents and episode
+Every robot is an agent. No robot terminates; all truncate together after ``max_cycles`` steps, after
+which ``env.agents == []``. ``step`` before ``reset`` or after the end raises ``RuntimeError``.
+``env.max_cycles`` is a plain attribute read at every step (PettingZoo's tests set it).
+
+## Actions
+Unicycle: ``[v, ω]`` with ``v ∈ [0, v_max]``, ``ω ∈ [-w_max, w_max]``. Single integrator: ``[vx, vy]`` in
+the box ``[-speed, speed]²``. The float32 bounds of the Box are the model's bounds rounded inwards (so
+``float32(0.1)`` becomes ``0.099999994``), so no sample of the action space is ever clipped by the box;
+the single integrator then scales a velocity with ``‖u‖ > speed`` back onto the speed disc (direction
+kept). Actions are converted with ``np.asarray(a, dtype=np.float64)``, so a float64
+action is used exactly as received. Out-of-bounds actions are clipped (``dynamics.clip``), flagged in
+``infos[a]["action_clipped"]`` and counted in ``env.unwrapped.clip_count``. The pose is integrated with
+``dynamics.step`` of :mod:`ccbf_marl.dynamics` (the unicycle's exact arc), the call the shield predicts
+with.
+
+Bad actions raise ``ValueError`` naming the robot: a key that is not a live agent, a missing live
+agent, a shape other than ``(2,)``, a NaN or infinite entry.
+
+## Observations (per robot; "robot frame" = rotated by ``−θ``; positions clipped to ``±obs_clip``)
+| index | content |
+|---|---|
+| 0, 1 | ``cos θ``, ``sin θ`` |
+| 2, 3 | goal centre relative to the robot, robot frame |
+| 4, 5 | base station relative to the robot, robot frame |
+| 6 | link: disk 1.0 if ``‖p − o‖ ≤ comm_radius`` else 0.0; probability ``p_max·exp(−(d/comm_radius)²)`` |
+| 7 … 7+2k−1 | k nearest neighbours' offsets ``(dx, dy)``, robot frame, nearest first; 0 where masked |
+| 7+2k … 7+3k−1 | mask: 1.0 real neighbour, 0.0 padding (``n − 1 < k``) or beyond ``neighbour_range`` |
+
+``envs.swarm_comm.observations.ObsLayout(k)`` names these slices. ``state()``: per robot
+``[x, y, cos θ, sin θ]`` (x, y clipped), then the base station (2) and the goal (2).
+
+## Rewards (per robot; ``envs/swarm_comm/rewards.py``)
+``progress_coef·(d⁻ − d)`` (d = distance to the goal centre; potential-based) ``+ arrival_bonus`` on the
+first step of the episode a robot is within ``goal_radius`` ``− effort_coef·((v/v_max)² + (ω/w_max)²)``
+(unicycle) or ``− effort_coef·(‖u‖/speed)²`` (single integrator), for the applied (clipped) action. No
+term rewards safety.
+
+## Safety specification and cost
+``env.unwrapped.barrier`` is the ``ccbf_marl`` barrier of the requirement: ``or_constraint(base_station,
+comm_radius, margin)`` (disk: at least one robot within ``comm_radius``, §V-A) or
+``probability_constraint(GaussianLink(base_station, comm_radius, p_max), min_success, margin)``
+(``1 − Π_i(1 − p_i) ≥ min_success``, §V-B). ``barrier_value()`` is ``barrier.value(poses)``, the true B(x).
+``infos[a]["cost"]`` is 1.0 on a step (and at reset) where ``B(x) < 0``, else 0.0, the same for all
+agents.
+
+## Infos (per robot, after reset and every step)
+``cost`` (float, above), ``failed`` (False: no failure model in v0), ``in_range`` (bool; disk:
+``d ≤ comm_radius``; probability: ``p_i ≥ min_success``), ``link_probability`` (float; probability
+model ``p_i``, disk 1.0/0.0), ``at_goal`` (bool, ``d ≤ goal_radius`` now), ``action_clipped`` (bool,
+this step; False at reset).
+
+## Protocol for the shield (``env.unwrapped``)
+``poses`` ``(n, 3)`` float64 ``[x, y, θ]`` in agent order (assigning it updates the derived quantities);
+``base_station``, ``goal`` ``(2,)`` float64; ``comm_radius``, ``min_success``, ``dt``, ``n_robots``,
+``neighbours``; ``dynamics``; ``barrier``; ``config``; ``communication_edges()`` → ``(E, 2)`` intp edges
+``i < j``, unique, sorted, for the current poses; ``neighbour_slots`` ``(n, k)`` intp (the observation's
+neighbours, nearest first, padding = own index) and ``neighbour_mask`` ``(n, k)`` bool.
+
+## Arguments (``envs/swarm_comm/config.py``; unknown keywords raise ``TypeError``, bad values ``ValueError``)
+``n_robots=8``: number of robots (integer ≥ 1).
+
+``neighbours=3``: k of the k-nearest-neighbour communication graph and the number of neighbour slots
+in the observation (integer ≥ 1; the paper's experiment uses 3).
+
+``neighbour_range=None``: if a positive float, k-NN links longer than this are cut (masked in the
+observation, absent from the graph).
+
+``comm_model="disk"``: ``"disk"`` (the OR constraint, §V-A) or ``"probability"`` (the Gaussian link
+model, §V-B).
+
+``comm_radius=0.5``: radius of the base station's disk (disk model) or the length scale of the link
+probability (probability model), metres, > 0.
+
+``p_max=0.9``: link success probability at the base station (probability model), in (0, 1).
+
+``min_success=0.1``: q, the required swarm link success probability (probability model), in (0, 1).
+
+``margin=1e-6``: the barrier's margin ε (``Φ(c) = c − ε``), in [0, 0.01).
+
+``dynamics="unicycle"``: ``"unicycle"`` or ``"single_integrator"``.
+
+``v_max=0.1``: the unicycle's bound on its forward speed v (m/s), > 0; ``v ∈ [0, v_max]``.
+
+``w_max=1.0``: the unicycle's bound on its turn rate (rad/s), > 0; ``ω ∈ [-w_max, w_max]``.
+
+``speed=0.1``: the single integrator's bound on ‖u‖ (m/s), > 0.
+
+``dt=0.05``: control period in seconds, > 0.
+
+``max_cycles=400``: steps per episode (integer ≥ 1); all agents truncate after it.
+
+``base_station=(0.0, 0.0)``: base-station position o.
+
+``goal=(1.2, 0.0)``: centre of the destination; by default outside the base station's range, so the
+task conflicts with the safety requirement (Fig. 4).
+
+``goal_radius=0.15``: radius of the destination region, > 0.
+
+``start_radius=0.3``: robots start uniformly in the disc of this radius about the base station, with
+uniform headings; must be < ``comm_radius`` (every robot starts in range) and, for the probability
+model, such that the swarm starts inside the safe set.
+
+``progress_coef=10.0``: weight of the progress term ``progress_coef·(d⁻ − d)`` (≥ 0).
+
+``arrival_bonus=1.0``: reward paid once per robot per episode, on its first step within ``goal_radius`` (≥ 0).
+
+``effort_coef=0.001``: weight of the control-effort penalty on the normalised action (≥ 0).
+
+``obs_clip=10.0``: positions in observations and state are clipped to ``±obs_clip`` (> 0).
+
+``render_mode=None``: ``None``, ``"human"`` (a matplotlib window) or ``"rgb_array"`` (``(H, W, 3)``
+uint8 frames).
+
+``preset=None``: ``"paper_fig4"`` sets Fig. 4's setting (8 robots, 3 neighbours, unicycle with
+v ∈ [0, 0.1] and ω ∈ [-1, 1], disk model); explicit keywords override it.
+
+## Seeding
+Only through ``reset(seed=...)`` (``gymnasium.utils.seeding.np_random``); ``options`` is accepted and
+ignored.
+
+## Version history
+* v0: initial.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from ccbf_marl.types import Edges, States
+from envs.swarm_comm import observations as obs_mod
+from envs.swarm_comm import rewards as rew_mod
+from envs.swarm_comm.config import ENV_NAME, SwarmCommConfig, make_config
+from envs.swarm_comm.graph import Neighbours, edges_from_slots, k_nearest
+from envs.swarm_comm.world import link_status, make_barrier, make_dynamics, sample_start
+
+
+def _float32_inside(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The float32 bounds nearest to ``[low, high]`` that lie inside it (float32(0.1) > 0.1, so rounding
+    to nearest would let a sample of the action space itself be clipped)."""
+    lo, hi = low.astype(np.float32), high.astype(np.float32)
+    lo = np.where(lo.astype(np.float64) < low, np.nextafter(lo, np.float32(np.inf)), lo)
+    hi = np.where(hi.astype(np.float64) > high, np.nextafter(hi, np.float32(-np.inf)), hi)
+    return lo.astype(np.float32), hi.astype(np.float32)
+
+
+class SwarmCommEnv(ParallelEnv):
+    """The ``swarm_comm_v0`` parallel environment (the module docstring is its card).
+
+    Args:
+        config: a ready :class:`SwarmCommConfig`; keywords, if any, override its fields.
+        **kwargs: the fields of :class:`SwarmCommConfig`.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "name": ENV_NAME,
+                                          "is_parallelizable": True, "render_fps": 20}
+
+    def __init__(self, config: SwarmCommConfig | None = None, **kwargs: Any) -> None:
+        if config is None:
+            config = make_config(**kwargs)
+        elif kwargs:
+            config = make_config(**{**{f: getattr(config, f) for f in config.__dataclass_fields__},
+                                    **kwargs})
+        cfg = self.config = config
+        self.n_robots, self.neighbours = cfg.n_robots, cfg.neighbours
+        self.comm_radius, self.min_success, self.dt = cfg.comm_radius, cfg.min_success, cfg.dt
+        self.max_cycles = cfg.max_cycles
+        self.render_mode = cfg.render_mode
+        self.base_station = np.array(cfg.base_station, dtype=np.float64)
+        self.goal = np.array(cfg.goal, dtype=np.float64)
+        self.base_station.setflags(write=False)
+        self.goal.setflags(write=False)
+        self.dynamics = make_dynamics(cfg)
+        self.barrier = make_barrier(cfg)
+        self.layout = obs_mod.ObsLayout(cfg.neighbours)
+        self.possible_agents = [f"robot_{i}" for i in range(cfg.n_robots)]
+        self.agents: list[str] = []
+        self._agent_set = frozenset(self.possible_agents)
+        low, high = _float32_inside(self.dynamics.control_low, self.dynamics.control_high)
+        self.action_spaces = {a: spaces.Box(low, high, dtype=np.float32) for a in self.possible_agents}
+        self.observation_spaces = {a: obs_mod.observation_space(cfg.neighbours, cfg.obs_clip)
+                                   for a in self.possible_agents}
+        self.state_space = obs_mod.state_space(cfg.n_robots, cfg.obs_clip)
+        self._effort_scale = self.dynamics.control_high.copy()
+        self._box = cfg.dynamics == "unicycle"
+        self._low, self._high = self.dynamics.control_low, self.dynamics.control_high
+        self._no_clip = np.zeros(cfg.n_robots, dtype=bool)
+        if cfg.dynamics == "single_integrator":
+            self._effort_scale[:] = cfg.speed
+        self.np_random, self.np_random_seed = None, None
+        self.clip_count = 0
+        self.num_moves = 0
+        self._poses: States | None = None
+        self._renderer = None
+
+    # -- spaces ------------------------------------------------------------------------------------
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self.action_spaces[agent]
+
+    # -- the protocol the shield reads --------------------------------------------------------------
+    @property
+    def poses(self) -> States:
+        """``(n, 3)`` float64 ``[x, y, θ]`` in agent order; assigning it recomputes graph, links and B."""
+        if self._poses is None:
+            raise RuntimeError(f"{ENV_NAME}: no poses before reset(); call reset() first")
+        return self._poses
+
+    @poses.setter
+    def poses(self, value: States) -> None:
+        p = np.array(value, dtype=np.float64)
+        if p.shape != (self.n_robots, 3) or not np.all(np.isfinite(p)):
+            raise ValueError(f"poses must be a finite ({self.n_robots}, 3) array, got shape {p.shape}")
+        self._poses = p
+        self._update()
+
+    def barrier_value(self) -> float:
+        """The true ``B(x) = barrier.value(poses)`` at the current poses."""
+        return self._b
+
+    def communication_edges(self) -> Edges:
+        """``(E, 2)`` intp undirected edges ``i < j`` of the current k-NN graph, unique, sorted."""
+        if self._edges is None:
+            self._edges = edges_from_slots(self._nb.slots, self._nb.mask)
+        return self._edges
+
+    @property
+    def neighbour_slots(self) -> np.ndarray:
+        """``(n, k)`` intp: each robot's observation neighbours, nearest first; padding = own index."""
+        return self._nb.slots
+
+    @property
+    def neighbour_mask(self) -> np.ndarray:
+        """``(n, k)`` bool: which neighbour slots hold a real neighbour."""
+        return self._nb.mask
+
+    # -- internals ---------------------------------------------------------------------------------
+    def _update(self) -> None:
+        """Recompute everything that depends on the poses (once per reset/step)."""
+        p, cfg = self._poses, self.config
+        self._cos_sin = (np.cos(p[:, 2]), np.sin(p[:, 2]))
+        self._d_goal = np.hypot(p[:, 0] - self.goal[0], p[:, 1] - self.goal[1])
+        rb = p[:, :2] - self.base_station
+        self._in_range, self._link = link_status(np.einsum("ij,ij->i", rb, rb), cfg)
+        self._nb: Neighbours = k_nearest(p[:, :2], cfg.neighbours, cfg.neighbour_range)
+        self._edges = None
+        self._b = self.barrier.value(p)
+        self._cost = 1.0 if self._b < 0.0 else 0.0
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        o = obs_mod.observe_all(self._poses, self._cos_sin, self.goal, self.base_station, self._link,
+                                self._nb, self.config.obs_clip)
+        return dict(zip(self.agents, o, strict=True))
+
+    def _infos(self, clipped: list[bool]) -> dict[str, dict[str, Any]]:
+        cost = self._cost
+        at_goal = (self._d_goal <= self.config.goal_radius).tolist()
+        return {a: {"cost": cost, "failed": False, "in_range": r, "link_probability": lp,
+                    "at_goal": g, "action_clipped": c}
+                for a, r, lp, g, c in zip(self.agents, self._in_range.tolist(), self._link.tolist(),
+                                          at_goal, clipped, strict=True)}
+
+    def _parse_actions(self, actions: dict[str, Any]) -> np.ndarray:
+        if actions.keys() != self._live:
+            unknown = sorted(str(k) for k in actions if k not in self._live)
+            if unknown:
+                raise ValueError(f"{ENV_NAME}: actions for unknown or finished agent(s) {unknown}; "
+                                 f"live agents are robot_0 … robot_{self.n_robots - 1}")
+            missing = [a for a in self.agents if a not in actions]
+            raise ValueError(f"{ENV_NAME}: no action for live agent(s) {missing}; every live agent must act")
+        try:  # fast path: one conversion of all rows (float32 → float64 is exact)
+            u = np.array([actions[a] for a in self.agents], dtype=np.float64)
+        except (ValueError, TypeError):
+            u = None
+        if u is None or u.shape != (self.n_robots, 2):
+            for a in self.agents:
+                r = np.asarray(actions[a], dtype=np.float64)
+                if r.shape != (2,):
+                    raise ValueError(f"{ENV_NAME}: action of {a} must have shape (2,), got shape {r.shape}")
+            raise ValueError(f"{ENV_NAME}: actions must be numeric arrays of shape (2,)")
+        if not np.isfinite(u).all():
+            i = int(np.flatnonzero(~np.isfinite(u).all(axis=1))[0])
+            raise ValueError(f"{ENV_NAME}: action of {self.agents[i]} is not finite: {u[i].tolist()}")
+        return u
+
+    def _clip(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``dynamics.clip``; for the unicycle's box an in-bounds batch skips it (same result, faster)."""
+        if self._box and (u >= self._low).all() and (u <= self._high).all():
+            return u, self._no_clip
+        return self.dynamics.clip(u)
+
+    # -- PettingZoo API ----------------------------------------------------------------------------
+    def reset(self, seed: int | None = None, options: dict | None = None
+              ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        """Start an episode; ``seed`` reseeds the env's generator, ``options`` is ignored."""
+        if seed is not None or self.np_random is None:
+            self.np_random, self.np_random_seed = seeding.np_random(seed)
+        self.agents = self.possible_agents[:]
+        self._live = set(self.agents)
+        self.num_moves = 0
+        self.clip_count = 0
+        self._poses = sample_start(self.np_random, self.config)
+        self._update()
+        self._reached = self._d_goal <= self.config.goal_radius
+        return self._observations(), self._infos([False] * self.n_robots)
+
+    def step(self, actions: dict[str, Any]):
+        """Advance all robots one period ``dt``; returns the PettingZoo 5-tuple of dicts."""
+        if not self.agents:
+            raise RuntimeError(f"{ENV_NAME}: step() called before reset() or after the episode ended "
+                               "(all agents truncated); call reset() first")
+        cfg = self.config
+        u, clipped = self._clip(self._parse_actions(actions))
+        self.clip_count += int(np.count_nonzero(clipped))
+        d_prev = self._d_goal
+        self._poses = self.dynamics.step(self._poses, u, self.dt)
+        self._update()
+        bonus, self._reached = rew_mod.arrival(self._d_goal, cfg.goal_radius, self._reached,
+                                               cfg.arrival_bonus)
+        r = (rew_mod.progress(d_prev, self._d_goal, cfg.progress_coef) + bonus
+             + rew_mod.effort(u, self._effort_scale, cfg.effort_coef))
+        self.num_moves += 1
+        done = self.num_moves >= self.max_cycles
+        agents = self.agents
+        obs = self._observations()
+        rewards = dict(zip(agents, r.tolist(), strict=True))
+        terms = dict.fromkeys(agents, False)
+        truncs = dict.fromkeys(agents, done)
+        infos = self._infos(clipped.tolist())
+        if done:
+            self.agents = []
+            self._live = set()
+        return obs, rewards, terms, truncs, infos
+
+    def state(self) -> np.ndarray:
+        """The global state (``state_space``), for centralised critics."""
+        return obs_mod.global_state(self.poses, self._cos_sin, self.goal, self.base_station,
+                                    self.config.obs_clip)
+
+    def render(self) -> np.ndarray | None:
+        """A frame: ``(H, W, 3)`` uint8 for ``rgb_array``; draws a window and returns None for ``human``;
+        None without a ``render_mode``."""
+        if self.render_mode is None or self._poses is None:
+            return None
+        if self._renderer is None:
+            from envs.swarm_comm.render import SwarmRenderer
+
+            self._renderer = SwarmRenderer(self.render_mode, self.base_station, self.comm_radius,
+                                           self.goal, self.config.goal_radius,
+                                           fps=self.metadata["render_fps"])
+        return self._renderer.draw(self._poses, self.communication_edges(), self._in_range,
+                                   self.num_moves)
+
+    def close(self) -> None:
+        """Close the render figure, if any."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def parallel_env(**config: Any) -> SwarmCommEnv:
+    """The parallel env: ``SwarmCommEnv(**config)``."""
+    return SwarmCommEnv(**config)
+
+
+def env(**config: Any):
+    """The AEC env: ``parallel_to_aec(SwarmCommEnv(**config))`` (order-enforcing)."""
+    return parallel_to_aec(SwarmCommEnv(**config))
+
+
+raw_env = SwarmCommEnv

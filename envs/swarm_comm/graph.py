@@ -1,0 +1,122 @@
+"""The inter-robot communication graph: undirected k-nearest neighbours, optionally cut at a range.
+
+Robot i's *slots* are its k nearest other robots, nearest first (ties broken by the lower index); they
+feed the observation. The communication graph is the union of both directions: ``{i, j}`` is an edge iff
+j is among i's k nearest or i among j's (and, with ``neighbour_range``, ``‖p_i − p_j‖ ≤ range``). Without
+a range cut every robot has degree ≥ ``min(k, n − 1)``.
+
+Two search paths give the same answer: brute-force squared distances for ``n ≤ BRUTE_MAX`` (faster
+there) and :class:`scipy.spatial.cKDTree` above, which scales to thousands of robots. Both select the
+candidates, then recompute the squared distances of the selected pairs with one formula and sort them by
+``(distance, index)``, so the two paths agree exactly unless two candidates tie at the k-th place to
+within rounding.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ccbf_marl.types import BoolArray, Edges, FloatArray, IntArray, Positions
+
+BRUTE_MAX = 64
+
+
+class Neighbours(NamedTuple):
+    """Each robot's k neighbour slots.
+
+    Attributes:
+        slots: ``(n, k)`` intp neighbour indices, nearest first; masked slots hold the robot's own index.
+        mask: ``(n, k)`` bool, True where the slot holds a real neighbour.
+        rel: ``(n, k, 2)`` float64 world-frame offsets ``p_j − p_i`` (zero where masked).
+    """
+
+    slots: IntArray
+    mask: BoolArray
+    rel: FloatArray
+
+
+def _sq(r: FloatArray) -> FloatArray:
+    return r[..., 0] * r[..., 0] + r[..., 1] * r[..., 1]
+
+
+def _brute(p: Positions, k_eff: int) -> tuple[IntArray, FloatArray, FloatArray]:
+    n = p.shape[0]
+    rel = p[None, :, :] - p[:, None, :]
+    d2 = _sq(rel)
+    d2.flat[:: n + 1] = np.inf
+    # a stable sort of the whole row orders by (distance, index), like the lexsort of the tree path
+    cand = np.argsort(d2, axis=1, kind="stable")[:, :k_eff]
+    rows = np.arange(n)[:, None]
+    return cand, d2[rows, cand], rel[rows, cand]
+
+
+def _tree(p: Positions, k_eff: int) -> tuple[IntArray, FloatArray, FloatArray]:
+    n = p.shape[0]
+    _, idx = cKDTree(p).query(p, k=k_eff + 1)
+    idx = idx.astype(np.intp, copy=False)
+    rows = np.arange(n)[:, None]
+    # Drop the robot itself; with coincident robots it may be missing from its own list, then drop the last.
+    is_self = idx == rows
+    is_self[~is_self.any(axis=1), -1] = True
+    keep = np.argsort(is_self, axis=1, kind="stable")[:, :k_eff]
+    cand = idx[rows, keep]
+    rel = p[cand] - p[:, None, :]
+    d2 = _sq(rel)
+    order = np.lexsort((cand, d2), axis=1)
+    return cand[rows, order], d2[rows, order], rel[rows, order]
+
+
+def k_nearest(positions: Positions, k: int, neighbour_range: float | None = None,
+              method: str = "auto") -> Neighbours:
+    """Each robot's k nearest other robots.
+
+    Args:
+        positions: ``(n, 2)`` robot positions.
+        k: slots per robot; with ``n − 1 < k`` the extra slots are masked.
+        neighbour_range: if given, neighbours farther than this are masked.
+        method: ``"auto"`` (brute force for ``n ≤ BRUTE_MAX``, else KD-tree), ``"brute"`` or ``"kdtree"``.
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    n = p.shape[0]
+    k_eff = min(k, n - 1)
+    own = np.arange(n, dtype=np.intp)[:, None]
+    if k_eff <= 0:
+        return Neighbours(np.repeat(own, k, axis=1), np.zeros((n, k), dtype=bool), np.zeros((n, k, 2)))
+    if method == "auto":
+        method = "brute" if n <= BRUTE_MAX else "kdtree"
+    if method == "brute":
+        cand, d2, rel = _brute(p, k_eff)
+    elif method == "kdtree":
+        cand, d2, rel = _tree(p, k_eff)
+    else:
+        raise ValueError(f"method must be 'auto', 'brute' or 'kdtree', got {method!r}")
+    if neighbour_range is None:
+        ok = np.ones((n, k_eff), dtype=bool)
+    else:
+        ok = d2 <= neighbour_range**2
+        cand = np.where(ok, cand, own)
+        rel[~ok] = 0.0
+    if k_eff < k:
+        pad = k - k_eff
+        cand = np.concatenate([cand, np.repeat(own, pad, axis=1)], axis=1)
+        ok = np.concatenate([ok, np.zeros((n, pad), dtype=bool)], axis=1)
+        rel = np.concatenate([rel, np.zeros((n, pad, 2))], axis=1)
+    return Neighbours(cand.astype(np.intp, copy=False), ok, rel)
+
+
+def edges_from_slots(slots: IntArray, mask: BoolArray) -> Edges:
+    """``(E, 2)`` intp undirected edges ``(i, j)``, ``i < j``, unique, sorted lexicographically."""
+    n = slots.shape[0]
+    i = np.broadcast_to(np.arange(n, dtype=np.intp)[:, None], slots.shape)[mask]
+    j = slots[mask]
+    lo, hi = np.minimum(i, j).astype(np.int64), np.maximum(i, j).astype(np.int64)
+    code = np.unique(lo * n + hi)
+    return np.stack([code // n, code % n], axis=1).astype(np.intp)
+
+
+def degrees(edges: Edges, n: int) -> IntArray:
+    """``(n,)`` the degree of every robot in the undirected graph."""
+    return np.bincount(edges.ravel(), minlength=n)

@@ -1,0 +1,120 @@
+"""Local observations and the global state of ``swarm_comm_v0``, for all robots at once.
+
+Per robot, float32, ``7 + 3k`` entries (``k = neighbours``; "robot frame" = rotated by ``−θ``):
+
+====================  ===========================================================================
+index                 content
+====================  ===========================================================================
+0, 1                  ``cos θ``, ``sin θ``
+2, 3                  goal centre relative to the robot, robot frame, clipped to ``±obs_clip``
+4, 5                  base station relative to the robot, robot frame, clipped to ``±obs_clip``
+6                     link: disk 1.0/0.0 (in range or not); probability ``p_i``
+7 … 7+2k−1            k nearest neighbours' offsets ``(dx, dy)``, robot frame, nearest first, clipped,
+                      zeros in masked slots
+7+2k … 7+3k−1         neighbour mask, 1.0 real neighbour / 0.0 padding or out of ``neighbour_range``
+====================  ===========================================================================
+
+:class:`ObsLayout` names these slices, so wrappers (the shield appends its own fields) need no magic
+numbers. The global state is per robot ``[x, y, cos θ, sin θ]`` (x, y clipped), then the base station
+(2) and the goal (2), all clipped to ``±obs_clip``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+
+from ccbf_marl.types import FloatArray, States
+from envs.swarm_comm.graph import Neighbours
+
+HEAD = 7  # entries before the neighbour slots
+
+
+@dataclass(frozen=True)
+class ObsLayout:
+    """Where each field of the observation sits, for ``k`` neighbour slots."""
+
+    k: int
+
+    heading = slice(0, 2)
+    goal = slice(2, 4)
+    base = slice(4, 6)
+    link = 6
+
+    @property
+    def neighbours(self) -> slice:
+        """The ``2k`` neighbour offsets, ``(dx_1, dy_1, dx_2, dy_2, …)``."""
+        return slice(HEAD, HEAD + 2 * self.k)
+
+    @property
+    def mask(self) -> slice:
+        """The ``k`` neighbour-mask entries."""
+        return slice(HEAD + 2 * self.k, HEAD + 3 * self.k)
+
+    @property
+    def dim(self) -> int:
+        return HEAD + 3 * self.k
+
+
+def observation_space(k: int, obs_clip: float) -> spaces.Box:
+    """The float32 Box of one robot's observation (finite bounds)."""
+    lay = ObsLayout(k)
+    low = np.full(lay.dim, -obs_clip, dtype=np.float32)
+    high = np.full(lay.dim, obs_clip, dtype=np.float32)
+    low[lay.heading], high[lay.heading] = -1.0, 1.0
+    low[lay.link], high[lay.link] = 0.0, 1.0
+    low[lay.mask], high[lay.mask] = 0.0, 1.0
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+def state_space(n: int, obs_clip: float) -> spaces.Box:
+    """The float32 Box of the global state, ``4n + 4`` entries."""
+    per = np.tile(np.array([obs_clip, obs_clip, 1.0, 1.0], dtype=np.float32), n)
+    high = np.concatenate([per, np.full(4, obs_clip, dtype=np.float32)])
+    return spaces.Box(-high, high, dtype=np.float32)
+
+
+def observe_all(poses: States, cos_sin: tuple[FloatArray, FloatArray], goal: FloatArray,
+                base: FloatArray, link: FloatArray, nb: Neighbours, obs_clip: float) -> np.ndarray:
+    """``(n, 7 + 3k)`` float32 observations of all robots (layout in the module docstring).
+
+    Args:
+        poses: ``(n, 3)`` robot poses.
+        cos_sin: ``cos θ``, ``sin θ`` of the headings, each ``(n,)``.
+        goal: ``(2,)`` goal centre.
+        base: ``(2,)`` base station.
+        link: ``(n,)`` the link entry (index 6).
+        nb: the neighbour slots, with their world-frame offsets.
+        obs_clip: the clipping bound of positions.
+    """
+    n, k = nb.slots.shape
+    c, s = cos_sin
+    # World-frame offsets of goal, base and the k neighbours as complex numbers dx + i·dy, rotated by −θ
+    # (a product with e^{−iθ} = cos θ − i·sin θ) and clipped in one go.
+    rel = np.empty((n, 2 + k, 2))
+    rel[:, 0] = goal - poses[:, :2]
+    rel[:, 1] = base - poses[:, :2]
+    rel[:, 2:] = nb.rel
+    z = rel.view(np.complex128)[..., 0]
+    z *= (c - 1j * s)[:, None]
+    flat = rel.reshape(n, 2 * (2 + k))
+    np.minimum(flat, obs_clip, out=flat)  # np.clip costs several µs of Python overhead at small n
+    np.maximum(flat, -obs_clip, out=flat)
+    out = np.empty((n, HEAD + 3 * k), dtype=np.float32)
+    out[:, 0] = c
+    out[:, 1] = s
+    out[:, 2:6] = flat[:, :4]
+    out[:, 6] = link
+    out[:, HEAD:HEAD + 2 * k] = flat[:, 4:]
+    out[:, HEAD + 2 * k:] = nb.mask
+    return out
+
+
+def global_state(poses: States, cos_sin: tuple[FloatArray, FloatArray], goal: FloatArray,
+                 base: FloatArray, obs_clip: float) -> np.ndarray:
+    """``(4n + 4,)`` float32 global state (module docstring)."""
+    per = np.column_stack([np.clip(poses[:, :2], -obs_clip, obs_clip), cos_sin[0], cos_sin[1]])
+    tail = np.clip(np.concatenate([base, goal]), -obs_clip, obs_clip)
+    return np.concatenate([per.ravel(), tail]).astype(np.float32)

@@ -1,0 +1,40 @@
+"""Per-robot rewards of ``swarm_comm_v0``: three terms, none for safety (the ``cost`` info carries it).
+
+With ``d_i`` the distance from robot i to the goal centre and ``u_i`` the applied (clipped) action,
+
+    r_i = progress_coef·(d_i⁻ − d_i)                               potential-based progress
+        + arrival_bonus·[first step of the episode with d_i ≤ goal_radius]
+        − effort_coef·Σ_c (u_ic / s_c)²                            control effort
+
+where ``s = (v_max, w_max)`` for the unicycle (``(v/v_max)² + (ω/w_max)²``) and ``s = (speed, speed)`` for
+the single integrator (``(‖u‖/speed)²``). The progress term is ``F = Φ(s') − Φ(s)`` with the potential
+``Φ = −progress_coef·d``, so it does not change which policies are optimal (Ng et al., 1999).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ccbf_marl.types import BoolArray, Controls, FloatArray
+
+
+def progress(d_prev: FloatArray, d_now: FloatArray, coef: float) -> FloatArray:
+    """``coef·(d_prev − d_now)``, ``(n,)``."""
+    return coef * (d_prev - d_now)
+
+
+def arrival(d_now: FloatArray, goal_radius: float, reached: BoolArray, bonus: float
+            ) -> tuple[FloatArray, BoolArray]:
+    """The once-per-episode arrival bonus.
+
+    Returns:
+        ``(n,)`` the bonus paid this step and the updated ``reached`` mask (robots paid so far).
+    """
+    first = (d_now <= goal_radius) & ~reached
+    return bonus * first, reached | first
+
+
+def effort(u: Controls, scale: FloatArray, coef: float) -> FloatArray:
+    """``−coef·Σ_c (u_c / scale_c)²``, ``(n,)``."""
+    z = u / scale
+    return -coef * np.einsum("ij,ij->i", z, z)

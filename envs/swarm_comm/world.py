@@ -1,0 +1,61 @@
+"""The physics of ``swarm_comm_v0``: robot model, base-station link, safety barrier, start positions.
+
+The env integrates only with ``dynamics.step`` from :mod:`ccbf_marl.dynamics`, the same call the shield
+predicts with, and owns the safety specification as a :mod:`ccbf_marl.barriers` barrier.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ccbf_marl.barriers import ConsensusBarrier, GaussianLink, or_constraint, probability_constraint
+from ccbf_marl.dynamics import Dynamics, SingleIntegrator, Unicycle
+from ccbf_marl.types import BoolArray, FloatArray, States
+from envs.swarm_comm.config import SwarmCommConfig
+
+
+def make_dynamics(cfg: SwarmCommConfig) -> Dynamics:
+    """``Unicycle(v_max, w_max)`` or ``SingleIntegrator(speed)``, as ``cfg.dynamics`` says."""
+    if cfg.dynamics == "unicycle":
+        return Unicycle(cfg.v_max, cfg.w_max)
+    return SingleIntegrator(cfg.speed)
+
+
+def make_barrier(cfg: SwarmCommConfig) -> ConsensusBarrier:
+    """The swarm requirement as a barrier ``B(x)``, ``B ≥ 0`` ⟺ the requirement holds (up to ``margin``).
+
+    ``disk``: ``B = Σ_i max(r² − ‖p_i − o‖², 0) − margin`` (at least one robot within ``comm_radius``,
+    §V-A). ``probability``: ``B = 1 − Π_i(1 − p_i) − min_success − margin`` with the Gaussian link
+    ``p_i = p_max·exp(−‖p_i − o‖²/comm_radius²)`` (§V-B).
+    """
+    if cfg.comm_model == "disk":
+        return or_constraint(cfg.base_station, cfg.comm_radius, cfg.margin)
+    link = GaussianLink(cfg.base_station, cfg.comm_radius, cfg.p_max)
+    return probability_constraint(link, cfg.min_success, cfg.margin)
+
+
+def sample_start(rng: np.random.Generator, cfg: SwarmCommConfig) -> States:
+    """``(n, 3)`` poses uniform in the disc of ``start_radius`` about the base station, headings uniform
+    in ``[-π, π)``."""
+    n = cfg.n_robots
+    r = cfg.start_radius * np.sqrt(rng.random(n))
+    a = rng.uniform(-np.pi, np.pi, n)
+    poses = np.empty((n, 3))
+    poses[:, 0] = cfg.base_station[0] + r * np.cos(a)
+    poses[:, 1] = cfg.base_station[1] + r * np.sin(a)
+    poses[:, 2] = rng.uniform(-np.pi, np.pi, n)
+    return poses
+
+
+def link_status(sq_dist_base: FloatArray, cfg: SwarmCommConfig) -> tuple[BoolArray, FloatArray]:
+    """Per-robot link to the base station from the squared distances ``(n,)``.
+
+    Returns:
+        ``in_range`` ``(n,)`` bool (disk: ``d ≤ comm_radius``; probability: ``p_i ≥ min_success``) and
+        ``link`` ``(n,)`` float64 (disk: 1.0/0.0; probability: ``p_i = p_max·exp(−d²/comm_radius²)``).
+    """
+    if cfg.comm_model == "disk":
+        in_range = sq_dist_base <= cfg.comm_radius**2
+        return in_range, in_range.astype(np.float64)
+    p = cfg.p_max * np.exp(-sq_dist_base / cfg.comm_radius**2)
+    return p >= cfg.min_success, p
