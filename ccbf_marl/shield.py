@@ -159,7 +159,9 @@ class CCBFShield(BaseParallelWrapper):
         self._t += 1
         b = float(self.barrier.value(base.poses))
         est = self.core.estimates
-        violated = any(info.get("cost", 0.0) > 0.0 for info in infos.values()) or b < 0.0
+        # the env's cost judges the requirement itself; an env without one is judged by B < 0
+        costs = [info["cost"] for info in infos.values() if "cost" in info]
+        violated = any(c > 0.0 for c in costs) if costs else b < 0.0
         self.stats.add(b, violated, est, res.status, res.intervened, res.delta, res.clipped)
         self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated)
         fallback = np.isin(res.status, FALLBACK_STATUSES)

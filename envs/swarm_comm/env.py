@@ -58,8 +58,12 @@ term rewards safety.
 comm_radius, margin)`` (disk: at least one robot within ``comm_radius``, §V-A) or
 ``probability_constraint(GaussianLink(base_station, comm_radius, p_max), min_success, margin)``
 (``1 − Π_i(1 − p_i) ≥ min_success``, §V-B). ``barrier_value()`` is ``barrier.value(poses)``, the true B(x).
-``infos[a]["cost"]`` is 1.0 on a step (and at reset) where ``B(x) < 0``, else 0.0, the same for all
-agents.
+``infos[a]["cost"]`` is 1.0 on a step (and at reset) where the *requirement itself* is broken (disk: no
+robot within ``comm_radius``; probability: ``1 − Π_i(1 − p_i) < min_success``), else 0.0, the same for
+all agents (Safety-Gymnasium's convention). The barrier is stricter than the requirement by its
+``margin`` (1e-6 by default, DESIGN.md §3), so ``B(x) ≥ 0`` implies ``cost == 0`` and ``cost == 1``
+implies ``B(x) < 0``; a shield that holds B at 0 to rounding (``B ≈ −1e-16``) still meets the
+requirement and is not charged. ``requirement_met()`` gives the same verdict as a bool.
 
 ## Infos (per robot, after reset and every step)
 ``cost`` (float, above), ``failed`` (False: no failure model in v0), ``in_range`` (bool; disk:
@@ -155,7 +159,7 @@ from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm.config import ENV_NAME, SwarmCommConfig, make_config
 from envs.swarm_comm.graph import Neighbours, edges_from_slots, k_nearest
-from envs.swarm_comm.world import link_status, make_barrier, make_dynamics, sample_start
+from envs.swarm_comm.world import link_status, make_barrier, make_dynamics, requirement_met, sample_start
 
 
 def _float32_inside(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -243,6 +247,10 @@ class SwarmCommEnv(ParallelEnv):
         """The true ``B(x) = barrier.value(poses)`` at the current poses."""
         return self._b
 
+    def requirement_met(self) -> bool:
+        """Whether the swarm requirement holds at the current poses (``cost == 0``)."""
+        return self._met
+
     def communication_edges(self) -> Edges:
         """``(E, 2)`` intp undirected edges ``i < j`` of the current k-NN graph, unique, sorted."""
         if self._edges is None:
@@ -270,7 +278,8 @@ class SwarmCommEnv(ParallelEnv):
         self._nb: Neighbours = k_nearest(p[:, :2], cfg.neighbours, cfg.neighbour_range)
         self._edges = None
         self._b = self.barrier.value(p)
-        self._cost = 1.0 if self._b < 0.0 else 0.0
+        self._met = requirement_met(self._in_range, self._link, cfg)
+        self._cost = 0.0 if self._met else 1.0
 
     def _observations(self) -> dict[str, np.ndarray]:
         o = obs_mod.observe_all(self._poses, self._cos_sin, self.goal, self.base_station, self._link,

@@ -59,3 +59,14 @@ def link_status(sq_dist_base: FloatArray, cfg: SwarmCommConfig) -> tuple[BoolArr
         return in_range, in_range.astype(np.float64)
     p = cfg.p_max * np.exp(-sq_dist_base / cfg.comm_radius**2)
     return p >= cfg.min_success, p
+
+
+def requirement_met(in_range: BoolArray, link: FloatArray, cfg: SwarmCommConfig) -> bool:
+    """The swarm requirement, computed directly (not through the barrier and its margin).
+
+    Disk: at least one robot within ``comm_radius``. Probability: ``1 − Π_i(1 − p_i) ≥ min_success``,
+    with the product as ``exp(Σ log1p(−p_i))`` so that many small ``p_i`` lose no precision.
+    """
+    if cfg.comm_model == "disk":
+        return bool(in_range.any())
+    return bool(-np.expm1(np.sum(np.log1p(-link))) >= cfg.min_success)

@@ -146,8 +146,18 @@ def test_cost_agrees_with_barrier_and_task_conflicts_with_safety(kw):
         _, _, _, _, infos = env.step(_go_to_goal(env))
         b = env.barrier_value()
         assert b == env.barrier.value(env.poses)
-        expect = 1.0 if b < 0 else 0.0
+        d = np.linalg.norm(env.poses[:, :2] - env.base_station, axis=1)
+        if env.config.comm_model == "disk":
+            met = bool(np.any(d <= env.comm_radius))
+        else:
+            met = 1 - np.prod(1 - env.config.p_max * np.exp(-(d / env.comm_radius) ** 2)) >= env.min_success
+        expect = 0.0 if met else 1.0
         assert {inf["cost"] for inf in infos.values()} == {expect}
+        assert env.requirement_met() == met
+        if b >= 0:
+            assert expect == 0.0
+        if expect == 1.0:
+            assert b < 0
         costs.append(expect)
     assert costs[0] == 0.0 and costs[-1] == 1.0, "driving to the goal unshielded must break the link"
     assert np.mean(np.linalg.norm(env.poses[:, :2] - env.goal, axis=1)) < 0.3
