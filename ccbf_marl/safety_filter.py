@@ -196,6 +196,10 @@ class SafetyFilter:
 
     def _sampled(self, x, w, u_c, phi):
         radial = self.barrier.sampled_sq_radius(x, w, self.rho, self.n)
+        # The fallback (v = 0 / u = 0) keeps φ, so the condition at it reads Φ(n·w) ≥ ρ·Φ(n·w): it is
+        # admissible exactly when the robot's estimate is ≥ 0 (to the verification's rounding slack).
+        # The closed forms go through D², whose rounding near B = 0 must not exclude it.
+        zero_ok = self.condition_holds(x, w, self.dynamics.fallback(u_c), phi)
         if radial is None:
             u, ok = self._bisect(x, w, u_c, phi)
         elif isinstance(self.dynamics, Unicycle):
@@ -206,6 +210,7 @@ class SafetyFilter:
             ok &= lo <= hi
             v = np.clip(u_c[:, 0], lo, np.where(ok, hi, lo))
             u = np.stack([np.where(ok, v, 0.0), u_c[:, 1]], axis=1)
+            ok |= zero_ok
         else:
             center, d2 = radial
             with np.errstate(invalid="ignore"):
@@ -214,6 +219,7 @@ class SafetyFilter:
             u, ok = project_two_discs(u_c, np.zeros(2), self.dynamics.speed, c1, r1)
             ok &= d2 >= 0.0
             u = np.where(ok[:, None], u, 0.0)
+            ok |= zero_ok
         ok &= np.all(np.isfinite(u), axis=1)
         u = np.where(ok[:, None], u, self.dynamics.fallback(u_c))
         ok &= self.condition_holds(x, w, u, phi)
