@@ -67,7 +67,8 @@ class CCBFShield(BaseParallelWrapper):
     """
 
     def __init__(self, env: ParallelEnv, barrier: ConsensusBarrier | None = None, gamma: float = 5.0,
-                 k_L: float = 5.0, mode: str = "sampled", solver: str = "auto", log_all: bool = False) -> None:
+                 k_L: float = 5.0, mode: str = "sampled", solver: str = "auto",
+                 log_all: bool = False) -> None:
         super().__init__(env)
         base = env.unwrapped
         missing = missing_members(base)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
@@ -12,7 +14,7 @@ from ccbf_marl import Unicycle, or_constraint
 class EchoEnv(ParallelEnv):
     """n unicycles on a line near a base station; ``infos[a]["received"]`` is the exact action array."""
 
-    metadata = {"name": "echo_v0", "render_modes": []}
+    metadata: ClassVar[dict] = {"name": "echo_v0", "render_modes": []}
 
     def __init__(self, n: int = 4, dt: float = 0.05, max_cycles: int = 50) -> None:
         self.possible_agents = [f"robot_{i}" for i in range(n)]

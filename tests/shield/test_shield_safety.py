@@ -68,7 +68,7 @@ def test_continuous_mode_at_the_paper_settings_reproduces_fig4():
     obs, _ = env.reset(seed=0)
     broken = 0
     while env.agents:
-        obs, _, _, _, infos = env.step(pol.act(obs))
+        obs, *_ = env.step(pol.act(obs))
         broken += not requirement_met(env)
     base = env.unwrapped
     at_goal = np.linalg.norm(base.poses[:, :2] - base.goal, axis=1) <= base.config.goal_radius
