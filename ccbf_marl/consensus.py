@@ -86,6 +86,14 @@ class ConsensusFilter:
         self.w = None
         return self.y
 
+    def reset_rows(self, x: States, rows) -> None:
+        """Restart the robots ``rows`` (e.g. one finished env of a batch) at ``y_i = φ_i(x_i)``."""
+        if self.y is None:
+            raise RuntimeError("ConsensusFilter.reset_rows before reset(x)")
+        phi = self.barrier.phi(x[rows])
+        self._phi[rows] = phi
+        self.y[rows] = phi
+
     def mix(self, edges: Edges, edge_mask: BoolArray | None = None) -> Locals:
         """Mix over the links of this step (``edge_mask`` selects those used) and return ``w``."""
         if self.y is None:

@@ -127,13 +127,14 @@ class SafetyFilter:
             phi: ``φ(x)`` if the caller has it (saves one evaluation).
         """
         x, z, u_nom = self._check(x, z, u_nominal)
+        rows = x.shape[0]
         valid = np.all(np.isfinite(u_nom), axis=1)
         fallback = self.dynamics.fallback(u_nom)
         u_c, clipped = self.dynamics.clip(np.where(valid[:, None], u_nom, fallback))
         clipped &= valid
-        failed = np.zeros(self.n, dtype=bool)
+        failed = np.zeros(rows, dtype=bool)
         if self.mode == "off":
-            u, ok = u_c, np.ones(self.n, dtype=bool)
+            u, ok = u_c, np.ones(rows, dtype=bool)
         elif self.mode == "continuous":
             u, ok, failed = self._continuous(x, z, u_c)
         else:
@@ -144,7 +145,7 @@ class SafetyFilter:
         if not (np.all(np.isfinite(u)) and not self.dynamics.clip(u)[1].any()):
             # cannot happen by construction; a bug must not reach the env silently
             raise RuntimeError(f"safety filter produced an invalid action: {u}")
-        status = np.full(self.n, OK, dtype=np.int8)
+        status = np.full(rows, OK, dtype=np.int8)
         status[clipped] = CLIPPED
         status[~ok] = INFEASIBLE
         status[~ok & failed] = SOLVER_FAILED
@@ -164,12 +165,17 @@ class SafetyFilter:
 
     # -- modes -------------------------------------------------------------------------------------
     def _check(self, x, z, u):
+        """Rows are robots: ``n`` of one swarm, or ``E·n`` of E swarms of the same size stacked."""
         x = np.asarray(x, dtype=float)
         z = np.asarray(z, dtype=float)
         u = np.asarray(u, dtype=float)
+        rows = x.shape[0] if x.ndim == 2 else -1
+        if rows < 1 or rows % self.n:
+            raise ValueError(f"x must have shape (n, {self.dynamics.state_dim}) with n a multiple of "
+                             f"n_robots={self.n} (stacked swarms), got {x.shape}")
         d, c = self.dynamics.state_dim, self.dynamics.control_dim
-        shape_z = (self.n, self.barrier.n_terms, self.barrier.width)
-        for name, arr, shape in (("x", x, (self.n, d)), ("z", z, shape_z), ("u_nominal", u, (self.n, c))):
+        shape_z = (rows, self.barrier.n_terms, self.barrier.width)
+        for name, arr, shape in (("x", x, (rows, d)), ("z", z, shape_z), ("u_nominal", u, (rows, c))):
             if arr.shape != shape:
                 raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
         return x, z, u
@@ -177,14 +183,14 @@ class SafetyFilter:
     def _continuous(self, x, y, u_c):
         a, b = self.barrier.continuous_rows(x, y, self.gamma, self.n)
         A = np.einsum("id,idc->ic", a, self.dynamics.g(x))
-        failed = np.zeros(self.n, dtype=bool)
+        failed = np.zeros(len(x), dtype=bool)
         if isinstance(self.dynamics, SingleIntegrator):
             u, ok = project_disc_halfspace(u_c, np.zeros(2), self.dynamics.speed, A, b)
         elif self.solver == "osqp":
             lo, hi = self.dynamics.control_low, self.dynamics.control_high
             feasible = np.einsum("ic,ic->i", A, np.where(A > 0, hi, lo)) >= b
-            if self._osqp is None:
-                self._osqp = OSQPBoxHalfspace(self.n, self.dynamics.control_dim, lo, hi)
+            if self._osqp is None or self._osqp.n != len(x):
+                self._osqp = OSQPBoxHalfspace(len(x), self.dynamics.control_dim, lo, hi)
             u, verified, _ = self._osqp.solve(u_c, A, np.where(feasible, b, -np.inf))
             ok = feasible & verified
             failed = feasible & ~verified
@@ -234,10 +240,9 @@ class SafetyFilter:
         def at(s):
             return u0 + s[:, None] * (u_c - u0)
 
-        ones = np.ones(self.n)
         ok_nom = self.condition_holds(x, w, u_c, phi)
         ok0 = self.condition_holds(x, w, u0, phi)
-        lo, hi = np.zeros(self.n), ones.copy()
+        lo, hi = np.zeros(len(x)), np.ones(len(x))
         for _ in range(BISECTION_STEPS):
             mid = 0.5 * (lo + hi)
             good = self.condition_holds(x, w, at(mid), phi)

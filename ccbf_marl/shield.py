@@ -46,10 +46,8 @@ from ccbf_marl.barriers import ConsensusBarrier
 from ccbf_marl.errors import GuaranteeWarning
 from ccbf_marl.log import EpisodeStats, ViolationLog
 from ccbf_marl.protocol import missing_members
-from ccbf_marl.shield_core import ShieldCore
+from ccbf_marl.shield_core import OBS_CLIP, ShieldCore
 from ccbf_marl.solvers import FALLBACK_STATUSES, STATUS_NAMES
-
-OBS_CLIP = 1e3
 
 
 class CCBFShield(BaseParallelWrapper):
@@ -104,11 +102,7 @@ class CCBFShield(BaseParallelWrapper):
     # -- observations and infos ----------------------------------------------------------------------
     def _observe(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         base = self.env.unwrapped
-        y = self.core.y.reshape(len(self._agents), self._K)
-        slots, mask = base.neighbour_slots, base.neighbour_mask
-        nbr = (y[slots] * mask[..., None]).reshape(len(self._agents), -1)   # messages in the slots
-        extra = np.concatenate([y, self.core.estimates[:, None], nbr], axis=1)
-        extra = np.clip(extra, -OBS_CLIP, OBS_CLIP).astype(np.float32)
+        extra = self.core.features(base.neighbour_slots, base.neighbour_mask)
         return {a: np.concatenate([o, extra[self._row[a]]]) for a, o in obs.items()}
 
     def _parse(self, actions: dict[str, Any]) -> np.ndarray:

@@ -23,6 +23,8 @@ from ccbf_marl.errors import GuaranteeWarning
 from ccbf_marl.safety_filter import FilterResult, SafetyFilter
 from ccbf_marl.types import BoolArray, Controls, Edges, FloatArray, Locals, States
 
+OBS_CLIP = 1e3  # bound of the appended observation fields (the built-in barriers stay far inside)
+
 
 class ShieldCore:
     """Consensus + safety filter for ``n`` robots (module docstring).
@@ -43,17 +45,27 @@ class ShieldCore:
         self.mode = mode
 
     def reset(self, x: States) -> Locals:
-        """Start the consensus at ``y(0) = φ(x(0))``; warns if the start voids the guarantee."""
+        """Start the consensus at ``y(0) = φ(x(0))``; warns if the start voids the guarantee.
+
+        ``x`` holds ``n`` robots, or ``E·n`` for E stacked swarms (then edges index the stacked rows).
+        """
         y = self.consensus.reset(np.asarray(x, dtype=float))
-        est = self.estimates
+        self._check_start(self.estimates)
+        return y
+
+    def reset_rows(self, x: States, rows) -> None:
+        """Restart the robots ``rows`` (one finished swarm of a batch) at ``y_i = φ_i(x_i)``."""
+        self.consensus.reset_rows(np.asarray(x, dtype=float), rows)
+        self._check_start(self.barrier.estimates(self.consensus.y[rows], self.n))
+
+    def _check_start(self, est: FloatArray) -> None:
         if self.mode != "off" and est.min() < 0.0:
             where = np.flatnonzero(est < 0.0)
             warnings.warn(
                 f"the swarm starts outside B₊: robots {where.tolist()[:10]} have estimates Φ(n·y_i(0)) < 0 "
                 f"(min {est.min():.3g}). Theorem 2's hypothesis y(0) ∈ B₊ fails and the filter may find no "
                 "safe action for them; start every robot where its own φ keeps Φ(n·φ_i) ≥ 0.",
-                GuaranteeWarning, stacklevel=3)
-        return y
+                GuaranteeWarning, stacklevel=4)
 
     def decide(self, x: States, edges: Edges, u_nominal: Controls, edge_mask: BoolArray | None = None
                ) -> FilterResult:
@@ -65,6 +77,15 @@ class ShieldCore:
     def observe(self, x_next: States) -> Locals:
         """The innovation step after the env moved."""
         return self.consensus.update(np.asarray(x_next, dtype=float))
+
+    def features(self, slots, mask) -> FloatArray:
+        """``(rows, Y·(1 + k) + 1)`` the fields the shield appends to each robot's observation: own y
+        (flattened), own estimate, and the neighbours' y-messages in the ``(rows, k)`` slots (indices
+        into the same rows), zeros where ``mask`` is False; clipped to ``±OBS_CLIP``."""
+        y = self.consensus.y.reshape(len(slots), -1)
+        nbr = (y[slots] * mask[..., None]).reshape(len(slots), -1)
+        out = np.concatenate([y, self.estimates[:, None], nbr], axis=1)
+        return np.clip(out, -OBS_CLIP, OBS_CLIP).astype(np.float32)
 
     @property
     def y(self) -> Locals:

@@ -175,6 +175,12 @@ class ConsensusBarrier:
         """The true ``B(x)``: needs every robot's state, so only the env and the logs call it."""
         return float(np.sum(self.outer(self.phi(x).sum(axis=0))))
 
+    def swarm_values(self, x: States, n_swarms: int) -> FloatArray:
+        """``(E,)`` the true B of each of ``E`` equal-size swarms stacked in the rows of ``x``."""
+        phi = self.phi(x)
+        sums = phi.reshape(n_swarms, -1, self.n_terms, self.width).sum(axis=1)
+        return self.outer(sums).sum(axis=-1)
+
     def estimates(self, y: Locals, n: int | None = None) -> FloatArray:
         """``(n,)`` each robot's estimate ``Σ_m Φ_m(n·y_im)`` of B (eq. 16); ``n`` defaults to ``len(y)``."""
         n = y.shape[0] if n is None else n

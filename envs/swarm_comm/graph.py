@@ -120,3 +120,43 @@ def edges_from_slots(slots: IntArray, mask: BoolArray) -> Edges:
 def degrees(edges: Edges, n: int) -> IntArray:
     """``(n,)`` the degree of every robot in the undirected graph."""
     return np.bincount(edges.ravel(), minlength=n)
+
+
+def k_nearest_batched(positions: FloatArray, k: int, neighbour_range: float | None = None) -> Neighbours:
+    """:func:`k_nearest` for ``E`` swarms at once: ``positions`` ``(E, n, 2)``.
+
+    Returns slots that index the *stacked* rows ``e·n + i`` (so one edge list serves the whole batch),
+    and ``(E·n, k)`` mask and ``(E·n, k, 2)`` offsets. Small swarms use one batched brute-force pass with
+    the same (distance, index) order as :func:`k_nearest`; larger ones fall back to it per swarm.
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    E, n, _ = p.shape
+    k_eff = min(k, n - 1)
+    offset = (np.arange(E, dtype=np.intp) * n)[:, None, None]
+    if k_eff <= 0 or n > BRUTE_MAX:
+        parts = [k_nearest(p[e], k, neighbour_range) for e in range(E)]
+        slots = np.stack([q.slots for q in parts]) + offset
+        return Neighbours(slots.reshape(E * n, k), np.concatenate([q.mask for q in parts]),
+                          np.concatenate([q.rel for q in parts]))
+    rel = p[:, None, :, :] - p[:, :, None, :]                 # (E, n, n, 2): p_j − p_i
+    d2 = _sq(rel)
+    idx = np.arange(n)
+    d2[:, idx, idx] = np.inf
+    cand = np.argsort(d2, axis=2, kind="stable")[:, :, :k_eff]
+    e_i = np.arange(E)[:, None, None]
+    i_i = idx[None, :, None]
+    d2c, relc = d2[e_i, i_i, cand], rel[e_i, i_i, cand]
+    own = np.broadcast_to(idx[None, :, None], cand.shape)
+    if neighbour_range is None:
+        ok = np.ones(cand.shape, dtype=bool)
+    else:
+        ok = d2c <= neighbour_range**2
+        cand = np.where(ok, cand, own)
+        relc = np.where(ok[..., None], relc, 0.0)
+    if k_eff < k:
+        pad = k - k_eff
+        cand = np.concatenate([cand, np.broadcast_to(idx[None, :, None], (E, n, pad))], axis=2)
+        ok = np.concatenate([ok, np.zeros((E, n, pad), dtype=bool)], axis=2)
+        relc = np.concatenate([relc, np.zeros((E, n, pad, 2))], axis=2)
+    slots = (cand + offset).astype(np.intp).reshape(E * n, k)
+    return Neighbours(slots, ok.reshape(E * n, k), relc.reshape(E * n, k, 2))

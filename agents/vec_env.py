@@ -1,0 +1,129 @@
+"""An SB3 ``VecEnv`` over the batched swarm: one slot per robot, parameter sharing, shield on or off.
+
+``E`` env copies × ``n`` robots = ``E·n`` SB3 slots, stepped as one batch of arrays
+(:class:`envs.swarm_comm.batched.BatchedSwarmComm` and :class:`ccbf_marl.shield_core.ShieldCore`); the
+training loop never goes through per-agent dicts. No SuperSuit: it is semi-maintained and breaks on
+agent death, and a fixed agent set needs no padding.
+
+What a slot sees is exactly what :class:`ccbf_marl.CCBFShield` gives a policy: the env's local
+observation with the shield's fields appended (own y, own estimate, neighbours' y-messages). The fields
+are appended with ``shield="off"`` too, so one policy can be trained with the shield and evaluated
+without it (and the reverse).
+
+SB3's VecEnv contract: ``reset()`` returns observations and fills ``reset_infos``; ``step_wait()``
+returns ``(obs, rewards, dones, infos)`` with ``dones`` True on the step a copy ends, and for those
+slots ``infos[i]["terminal_observation"]`` (the last observation) and ``infos[i]["TimeLimit.truncated"]``
+(always True: the task only ends by time), while ``obs`` already holds the next episode's first
+observation (automatic reset). Every slot's info carries ``cost`` (the copy's), ``intervened`` and
+``delta_u``, which :class:`agents.training.ShieldMetricsCallback` logs.
+
+The learner stores the action the policy sampled (the *nominal* one): the filter is part of the
+environment it learns. ``intervention_penalty`` λ subtracts ``λ·‖Δu‖`` from a robot's reward.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
+
+from ccbf_marl.shield_core import OBS_CLIP, ShieldCore
+from ccbf_marl.solvers import FALLBACK_STATUSES
+from envs.swarm_comm.batched import BatchedSwarmComm
+
+
+class SwarmVecEnv(VecEnv):
+    """``E·n`` robot slots of ``E`` swarm copies as one SB3 VecEnv (module docstring).
+
+    Args:
+        n_envs: E, env copies stepped together.
+        shield: ``"sampled"``, ``"continuous"`` or ``"off"`` (the shield's mode).
+        gamma, k_L: the shield's γ and consensus gain.
+        intervention_penalty: λ ≥ 0 of the reward term ``−λ·‖Δu‖``.
+        seed: seeds the copies' shared generator at the first reset.
+        **env_config: keywords of ``swarm_comm_v0`` (``n_robots``, ``comm_model``, …).
+    """
+
+    def __init__(self, n_envs: int = 8, shield: str = "sampled", gamma: float = 5.0, k_L: float = 5.0,
+                 intervention_penalty: float = 0.0, seed: int | None = None, **env_config: Any) -> None:
+        if not intervention_penalty >= 0.0:
+            raise ValueError(f"intervention_penalty must be >= 0, got {intervention_penalty!r}")
+        self.world = BatchedSwarmComm(n_envs, **env_config)
+        w = self.world
+        self.n_robots, self.n_copies = w.n_robots, w.n_envs
+        self.shield_mode, self.penalty = shield, float(intervention_penalty)
+        self.core = ShieldCore(w.barrier, w.dynamics, w.n_robots, w.dt, gamma=gamma, k_L=k_L, mode=shield)
+        extra = w.barrier.n_terms * w.barrier.width * (1 + w.neighbours) + 1
+        inner = w.observation_space
+        obs_space = spaces.Box(np.concatenate([inner.low, np.full(extra, -OBS_CLIP, np.float32)]),
+                               np.concatenate([inner.high, np.full(extra, OBS_CLIP, np.float32)]),
+                               dtype=np.float32)
+        super().__init__(w.rows, obs_space, w.action_space)
+        self._seed = seed
+        self._actions: np.ndarray | None = None
+        self.last = None  # the last step's FilterResult, for callbacks and tests
+        self.episode_returns = np.zeros(w.rows)
+
+    # -- SB3 API -----------------------------------------------------------------------------------
+    def reset(self) -> np.ndarray:
+        seed = self._seeds[0] if self._seeds[0] is not None else self._seed
+        self._seed = None
+        obs = self.world.reset(seed=seed)
+        self._reset_seeds()
+        self.core.reset(self.world.poses)
+        self.episode_returns[:] = 0.0
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return self._full(obs)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
+
+    def step_wait(self):
+        w = self.world
+        res = self.core.decide(w.poses, w.communication_edges(), self._actions)
+        obs, reward, cost, truncated, _ = w.step(res.u)
+        self.core.observe(w.poses)
+        self.last = res
+        reward = reward - self.penalty * res.delta
+        full = self._full(obs)
+        n = self.n_robots
+        dones = np.repeat(truncated, n)
+        cost_rows = np.repeat(cost, n)
+        fallback = np.isin(res.status, FALLBACK_STATUSES)
+        infos = [{"cost": c, "intervened": i, "delta_u": d, "fallback": f}
+                 for c, i, d, f in zip(cost_rows.tolist(), res.intervened.tolist(), res.delta.tolist(),
+                                       fallback.tolist(), strict=True)]
+        self.episode_returns += reward
+        if truncated.any():
+            rows = np.flatnonzero(dones)
+            for r in rows:
+                infos[r]["terminal_observation"] = full[r].copy()
+                infos[r]["TimeLimit.truncated"] = True
+            new = w.reset_envs(truncated)
+            self.core.reset_rows(w.poses, rows)
+            full[rows] = self._full(new)[rows]
+            self.episode_returns[rows] = 0.0
+        return full, reward.astype(np.float32), dones, infos
+
+    def _full(self, obs: np.ndarray) -> np.ndarray:
+        extra = self.core.features(self.world.neighbour_slots, self.world.neighbour_mask)
+        return np.concatenate([obs, extra], axis=1)
+
+    def close(self) -> None:
+        pass
+
+    # -- attribute plumbing (one world serves every slot) --------------------------------------------
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(self.world, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise AttributeError("SwarmVecEnv slots share one batched world; configure it at construction")
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs):
+        return [getattr(self.world, method_name)(*method_args, **method_kwargs)
+                for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]

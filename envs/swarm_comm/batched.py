@@ -1,0 +1,155 @@
+"""``E`` copies of ``swarm_comm_v0`` stepped as arrays: the training path (no per-agent dicts).
+
+Row ``e·n + i`` of every array is robot i of env copy e. Physics, graph, observations, rewards and
+costs are those of :class:`envs.swarm_comm.env.SwarmCommEnv` (``tests/envs/test_batched.py`` checks
+row-for-row equality), computed for all ``E·n`` robots in one pass. The copies share a config and one
+seeded generator; :meth:`reset_envs` restarts a subset (the SB3 adapter does that for finished copies).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+
+from ccbf_marl.types import Edges, FloatArray, States
+from envs.swarm_comm import observations as obs_mod
+from envs.swarm_comm import rewards as rew_mod
+from envs.swarm_comm.config import SwarmCommConfig, make_config
+from envs.swarm_comm.env import _float32_inside
+from envs.swarm_comm.graph import edges_from_slots, k_nearest_batched
+from envs.swarm_comm.world import link_status, make_barrier, make_dynamics, sample_start
+
+
+class BatchedSwarmComm:
+    """``n_envs`` stacked copies of the env (module docstring).
+
+    Args:
+        n_envs: E, the number of copies.
+        config: a ready :class:`SwarmCommConfig`; keywords, if any, build one (same keywords as the env).
+    """
+
+    def __init__(self, n_envs: int, config: SwarmCommConfig | None = None, **kwargs: Any) -> None:
+        if isinstance(n_envs, bool) or int(n_envs) != n_envs or n_envs < 1:
+            raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
+        cfg = self.config = config if config is not None else make_config(**kwargs)
+        self.n_envs, self.n_robots = int(n_envs), cfg.n_robots
+        self.rows = self.n_envs * self.n_robots
+        self.dt, self.neighbours, self.max_cycles = cfg.dt, cfg.neighbours, cfg.max_cycles
+        self.dynamics, self.barrier = make_dynamics(cfg), make_barrier(cfg)
+        self.base_station = np.array(cfg.base_station, dtype=np.float64)
+        self.goal = np.array(cfg.goal, dtype=np.float64)
+        low, high = _float32_inside(self.dynamics.control_low, self.dynamics.control_high)
+        self.action_space = spaces.Box(low, high, dtype=np.float32)
+        self.observation_space = obs_mod.observation_space(cfg.neighbours, cfg.obs_clip)
+        self._effort_scale = self.dynamics.control_high.copy()
+        if cfg.dynamics == "single_integrator":
+            self._effort_scale[:] = cfg.speed
+        self.np_random, _ = seeding.np_random(None)
+        self.poses: States = np.zeros((self.rows, 3))
+        self.t = np.zeros(self.n_envs, dtype=np.int64)
+        self.render_mode = None  # SB3 asks; the batch does not render (use the dict env for that)
+
+    # -- state ---------------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Restart every copy; ``seed`` reseeds the shared generator. Returns ``(E·n, D)`` observations."""
+        if seed is not None:
+            self.np_random, _ = seeding.np_random(seed)
+        return self.reset_envs(np.ones(self.n_envs, dtype=bool))
+
+    def reset_envs(self, which: np.ndarray) -> np.ndarray:
+        """Restart the copies where ``which`` (``(E,)`` bool) is True; returns all observations."""
+        which = np.asarray(which, dtype=bool)
+        for e in np.flatnonzero(which):
+            self.poses[e * self.n_robots:(e + 1) * self.n_robots] = sample_start(self.np_random, self.config)
+        self.t[which] = 0
+        self._update()
+        rows = np.repeat(which, self.n_robots)
+        if not hasattr(self, "_reached"):
+            self._reached = np.zeros(self.rows, dtype=bool)
+        self._reached[rows] = (self._d_goal <= self.config.goal_radius)[rows]
+        return self._observations()
+
+    def set_poses(self, poses: States) -> np.ndarray:
+        """Place every robot (``(E·n, 3)``) and recompute what depends on the poses; returns observations."""
+        p = np.array(poses, dtype=np.float64)
+        if p.shape != (self.rows, 3) or not np.all(np.isfinite(p)):
+            raise ValueError(f"poses must be a finite ({self.rows}, 3) array, got shape {p.shape}")
+        self.poses = p
+        self._update()
+        self._reached = self._d_goal <= self.config.goal_radius
+        return self._observations()
+
+    def _update(self) -> None:
+        p, cfg = self.poses, self.config
+        self._cos_sin = (np.cos(p[:, 2]), np.sin(p[:, 2]))
+        self._d_goal = np.hypot(p[:, 0] - self.goal[0], p[:, 1] - self.goal[1])
+        rb = p[:, :2] - self.base_station
+        self._in_range, self._link = link_status(np.einsum("ij,ij->i", rb, rb), cfg)
+        self._nb = k_nearest_batched(p[:, :2].reshape(self.n_envs, self.n_robots, 2), cfg.neighbours,
+                                     cfg.neighbour_range)
+        self._edges = None
+
+    def _observations(self) -> np.ndarray:
+        return obs_mod.observe_all(self.poses, self._cos_sin, self.goal, self.base_station, self._link,
+                                   self._nb, self.config.obs_clip)
+
+    # -- the shield protocol, on stacked rows ---------------------------------------------------------
+    def communication_edges(self) -> Edges:
+        """Undirected edges of all copies, indices into the stacked rows (copies never connect)."""
+        if self._edges is None:
+            self._edges = edges_from_slots(self._nb.slots, self._nb.mask)
+        return self._edges
+
+    @property
+    def neighbour_slots(self) -> np.ndarray:
+        return self._nb.slots
+
+    @property
+    def neighbour_mask(self) -> np.ndarray:
+        return self._nb.mask
+
+    def barrier_values(self) -> FloatArray:
+        """``(E,)`` the true B of every copy."""
+        return self.barrier.swarm_values(self.poses, self.n_envs)
+
+    def requirement_met(self) -> np.ndarray:
+        """``(E,)`` the swarm requirement per copy (the env's cost is ``1 − met``)."""
+        if self.config.comm_model == "disk":
+            return self._in_range.reshape(self.n_envs, -1).any(axis=1)
+        log_fail = np.log1p(-self._link).reshape(self.n_envs, -1).sum(axis=1)
+        return -np.expm1(log_fail) >= self.config.min_success
+
+    # -- step ------------------------------------------------------------------------------------------
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, FloatArray, FloatArray, np.ndarray, dict]:
+        """Advance all copies one period.
+
+        Args:
+            actions: ``(E·n, 2)`` finite actions (out-of-bounds rows are clipped and counted).
+        Returns:
+            observations ``(E·n, D)`` float32, rewards ``(E·n,)``, cost ``(E,)``, truncated ``(E,)`` bool
+            and an info dict of arrays (``clipped`` ``(E·n,)``, ``at_goal`` ``(E·n,)``).
+        """
+        u = np.asarray(actions, dtype=np.float64)
+        if u.shape != (self.rows, 2):
+            raise ValueError(f"actions must have shape ({self.rows}, 2), got {u.shape}")
+        if not np.isfinite(u).all():
+            bad = int(np.flatnonzero(~np.isfinite(u).all(axis=1))[0])
+            raise ValueError(f"action of row {bad} (env {bad // self.n_robots}, robot "
+                             f"{bad % self.n_robots}) is not finite: {u[bad].tolist()}")
+        cfg = self.config
+        u, clipped = self.dynamics.clip(u)
+        d_prev = self._d_goal
+        self.poses = self.dynamics.step(self.poses, u, self.dt)
+        self._update()
+        bonus, self._reached = rew_mod.arrival(self._d_goal, cfg.goal_radius, self._reached,
+                                               cfg.arrival_bonus)
+        r = (rew_mod.progress(d_prev, self._d_goal, cfg.progress_coef) + bonus
+             + rew_mod.effort(u, self._effort_scale, cfg.effort_coef))
+        self.t += 1
+        truncated = self.t >= self.max_cycles
+        cost = 1.0 - self.requirement_met().astype(np.float64)
+        info = {"clipped": clipped, "at_goal": self._d_goal <= cfg.goal_radius}
+        return self._observations(), r, cost, truncated, info
