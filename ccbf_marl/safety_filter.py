@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ccbf_marl import kernels
 from ccbf_marl.barriers import ConsensusBarrier
 from ccbf_marl.dynamics import Dynamics, SingleIntegrator, Unicycle
 from ccbf_marl.errors import ConfigError, GuaranteeWarning, check_choice, check_positive
@@ -87,10 +88,12 @@ class SafetyFilter:
         mode: ``"sampled"``, ``"continuous"`` or ``"off"``.
         solver: ``"auto"`` (closed forms), ``"closed_form"``, or ``"osqp"`` (continuous mode with a
             box-bounded model only: the sampled condition is not a QP).
+        fused: use the compiled kernel of :mod:`ccbf_marl.kernels` where it applies (sampled mode,
+            unicycle, a built-in radial barrier, numba installed); ``False`` forces the general path.
     """
 
     def __init__(self, barrier: ConsensusBarrier, dynamics: Dynamics, n_robots: int, gamma: float = 5.0,
-                 dt: float = 0.05, mode: str = "sampled", solver: str = "auto") -> None:
+                 dt: float = 0.05, mode: str = "sampled", solver: str = "auto", fused: bool = True) -> None:
         if not isinstance(barrier, ConsensusBarrier):
             raise ConfigError(f"barrier must be a ConsensusBarrier, got {type(barrier).__name__}")
         if not isinstance(dynamics, (Unicycle, SingleIntegrator)):
@@ -116,6 +119,9 @@ class SafetyFilter:
                 "not keep B(x) >= 0 (DESIGN.md §3). Use mode='sampled' or a smaller dt or γ.",
                 GuaranteeWarning, stacklevel=2)
         self._osqp: OSQPBoxHalfspace | None = None
+        # the compiled fused path (ccbf_marl.kernels) where it applies; fused=False forces the general one
+        self._fused = bool(fused and kernels.HAVE_NUMBA and mode == "sampled" and isinstance(dynamics, Unicycle)
+                           and hasattr(barrier, "radial_params"))
 
     # -- the public call ---------------------------------------------------------------------------
     def __call__(self, x: States, z: Locals, u_nominal: Controls, phi: Locals | None = None) -> FilterResult:
@@ -127,6 +133,12 @@ class SafetyFilter:
             phi: ``φ(x)`` if the caller has it (saves one evaluation).
         """
         x, z, u_nom = self._check(x, z, u_nominal)
+        if self._fused:
+            phi = self.barrier.phi(x) if phi is None else phi
+            u, status, est, delta, clipped = kernels.sampled_unicycle_radial(
+                x, z[:, 0, 0], phi[:, 0, 0], u_nom, self.n, self.rho, self.dt, self.dynamics.v_max,
+                self.dynamics.w_max, self.barrier.radial_params)
+            return FilterResult(u, status, (delta > 0.0) & (status != INVALID_NOMINAL), clipped, delta, est)
         rows = x.shape[0]
         valid = np.all(np.isfinite(u_nom), axis=1)
         fallback = self.dynamics.fallback(u_nom)
@@ -216,7 +228,6 @@ class SafetyFilter:
             ok &= lo <= hi
             v = np.clip(u_c[:, 0], lo, np.where(ok, hi, lo))
             u = np.stack([np.where(ok, v, 0.0), u_c[:, 1]], axis=1)
-            ok |= zero_ok
         else:
             center, d2 = radial
             with np.errstate(invalid="ignore"):
@@ -225,11 +236,11 @@ class SafetyFilter:
             u, ok = project_two_discs(u_c, np.zeros(2), self.dynamics.speed, c1, r1)
             ok &= d2 >= 0.0
             u = np.where(ok[:, None], u, 0.0)
-            ok |= zero_ok
         ok &= np.all(np.isfinite(u), axis=1)
+        ok &= self.condition_holds(x, w, np.where(ok[:, None], u, u_c), phi)
+        # a candidate that fails verification gets the fallback, admissible exactly when zero_ok
         u = np.where(ok[:, None], u, self.dynamics.fallback(u_c))
-        ok &= self.condition_holds(x, w, u, phi)
-        return u, ok
+        return u, ok | zero_ok
 
     def _bisect(self, x, w, u_c, phi):
         """Admissible point nearest the nominal on the segment fallback → nominal (any barrier)."""

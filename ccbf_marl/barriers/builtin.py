@@ -59,6 +59,8 @@ class OrBarrier(ConsensusBarrier):
                     inner_jac=inner_jac, concave=True, monotone="increasing",
                     sample_range=(-10.0 * r2, 10.0 * r2), name="or")
         super().__init__([term], name="or_constraint")
+        # (kind, ox, oy, r², ε, unused…): the fused kernels of ccbf_marl.kernels evaluate φ and Φ from these
+        self.radial_params = np.array([0.0, o[0], o[1], r2, eps, 0.0, 0.0])
 
     def sampled_sq_radius(self, x: States, w: Locals, rho: float, n: int):
         wi = w[:, 0, 0]
@@ -76,6 +78,9 @@ class RadialProbabilityBarrier(ConsensusBarrier):
         self.link, self.q, self.margin = link, q, margin
         self.center = np.asarray(link.center)
         _probability_init(self, link, q, margin)
+        # (kind, ox, oy, R², ε, p_max, q): see OrBarrier.radial_params
+        self.radial_params = np.array([1.0, self.center[0], self.center[1], link.radius**2, margin, link.p_max,
+                                       q])
 
     def sampled_sq_radius(self, x: States, w: Locals, rho: float, n: int):
         wi = w[:, 0, 0]

@@ -1,0 +1,160 @@
+"""Fused sampled-mode filter for the unicycle under the built-in radial barriers.
+
+The general filter (:mod:`ccbf_marl.safety_filter`) is written for any barrier and model and spends most
+of its time in numpy's per-call overhead (tens of small array operations per call). For the case that
+matters most — sampled mode, unicycle, the OR or Gaussian-probability barrier — this module does the same
+computation robot by robot in one pass:
+
+    ω ← clip(ω_nom);  d ← displacement(θ, ω);  D² ← the admissible disc of the barrier;
+    [v_lo, v_hi] ← {v : ‖p − o + v·d‖² ≤ D²} ∩ [0, v_max];  v ← clip(v_nom, v_lo, v_hi);
+    verify the exact condition at v; else fall back to v = 0 if that verifies, else report infeasible.
+
+Two implementations with identical semantics: a numba kernel (``pip install ccbf-marl[fast]``), used
+when numba imports, and a numpy one otherwise; ``tests/ccbf_marl/test_kernels.py`` holds both to the
+general filter. Why numba: at n = 8 numpy's ~1 µs per call alone exceeds the 10 µs budget of a whole
+call; a compiled loop costs ~10 ns per robot.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ccbf_marl.solvers import CLIPPED, INFEASIBLE, INVALID_NOMINAL, OK, SHRINK
+
+VERIFY_RTOL = 1e-12   # = safety_filter.VERIFY_RTOL (kept here so the kernel has no import cycle)
+
+try:  # optional compiled path
+    import numba
+except ImportError:  # pragma: no cover - exercised where numba is absent
+    numba = None
+
+
+def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, dt, vmax, wmax, P):
+    """One robot (plain Python floats; compiled by numba when available). Returns (v, ω, status, est)."""
+    kind, ox, oy, s2, eps = P[0], P[1], P[2], P[3], P[4]
+    # estimate Σ_m Φ_m(n·w) and the fallback's verdict (it keeps φ: Φ(nw) ≥ ρΦ(nw) ⟺ Φ(nw) ≥ 0)
+    if kind == 0.0:
+        est = n * w - eps
+    else:
+        est = 1.0 - P[6] - eps - math.exp(n * w)
+    rhs = rho * est
+    zero_ok = est >= rhs - VERIFY_RTOL * (1.0 + abs(est) + abs(rhs))
+    om_ok = math.isfinite(om_raw)
+    om = min(max(om_raw if om_ok else 0.0, -wmax), wmax)
+    if not (om_ok and math.isfinite(v_raw)):
+        return 0.0, om, INVALID_NOMINAL, est, 0.0, False
+    v_nom = min(max(v_raw, 0.0), vmax)
+    clipped = v_nom != v_raw or om != om_raw
+    status = CLIPPED if clipped else OK
+    half = 0.5 * om * dt
+    sinc = math.sin(half) / half if half != 0.0 else 1.0
+    s = dt * sinc
+    dx, dy = s * math.cos(th + half), s * math.sin(th + half)
+    # the admissible disc ‖p⁺ − o‖² ≤ D² (OrBarrier / RadialProbabilityBarrier.sampled_sq_radius)
+    if kind == 0.0:
+        tau = (rho * (n * w - eps) + eps) / n - w + phi
+        d2 = math.inf if tau <= 0.0 else s2 - tau
+    else:
+        arg = (1.0 - P[6] - eps) - rhs
+        if arg <= 0.0:
+            d2 = -1.0
+        else:
+            tau = math.log(arg) / n - w + phi
+            if tau >= 0.0:
+                d2 = math.inf
+            else:
+                d2 = -s2 * math.log(-math.expm1(tau) / P[5])
+    rx, ry = x - ox, y - oy
+    lo, hi, ok = 0.0, vmax, True
+    if d2 != math.inf:
+        A = dx * dx + dy * dy
+        B = rx * dx + ry * dy
+        C = rx * rx + ry * ry - d2
+        disc = B * B - A * C
+        zero_geo = C <= 0.0
+        if disc >= 0.0 and A > 0.0:
+            sq = math.sqrt(disc)
+            qq = -(B + math.copysign(sq, B))
+            r1 = qq / A
+            r2 = C / qq if qq != 0.0 else r1
+            vlo, vhi = min(r1, r2), max(r1, r2)
+            ok = True
+        else:
+            vlo, vhi = 0.0, 0.0
+            ok = zero_geo
+        if zero_geo:
+            vlo, vhi = min(vlo, 0.0), max(vhi, 0.0)
+        if vhi > 0.0:
+            vhi = max(vhi * (1.0 - SHRINK) - SHRINK * 1e-3, 0.0)
+        lo, hi = max(vlo, 0.0), min(vhi, vmax)
+        ok = ok and lo <= hi
+    v = min(max(v_nom, lo), hi) if ok else 0.0
+    if ok:  # verify the exact condition at v with the model's one-step map
+        px, py = x + v * dx - ox, y + v * dy - oy
+        q2 = px * px + py * py
+        if kind == 0.0:
+            phi_new = max(s2 - q2, 0.0)
+            lhs = n * (w + phi_new - phi) - eps
+        else:
+            phi_new = math.log1p(-P[5] * math.exp(-q2 / s2))
+            lhs = 1.0 - P[6] - eps - math.exp(n * (w + phi_new - phi))
+        ok = lhs >= rhs - VERIFY_RTOL * (1.0 + abs(lhs) + abs(rhs))
+    if not ok:
+        v = 0.0
+        if not zero_ok:
+            status = INFEASIBLE
+    return v, om, status, est, abs(v - v_nom), clipped
+
+
+def _loop(robot):
+    def run(x, w, phi, u, n, rho, dt, vmax, wmax, P, out_u, out_status, out_est, out_delta, out_clipped):
+        for i in range(x.shape[0]):
+            v, om, st, est, dv, cl = robot(x[i, 0], x[i, 1], x[i, 2], w[i], phi[i], u[i, 0], u[i, 1], n, rho,
+                                           dt, vmax, wmax, P)
+            out_u[i, 0] = v
+            out_u[i, 1] = om
+            out_status[i] = st
+            out_est[i] = est
+            out_delta[i] = dv
+            out_clipped[i] = cl
+    return run
+
+
+if numba is not None:
+    _robot_jit = numba.njit(cache=True, fastmath=False)(_robot)
+    _run_jit = numba.njit(cache=True, fastmath=False)(_loop(_robot_jit))
+else:  # pragma: no cover
+    _run_jit = None
+
+
+def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backend="auto"):
+    """The fused filter for all rows.
+
+    Returns ``u (N, 2)``, ``status (N,) int8``, ``estimate (N,)``, ``delta (N,)`` (``|v − v_nom|``: ω is
+    never changed beyond its clip) and ``clipped (N,) bool``.
+
+    Args:
+        x: ``(N, 3)`` poses; w: ``(N,)`` mixed consensus values; phi: ``(N,)`` φ at x; u: ``(N, 2)`` nominals.
+        n: swarm size; rho: ``exp(−nγdt)``; params: the barrier's ``radial_params``.
+        backend: ``"auto"`` (numba if installed), ``"numba"`` or ``"python"`` (the same loop uncompiled,
+            for tests).
+    """
+    N = x.shape[0]
+    out_u = np.empty((N, 2))
+    out_status = np.empty(N, dtype=np.int8)
+    out_est = np.empty(N)
+    out_delta = np.empty(N)
+    out_clipped = np.empty(N, dtype=np.bool_)
+    if backend == "numba" and _run_jit is None:
+        raise ImportError("backend='numba' needs numba: pip install 'ccbf-marl[fast]'")
+    run = _run_jit if backend in ("auto", "numba") and _run_jit is not None else _loop(_robot)
+    run(np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(w, dtype=np.float64),
+        np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
+        float(n), float(rho), float(dt), float(vmax), float(wmax), params, out_u, out_status, out_est,
+        out_delta, out_clipped)
+    return out_u, out_status, out_est, out_delta, out_clipped
+
+
+HAVE_NUMBA = numba is not None
