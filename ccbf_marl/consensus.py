@@ -34,7 +34,8 @@ def check_edges(edges: Edges, n: int) -> Edges:
         return np.zeros((0, 2), dtype=np.intp)
     if e.ndim != 2 or e.shape[1] != 2 or not np.issubdtype(e.dtype, np.integer):
         raise ConfigError(f"edges must be an (E, 2) integer array, got shape {e.shape} dtype {e.dtype}")
-    if np.any(e[:, 0] >= e[:, 1]) or np.any(e < 0) or np.any(e >= n):
+    lo, hi = e[:, 0], e[:, 1]
+    if ((lo >= hi) | (lo < 0) | (hi >= n)).any():
         raise ConfigError(f"edges must satisfy 0 <= i < j < n={n} (each undirected edge once)")
     return e.astype(np.intp, copy=False)
 

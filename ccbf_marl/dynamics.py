@@ -70,10 +70,13 @@ class Unicycle:
     def step(self, x: States, u: Controls, dt: float) -> States:
         """The exact one-step map ``x⁺ = F(x, u, dt)`` (module docstring)."""
         v, w = u[..., 0], u[..., 1]
-        d = self.displacement(x, w, dt)
+        half = 0.5 * w * dt
+        s = dt * np.sinc(half / np.pi)          # dt·sinc(ω·dt/2): the chord per unit v (module docstring)
+        heading = x[..., 2] + half
         out = np.empty_like(x)
-        out[..., 0] = x[..., 0] + v * d[..., 0]
-        out[..., 1] = x[..., 1] + v * d[..., 1]
+        # x + v·d with d = s·(cos, sin), in the same order as displacement() and the fused kernel
+        out[..., 0] = x[..., 0] + v * (s * np.cos(heading))
+        out[..., 1] = x[..., 1] + v * (s * np.sin(heading))
         out[..., 2] = wrap_angle(x[..., 2] + w * dt)
         return out
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ccbf_marl.solvers import FALLBACK_STATUSES, INVALID_NOMINAL, STATUS_NAMES
+from ccbf_marl.solvers import INVALID_NOMINAL, STATUS_NAMES, is_fallback
 
 FIELDS = ("episode", "step", "robot", "barrier_true", "barrier_estimate", "status", "intervened", "delta_u",
           "violation")
@@ -42,12 +42,12 @@ class EpisodeStats:
         self.robot_steps += status.size
         self.violation_steps += int(violated)
         self.min_barrier = min(self.min_barrier, barrier_true)
-        self.min_estimate = min(self.min_estimate, float(np.min(estimate)))
-        self.interventions += int(intervened.sum())
+        self.min_estimate = min(self.min_estimate, float(estimate.min()))
+        self.interventions += int(np.count_nonzero(intervened))
         self.delta_u_sum += float(delta.sum())
-        self.fallbacks += int(np.isin(status, FALLBACK_STATUSES).sum())
-        self.invalid_nominals += int((status == INVALID_NOMINAL).sum())
-        self.clipped += int(clipped.sum())
+        self.fallbacks += int(np.count_nonzero(is_fallback(status)))
+        self.invalid_nominals += int(np.count_nonzero(status == INVALID_NOMINAL))
+        self.clipped += int(np.count_nonzero(clipped))
 
     def summary(self) -> dict:
         """The episode summary that the last step's info carries (plain floats and ints)."""

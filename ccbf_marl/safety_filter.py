@@ -120,8 +120,8 @@ class SafetyFilter:
                 GuaranteeWarning, stacklevel=2)
         self._osqp: OSQPBoxHalfspace | None = None
         # the compiled fused path (ccbf_marl.kernels) where it applies; fused=False forces the general one
-        self._fused = bool(fused and kernels.HAVE_NUMBA and mode == "sampled" and isinstance(dynamics, Unicycle)
-                           and hasattr(barrier, "radial_params"))
+        self._fused = bool(fused and kernels.HAVE_NUMBA and mode == "sampled"
+                           and isinstance(dynamics, Unicycle) and hasattr(barrier, "radial_params"))
 
     # -- the public call ---------------------------------------------------------------------------
     def __call__(self, x: States, z: Locals, u_nominal: Controls, phi: Locals | None = None) -> FilterResult:

@@ -47,7 +47,7 @@ from ccbf_marl.errors import GuaranteeWarning
 from ccbf_marl.log import EpisodeStats, ViolationLog
 from ccbf_marl.protocol import missing_members
 from ccbf_marl.shield_core import OBS_CLIP, ShieldCore
-from ccbf_marl.solvers import FALLBACK_STATUSES, STATUS_NAMES
+from ccbf_marl.solvers import STATUS_NAMES, is_fallback
 
 
 class CCBFShield(BaseParallelWrapper):
@@ -100,9 +100,9 @@ class CCBFShield(BaseParallelWrapper):
         return self._obs_spaces[agent]
 
     # -- observations and infos ----------------------------------------------------------------------
-    def _observe(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def _observe(self, obs: dict[str, np.ndarray], est=None) -> dict[str, np.ndarray]:
         base = self.env.unwrapped
-        extra = self.core.features(base.neighbour_slots, base.neighbour_mask)
+        extra = self.core.features(base.neighbour_slots, base.neighbour_mask, est)
         return {a: np.concatenate([o, extra[self._row[a]]]) for a, o in obs.items()}
 
     def _parse(self, actions: dict[str, Any]) -> np.ndarray:
@@ -147,38 +147,43 @@ class CCBFShield(BaseParallelWrapper):
         u_nom = self._parse(actions)
         base = self.env.unwrapped
         res = self.core.decide(base.poses, base.communication_edges(), u_nom)
-        live = list(self.env.agents)
-        filtered = {a: res.u[self._row[a]] for a in live}
+        live = self.env.agents
+        row = self._row
+        filtered = {a: res.u[row[a]] for a in live}
         obs, rewards, terms, truncs, infos = self.env.step(filtered)
         self.core.observe(base.poses)
         self._t += 1
-        b = float(self.barrier.value(base.poses))
+        # B after the step, computed centrally for logging; the env's own value when it is the same barrier
+        b = float(base.barrier_value() if self.barrier is base.barrier and hasattr(base, "barrier_value")
+                  else self.barrier.value(base.poses))
         est = self.core.estimates
         # the env's cost judges the requirement itself; an env without one is judged by B < 0
         costs = [info["cost"] for info in infos.values() if "cost" in info]
         violated = any(c > 0.0 for c in costs) if costs else b < 0.0
         self.stats.add(b, violated, est, res.status, res.intervened, res.delta, res.clipped)
         self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated)
-        fallback = np.isin(res.status, FALLBACK_STATUSES)
-        if fallback.any() and self.mode != "off":
+        fallback = is_fallback(res.status)
+        if self.mode != "off" and fallback.any():
             names = [self._agents[i] for i in np.flatnonzero(fallback)[:10]]
             warnings.warn(f"CCBFShield step {self._t}: no admissible action for {names} "
                           f"({STATUS_NAMES[int(res.status[fallback][0])]}); they got the fallback. An "
                           "assumption of the guarantee broke (see the log).", GuaranteeWarning, stacklevel=2)
-        done = not self.env.agents
-        summary = self.stats.summary() if done else None
-        for a in infos:
-            i = self._row[a]
-            info = infos[a]
+        summary = None if self.env.agents else self.stats.summary()
+        # per-agent dicts from Python lists (one conversion per array, not one per robot and field);
+        # the action rows are views of arrays made fresh this step, so nothing aliases later state
+        est_l, itv_l, dl_l = est.tolist(), res.intervened.tolist(), res.delta.tolist()
+        fb_l = fallback.tolist()
+        st_l = [STATUS_NAMES[s] for s in res.status.tolist()]
+        for a, info in infos.items():
+            i = row[a]
             info["shield"] = {
-                "barrier_true": b, "barrier_estimate": float(est[i]), "intervened": bool(res.intervened[i]),
-                "action_nominal": u_nom[i].copy(), "action_filtered": res.u[i].copy(),
-                "delta_u": float(res.delta[i]), "status": STATUS_NAMES[res.status[i]],
-                "fallback": bool(fallback[i]),
+                "barrier_true": b, "barrier_estimate": est_l[i], "intervened": itv_l[i],
+                "action_nominal": u_nom[i], "action_filtered": res.u[i], "delta_u": dl_l[i],
+                "status": st_l[i], "fallback": fb_l[i],
             }
             if summary is not None:
                 info["shield"]["episode"] = summary
-        return self._observe(obs), rewards, terms, truncs, infos
+        return self._observe(obs, est), rewards, terms, truncs, infos
 
     def __str__(self) -> str:
         return f"CCBFShield<{self.mode}, γ={self.gamma}, k_L={self.k_L}>({self.env})"

@@ -78,13 +78,14 @@ class ShieldCore:
         """The innovation step after the env moved."""
         return self.consensus.update(np.asarray(x_next, dtype=float))
 
-    def features(self, slots, mask) -> FloatArray:
+    def features(self, slots, mask, estimates: FloatArray | None = None) -> FloatArray:
         """``(rows, Y·(1 + k) + 1)`` the fields the shield appends to each robot's observation: own y
         (flattened), own estimate, and the neighbours' y-messages in the ``(rows, k)`` slots (indices
         into the same rows), zeros where ``mask`` is False; clipped to ``±OBS_CLIP``."""
         y = self.consensus.y.reshape(len(slots), -1)
         nbr = (y[slots] * mask[..., None]).reshape(len(slots), -1)
-        out = np.concatenate([y, self.estimates[:, None], nbr], axis=1)
+        est = self.estimates if estimates is None else estimates
+        out = np.concatenate([y, est[:, None], nbr], axis=1)
         return np.clip(out, -OBS_CLIP, OBS_CLIP).astype(np.float32)
 
     @property

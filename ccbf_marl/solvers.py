@@ -27,6 +27,11 @@ OK, CLIPPED, INFEASIBLE, SOLVER_FAILED, INVALID_NOMINAL = range(5)
 STATUS_NAMES = ("ok", "clipped", "infeasible", "solver_failed", "invalid_nominal")
 FALLBACK_STATUSES = (INFEASIBLE, SOLVER_FAILED)
 
+
+def is_fallback(status):
+    """Rows whose filter found no admissible action (the codes of ``FALLBACK_STATUSES``)."""
+    return (status == INFEASIBLE) | (status == SOLVER_FAILED)
+
 # Floating-point slack of the projections: the sets are shrunk by this relative amount so that a
 # boundary solution verifies despite rounding. It is far below the barriers' margin (1e-6).
 SHRINK = 1e-12

@@ -62,6 +62,16 @@ class OrBarrier(ConsensusBarrier):
         # (kind, ox, oy, r², ε, unused…): the fused kernels of ccbf_marl.kernels evaluate φ and Φ from these
         self.radial_params = np.array([0.0, o[0], o[1], r2, eps, 0.0, 0.0])
 
+    # Direct formulas for the two hottest calls (same values as the Term-based ones, fewer numpy calls;
+    # tests/ccbf_marl/test_barriers.py compares them).
+    def phi(self, x: States) -> Locals:
+        dx, dy = x[:, 0] - self.center[0], x[:, 1] - self.center[1]
+        return np.maximum(self.radius**2 - (dx * dx + dy * dy), 0.0)[:, None, None]
+
+    def value(self, x: States) -> float:
+        dx, dy = x[:, 0] - self.center[0], x[:, 1] - self.center[1]
+        return float(np.maximum(self.radius**2 - (dx * dx + dy * dy), 0.0).sum()) - self.margin
+
     def sampled_sq_radius(self, x: States, w: Locals, rho: float, n: int):
         wi = w[:, 0, 0]
         phi = self.phi(x)[:, 0, 0]
@@ -79,8 +89,15 @@ class RadialProbabilityBarrier(ConsensusBarrier):
         self.center = np.asarray(link.center)
         _probability_init(self, link, q, margin)
         # (kind, ox, oy, R², ε, p_max, q): see OrBarrier.radial_params
-        self.radial_params = np.array([1.0, self.center[0], self.center[1], link.radius**2, margin, link.p_max,
-                                       q])
+        self.radial_params = np.array([1.0, *self.center, link.radius**2, margin, link.p_max, q])
+
+    def phi(self, x: States) -> Locals:
+        dx, dy = x[:, 0] - self.center[0], x[:, 1] - self.center[1]
+        p = self.link.p_max * np.exp(-(dx * dx + dy * dy) / self.link.radius**2)
+        return np.log1p(-p)[:, None, None]
+
+    def value(self, x: States) -> float:
+        return float(-np.expm1(self.phi(x).sum())) - self.q - self.margin
 
     def sampled_sq_radius(self, x: States, w: Locals, rho: float, n: int):
         wi = w[:, 0, 0]

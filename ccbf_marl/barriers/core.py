@@ -161,6 +161,9 @@ class ConsensusBarrier:
     # -- outer functions ---------------------------------------------------------------------------
     def outer(self, c: Locals) -> FloatArray:
         """``(..., M)`` the values ``Φ_m(c_m)`` for ``c`` of shape ``(..., M, l)``."""
+        if self.n_terms == 1:  # the common case, without np.stack's overhead
+            t = self.terms[0]
+            return t.outer(c[..., 0, : t.dim])[..., None]
         return np.stack([t.outer(c[..., m, : t.dim]) for m, t in enumerate(self.terms)], axis=-1)
 
     def outer_grad(self, c: Locals) -> FloatArray:

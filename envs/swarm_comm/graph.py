@@ -110,6 +110,12 @@ def k_nearest(positions: Positions, k: int, neighbour_range: float | None = None
 def edges_from_slots(slots: IntArray, mask: BoolArray) -> Edges:
     """``(E, 2)`` intp undirected edges ``(i, j)``, ``i < j``, unique, sorted lexicographically."""
     n = slots.shape[0]
+    if n <= BRUTE_MAX:  # small swarms: a symmetric adjacency matrix beats sorting the pair codes
+        adj = np.zeros((n, n), dtype=bool)
+        adj[np.arange(n)[:, None], slots] = mask
+        adj |= adj.T
+        i, j = np.nonzero(np.triu(adj, 1))
+        return np.stack([i, j], axis=1).astype(np.intp, copy=False)
     i = np.broadcast_to(np.arange(n, dtype=np.intp)[:, None], slots.shape)[mask]
     j = slots[mask]
     lo, hi = np.minimum(i, j).astype(np.int64), np.maximum(i, j).astype(np.int64)
