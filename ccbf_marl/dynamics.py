@@ -88,6 +88,10 @@ class Unicycle:
         heading = x[..., 2] + half
         return np.stack([s * np.cos(heading), s * np.sin(heading)], axis=-1)
 
+    def f(self, x: States) -> FloatArray:
+        """``(…, 3)`` drift of ``ẋ = f(x) + g(x) u``: zero (a unicycle stands still at ``u = 0``)."""
+        return np.zeros(x.shape)
+
     def g(self, x: States) -> FloatArray:
         """``(…, 3, 2)`` input matrix of ``ẋ = g(x) u``."""
         th = x[..., 2]
@@ -149,6 +153,10 @@ class SingleIntegrator:
         moving = np.any(u != 0.0, axis=-1)
         out[..., 2] = np.where(moving, np.arctan2(u[..., 1], u[..., 0]), x[..., 2])
         return out
+
+    def f(self, x: States) -> FloatArray:
+        """``(…, 3)`` drift: zero."""
+        return np.zeros(x.shape)
 
     def g(self, x: States) -> FloatArray:
         """``(…, 3, 2)`` input matrix: the position rows are the identity."""

@@ -54,8 +54,6 @@ def test_sampled_mode_never_breaks_the_requirement(policy_cls, n, dt, comm_model
 @pytest.mark.parametrize("n", [3, 8, 30])
 def test_mode_off_breaks_it_on_the_same_cases(n, dt, comm_model):
     """The test has teeth: the adversary without the shield breaks the requirement."""
-    if comm_model == "probability" and n == 30:
-        pytest.skip("30 robots at the horizon's distance still meet q = 0.1 (no conflict to show)")
     broken, summary, _ = run(AdversarialPolicy, "off", n, dt, comm_model, seed=0)
     assert broken > 0 and summary["violation_steps"] == broken
 
