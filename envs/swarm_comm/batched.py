@@ -19,7 +19,7 @@ from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm.config import SwarmCommConfig, make_config
 from envs.swarm_comm.env import _float32_inside
-from envs.swarm_comm.graph import edges_from_slots, k_nearest_batched
+from envs.swarm_comm.graph import edges_from_slots_batched, k_nearest_batched
 from envs.swarm_comm.world import link_status, make_barrier, make_dynamics, sample_start
 
 
@@ -100,7 +100,7 @@ class BatchedSwarmComm:
     def communication_edges(self) -> Edges:
         """Undirected edges of all copies, indices into the stacked rows (copies never connect)."""
         if self._edges is None:
-            self._edges = edges_from_slots(self._nb.slots, self._nb.mask)
+            self._edges = edges_from_slots_batched(self._nb.slots, self._nb.mask, self.n_robots)
         return self._edges
 
     @property

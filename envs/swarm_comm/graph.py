@@ -166,3 +166,22 @@ def k_nearest_batched(positions: FloatArray, k: int, neighbour_range: float | No
         relc = np.concatenate([relc, np.zeros((E, n, pad, 2))], axis=2)
     slots = (cand + offset).astype(np.intp).reshape(E * n, k)
     return Neighbours(slots, ok.reshape(E * n, k), relc.reshape(E * n, k, 2))
+
+
+def edges_from_slots_batched(slots: IntArray, mask: BoolArray, n: int) -> Edges:
+    """:func:`edges_from_slots` for ``E`` stacked swarms of ``n`` robots (``slots`` index stacked rows).
+
+    One ``(E, n, n)`` adjacency pass instead of sorting ``E·n·k`` pair codes; the result is the same:
+    unique edges ``i < j`` in lexicographic order of the stacked rows (swarms never connect).
+    """
+    rows = slots.shape[0]
+    E = rows // n
+    if n > BRUTE_MAX:
+        return edges_from_slots(slots, mask)
+    local = (slots - (np.arange(rows, dtype=np.intp) // n * n)[:, None]).reshape(E, n, -1)
+    adj = np.zeros((E, n, n), dtype=bool)
+    adj[np.arange(E)[:, None, None], np.arange(n)[None, :, None], local] = mask.reshape(E, n, -1)
+    adj |= adj.transpose(0, 2, 1)
+    adj &= np.triu(np.ones((n, n), dtype=bool), 1)
+    e, i, j = np.nonzero(adj)
+    return np.stack([e * n + i, e * n + j], axis=1).astype(np.intp, copy=False)
