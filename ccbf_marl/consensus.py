@@ -20,6 +20,8 @@ both ends keeps W symmetric and doubly stochastic, so the guarantee survives.
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 
 from ccbf_marl.barriers import ConsensusBarrier
@@ -53,14 +55,22 @@ def mixing_weights(edges: Edges, n: int, k_L: float, dt: float) -> FloatArray:
 
 def mix(y: Locals, edges: Edges, eps: FloatArray) -> Locals:
     """``w = W y``: move ``ε_ij (y_j − y_i)`` along every edge. Exactly conservative up to rounding."""
-    n = y.shape[0]
-    flat = y.reshape(n, -1)
-    i, j = edges[:, 0], edges[:, 1]
-    flow = eps[:, None] * (flat[j] - flat[i])               # (E, K)
+    flat = y.reshape(y.shape[0], -1)
+    flow = eps[:, None] * (flat[edges[:, 1]] - flat[edges[:, 0]])      # (E, K), into i, out of j
+    return apply_flows(flat, edges, flow, -flow).reshape(y.shape)
+
+
+def apply_flows(flat: FloatArray, edges: Edges, into_i: FloatArray, into_j: FloatArray) -> FloatArray:
+    """``flat`` ``(n, K)`` plus, per edge ``(i, j)``, ``into_i`` added to row i and ``into_j`` to row j."""
+    n = flat.shape[0]
     w = flat.copy()
     for k in range(flat.shape[1]):                           # K = M·l is small; bincount beats add.at
-        w[:, k] += np.bincount(i, flow[:, k], n) - np.bincount(j, flow[:, k], n)
-    return w.reshape(y.shape)
+        w[:, k] += np.bincount(edges[:, 0], into_i[:, k], n) + np.bincount(edges[:, 1], into_j[:, k], n)
+    return w
+
+
+EXCHANGES = ("handshake", "naive")
+MAX_AGE = 64  # longest message delay (steps) the handshake remembers its own past values for
 
 
 class ConsensusFilter:
@@ -72,19 +82,26 @@ class ConsensusFilter:
         dt: control period in seconds, ``> 0``.
     """
 
-    def __init__(self, barrier: ConsensusBarrier, k_L: float, dt: float) -> None:
+    def __init__(self, barrier: ConsensusBarrier, k_L: float, dt: float, track_flows: bool = False) -> None:
         self.barrier = barrier
         self.k_L = check_positive("k_L", k_L)
         self.dt = check_positive("dt", dt)
+        self.track_flows = bool(track_flows)
         self.y: Locals | None = None
         self.w: Locals | None = None
         self._phi: Locals | None = None
+        self.flows: FloatArray | None = None   # (n, n, K): net amount row i received from row j so far
+        self._history: deque = deque(maxlen=MAX_AGE + 1)
 
     def reset(self, x: States) -> Locals:
         """``y_i(0) = φ_i(x_i(0))``."""
         self._phi = self.barrier.phi(x)
         self.y = self._phi.copy()
         self.w = None
+        self._history.clear()
+        if self.track_flows:
+            n = x.shape[0]
+            self.flows = np.zeros((n, n, self.barrier.n_terms * self.barrier.width))
         return self.y
 
     def reset_rows(self, x: States, rows) -> None:
@@ -106,8 +123,81 @@ class ConsensusFilter:
             if mask.shape != (e.shape[0],):
                 raise ConfigError(f"edge_mask must have shape ({e.shape[0]},), got {mask.shape}")
             e = e[mask]
-        self.w = mix(self.y, e, mixing_weights(e, n, self.k_L, self.dt))
+        eps = mixing_weights(e, n, self.k_L, self.dt)
+        flat = self.y.reshape(n, -1)
+        flow = eps[:, None] * (flat[e[:, 1]] - flat[e[:, 0]])
+        self._record(e, flow, -flow)
+        self.w = apply_flows(flat, e, flow, -flow).reshape(self.y.shape)
         return self.w
+
+    def mix_received(self, edges: Edges, values: FloatArray, ok: BoolArray, exchange: str = "handshake",
+                     age: int = 0) -> Locals:
+        """Mix with what actually arrived: ``values`` ``(E, 2, K)`` (``[:, 0]`` what i received from j,
+        ``[:, 1]`` what j received from i — possibly noisy), ``ok`` ``(E, 2)``, sent ``age`` steps ago.
+
+        ``"handshake"``: a link is used only when both ends heard each other; its lower-index end
+        computes the flow ``f = s·ε_ij (ŷ_j(t−a) − y_i(t−a))`` from the received value and *its own value
+        of the same age* (kept in a short history), and sends ``f`` back on the same link, so both ends
+        apply the same ``±f`` and ``Σ y = Σ φ`` survives any loss, delay or noise pattern. With a delay
+        ``a`` this is the delayed consensus ``y⁺ = y − s·L_ε y(t−a)``, stable when ``s·λ_max(L_ε) <
+        2 sin(π/(2(2a+1)))``; ``λ_max(L_ε) < 2`` for these weights, so ``s = sin(π/(2(2a+1)))`` (1 without
+        delay) keeps it stable for any graph. This is the documented conservative mode for stale messages:
+        the sum is exact, but the mixed value is no longer a convex combination of the current ones, so
+        Theorem 2's "mixing never lowers the minimum" can fail; a robot whose estimate then drops below 0
+        gets the fallback, and that is counted.
+        ``"naive"``: every robot mixes in whatever it received, ``w_i = y_i + Σ_{j heard} ε_ij (ŷ_j − y_i)``;
+        a one-sided loss, a delay or noise then breaks the sum (shown by the tests and the benchmark).
+        """
+        if self.y is None:
+            raise RuntimeError("ConsensusFilter.mix_received before reset(x)")
+        n = self.y.shape[0]
+        e = check_edges(edges, n)
+        flat = self.y.reshape(n, -1)
+        values = np.asarray(values, dtype=float).reshape(len(e), 2, -1)
+        ok = np.asarray(ok, dtype=bool).reshape(len(e), 2)
+        self._history.append(flat.copy())
+        if exchange == "handshake":
+            both = ok[:, 0] & ok[:, 1]
+            e, values = e[both], values[both]
+            a = min(int(age), len(self._history) - 1)
+            own = self._history[-1 - a]                                # y(t − a), this robot's own past
+            scale = float(np.sin(np.pi / (2 * (2 * a + 1))))
+            eps = scale * mixing_weights(e, n, self.k_L, self.dt)
+            into_i = eps[:, None] * (values[:, 0] - own[e[:, 0]])
+            into_j = -into_i
+        elif exchange == "naive":
+            eps = mixing_weights(e, n, self.k_L, self.dt)
+            into_i = (eps * ok[:, 0])[:, None] * (values[:, 0] - flat[e[:, 0]])
+            into_j = (eps * ok[:, 1])[:, None] * (values[:, 1] - flat[e[:, 1]])
+        else:
+            raise ConfigError(f"exchange must be one of {EXCHANGES}, got {exchange!r}")
+        self._record(e, into_i, into_j)
+        self.w = apply_flows(flat, e, into_i, into_j).reshape(self.y.shape)
+        return self.w
+
+    def _record(self, e: Edges, into_i: FloatArray, into_j: FloatArray) -> None:
+        if self.flows is not None and len(e):
+            np.add.at(self.flows, (e[:, 0], e[:, 1]), into_i)
+            np.add.at(self.flows, (e[:, 1], e[:, 0]), into_j)
+
+    def remove(self, robots) -> None:
+        """Take failed ``robots`` out of the consensus and restore ``Σ_live y = Σ_live φ``.
+
+        Every neighbour i returns the net amount it received from a failed robot j (``y_i −= F_ij``),
+        and j's own value is reset to ``φ_j``: with a conservative exchange (``F_ji = −F_ij``) the total
+        is unchanged and the failed robot holds exactly its own term, so the survivors' values sum to
+        the survivors' terms. Needs ``track_flows=True``.
+        """
+        if self.flows is None:
+            raise RuntimeError("ConsensusFilter.remove needs track_flows=True (set at construction)")
+        robots = np.atleast_1d(np.asarray(robots, dtype=np.intp))
+        n = self.y.shape[0]
+        flat = self.y.reshape(n, -1)
+        for j in robots:
+            flat -= self.flows[:, j]
+            self.flows[:, j] = 0.0
+            self.flows[j, :] = 0.0
+            flat[j] = self._phi[j].reshape(-1)
 
     def update(self, x_next: States) -> Locals:
         """``y ← w + φ(x⁺) − φ(x)`` after the robots moved; returns the new ``y``."""

@@ -35,6 +35,9 @@ class EpisodeStats:
     fallbacks: int = 0
     invalid_nominals: int = 0
     clipped: int = 0
+    links_lost: int = 0
+    failures: int = 0
+    recovery_steps: int | None = None
 
     def add(self, barrier_true: float, violated: bool, estimate: np.ndarray, status: np.ndarray,
             intervened: np.ndarray, delta: np.ndarray, clipped: np.ndarray) -> None:
@@ -63,6 +66,9 @@ class EpisodeStats:
             "fallbacks": self.fallbacks,
             "invalid_nominals": self.invalid_nominals,
             "clipped": self.clipped,
+            "links_lost": self.links_lost,
+            "failures": self.failures,
+            "recovery_steps": self.recovery_steps,
         }
 
 

@@ -123,6 +123,13 @@ class SafetyFilter:
         self._fused = bool(fused and kernels.HAVE_NUMBA and mode == "sampled"
                            and isinstance(dynamics, Unicycle) and hasattr(barrier, "radial_params"))
 
+    def set_swarm_size(self, n: int) -> None:
+        """Change n (e.g. to the live robots after a failure): the scaling ``n·y`` and ``ρ = e^{−nγdt}``."""
+        if int(n) != n or n < 1:
+            raise ConfigError(f"swarm size must be an integer >= 1, got {n!r}")
+        self.n = int(n)
+        self.rho = float(np.exp(-self.n * self.gamma * self.dt))
+
     # -- the public call ---------------------------------------------------------------------------
     def __call__(self, x: States, z: Locals, u_nominal: Controls, phi: Locals | None = None) -> FilterResult:
         """Filter all robots' nominal actions.
@@ -182,9 +189,9 @@ class SafetyFilter:
         z = np.asarray(z, dtype=float)
         u = np.asarray(u, dtype=float)
         rows = x.shape[0] if x.ndim == 2 else -1
-        if rows < 1 or rows % self.n:
-            raise ValueError(f"x must have shape (n, {self.dynamics.state_dim}) with n a multiple of "
-                             f"n_robots={self.n} (stacked swarms), got {x.shape}")
+        if rows < 1:
+            raise ValueError(f"x must have shape (rows, {self.dynamics.state_dim}) with rows >= 1 robots "
+                             f"(one swarm, or several stacked), got {x.shape}")
         d, c = self.dynamics.state_dim, self.dynamics.control_dim
         shape_z = (rows, self.barrier.n_terms, self.barrier.width)
         for name, arr, shape in (("x", x, (rows, d)), ("z", z, shape_z), ("u_nominal", u, (rows, c))):

@@ -47,7 +47,7 @@ from ccbf_marl.errors import GuaranteeWarning
 from ccbf_marl.log import EpisodeStats, ViolationLog
 from ccbf_marl.protocol import missing_members
 from ccbf_marl.shield_core import OBS_CLIP, ShieldCore
-from ccbf_marl.solvers import STATUS_NAMES, is_fallback
+from ccbf_marl.solvers import ROBOT_FAILED, STATUS_NAMES, is_fallback
 
 
 class CCBFShield(BaseParallelWrapper):
@@ -62,11 +62,21 @@ class CCBFShield(BaseParallelWrapper):
             ``"off"`` (no filtering; same consensus, estimates and logging, nominal only sanitised).
         solver: ``"auto"``, ``"closed_form"`` or ``"osqp"`` (continuous mode).
         log_all: keep every robot-step in :attr:`log`, not only notable ones.
+        exchange: how robots use imperfect links, ``"handshake"`` (default: a link counts only when both
+            ends heard each other, and both apply the same flow, so ``Σ y = Σ φ`` survives any loss,
+            delay or noise) or ``"naive"`` (each robot mixes whatever it received; for comparison).
+
+    Faults. If ``env.unwrapped`` offers ``deliver(messages)`` and ``imperfect_channel`` is true, the
+    robots' y-messages go through it (link drops, delays, noise of the env). If it offers ``failed`` and
+    ``can_fail``, a robot that fails is taken out of the consensus and the survivors' sum invariant is
+    restored (:meth:`ShieldCore.fail`); its rows get status ``robot_failed``. The episode summary counts
+    ``links_lost`` (robot-steps of graph links not used), ``failures`` and ``recovery_steps`` (steps from
+    the last failure until every live estimate is ≥ 0 again; ``None`` if it did not recover).
     """
 
     def __init__(self, env: ParallelEnv, barrier: ConsensusBarrier | None = None, gamma: float = 5.0,
                  k_L: float = 5.0, mode: str = "sampled", solver: str = "auto",
-                 log_all: bool = False) -> None:
+                 log_all: bool = False, exchange: str = "handshake") -> None:
         super().__init__(env)
         base = env.unwrapped
         missing = missing_members(base)
@@ -77,8 +87,10 @@ class CCBFShield(BaseParallelWrapper):
         self._agents = list(env.possible_agents)
         self._row = {a: i for i, a in enumerate(self._agents)}
         n = len(self._agents)
+        self._channel = bool(getattr(base, "imperfect_channel", False)) and hasattr(base, "deliver")
+        self._can_fail = bool(getattr(base, "can_fail", False)) and hasattr(base, "failed")
         self.core = ShieldCore(self.barrier, base.dynamics, n, base.dt, gamma=gamma, k_L=k_L, mode=mode,
-                               solver=solver)
+                               solver=solver, exchange=exchange, track_flows=self._can_fail)
         self.mode, self.gamma, self.k_L = mode, gamma, k_L
         self.log = ViolationLog(log_all=log_all)
         self.stats = EpisodeStats()
@@ -102,7 +114,10 @@ class CCBFShield(BaseParallelWrapper):
     # -- observations and infos ----------------------------------------------------------------------
     def _observe(self, obs: dict[str, np.ndarray], est=None) -> dict[str, np.ndarray]:
         base = self.env.unwrapped
-        extra = self.core.features(base.neighbour_slots, base.neighbour_mask, est)
+        mask = base.neighbour_mask
+        if not self.core.live.all():  # a failed neighbour sends no message
+            mask = mask & self.core.live[base.neighbour_slots]
+        extra = self.core.features(base.neighbour_slots, mask, est)
         return {a: np.concatenate([o, extra[self._row[a]]]) for a, o in obs.items()}
 
     def _parse(self, actions: dict[str, Any]) -> np.ndarray:
@@ -134,6 +149,9 @@ class CCBFShield(BaseParallelWrapper):
         obs, infos = self.env.reset(seed=seed, options=options)
         self.core.reset(self.env.unwrapped.poses)
         self.stats = EpisodeStats()
+        self._warned = False
+        self._last_failure: int | None = None
+        self._recovered_at: int | None = None
         self.episode += 1
         self._t = 0
         b = float(self.barrier.value(self.env.unwrapped.poses))
@@ -146,28 +164,51 @@ class CCBFShield(BaseParallelWrapper):
     def step(self, actions: dict[str, Any]):
         u_nom = self._parse(actions)
         base = self.env.unwrapped
-        res = self.core.decide(base.poses, base.communication_edges(), u_nom)
+        edges = base.communication_edges()
+        delivery = base.deliver(self.core.y.reshape(len(self._agents), -1)) if self._channel else None
+        res = self.core.decide(base.poses, edges, u_nom, delivery=delivery)
+        if delivery is not None:  # graph links an end did not use this step (lost, or one-sided)
+            ok = delivery[1]
+            if self.core.exchange == "handshake":
+                ok = np.repeat(ok.all(axis=1, keepdims=True), 2, axis=1)
+            self.stats.links_lost += int(np.count_nonzero(~ok))
+        if not self.core.live.all():  # failed robots: their actions do not matter, mark them
+            dead = ~self.core.live
+            res.status[dead] = ROBOT_FAILED
+            res.intervened[dead] = False
         live = self.env.agents
         row = self._row
         filtered = {a: res.u[row[a]] for a in live}
         obs, rewards, terms, truncs, infos = self.env.step(filtered)
         self.core.observe(base.poses)
         self._t += 1
+        if self._can_fail:
+            newly = np.flatnonzero(base.failed & self.core.live)
+            if newly.size:
+                self.core.fail(newly)
+                self.stats.failures += int(newly.size)
+                self._last_failure, self._recovered_at = self._t, None
         # B after the step, computed centrally for logging; the env's own value when it is the same barrier
         b = float(base.barrier_value() if self.barrier is base.barrier and hasattr(base, "barrier_value")
                   else self.barrier.value(base.poses))
         est = self.core.estimates
+        live = self.core.live
+        if self._last_failure is not None and self._recovered_at is None and est[live].min() >= 0.0:
+            self._recovered_at = self._t
+            self.stats.recovery_steps = self._t - self._last_failure
         # the env's cost judges the requirement itself; an env without one is judged by B < 0
         costs = [info["cost"] for info in infos.values() if "cost" in info]
         violated = any(c > 0.0 for c in costs) if costs else b < 0.0
-        self.stats.add(b, violated, est, res.status, res.intervened, res.delta, res.clipped)
+        self.stats.add(b, violated, est[live], res.status, res.intervened, res.delta, res.clipped)
         self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated)
         fallback = is_fallback(res.status)
-        if self.mode != "off" and fallback.any():
+        if self.mode != "off" and fallback.any() and not self._warned:
+            self._warned = True  # once per episode; every event is counted in the summary and the log
             names = [self._agents[i] for i in np.flatnonzero(fallback)[:10]]
             warnings.warn(f"CCBFShield step {self._t}: no admissible action for {names} "
                           f"({STATUS_NAMES[int(res.status[fallback][0])]}); they got the fallback. An "
-                          "assumption of the guarantee broke (see the log).", GuaranteeWarning, stacklevel=2)
+                          "assumption of the guarantee broke (see the log and the episode summary).",
+                          GuaranteeWarning, stacklevel=2)
         summary = None if self.env.agents else self.stats.summary()
         # per-agent dicts from Python lists (one conversion per array, not one per robot and field);
         # the action rows are views of arrays made fresh this step, so nothing aliases later state

@@ -17,9 +17,9 @@ import warnings
 import numpy as np
 
 from ccbf_marl.barriers import ConsensusBarrier
-from ccbf_marl.consensus import ConsensusFilter
+from ccbf_marl.consensus import EXCHANGES, ConsensusFilter
 from ccbf_marl.dynamics import Dynamics
-from ccbf_marl.errors import GuaranteeWarning
+from ccbf_marl.errors import GuaranteeWarning, check_choice
 from ccbf_marl.safety_filter import FilterResult, SafetyFilter
 from ccbf_marl.types import BoolArray, Controls, Edges, FloatArray, Locals, States
 
@@ -34,15 +34,22 @@ class ShieldCore:
         n_robots: n.
         dt: control period (s). gamma: γ of eq. (16). k_L: consensus gain of eq. (15).
         mode: ``"sampled"``, ``"continuous"`` or ``"off"``. solver: see :class:`SafetyFilter`.
+        exchange: ``"handshake"`` or ``"naive"`` use of imperfect links
+            (:meth:`ConsensusFilter.mix_received`).
+        track_flows: keep each robot's net flow per neighbour so that a failed robot can be removed
+            (:meth:`fail`); costs ``n²`` memory, so only for envs with a failure model.
     """
 
     def __init__(self, barrier: ConsensusBarrier, dynamics: Dynamics, n_robots: int, dt: float,
-                 gamma: float = 5.0, k_L: float = 5.0, mode: str = "sampled", solver: str = "auto") -> None:
+                 gamma: float = 5.0, k_L: float = 5.0, mode: str = "sampled", solver: str = "auto",
+                 exchange: str = "handshake", track_flows: bool = False) -> None:
         self.barrier = barrier
         self.filter = SafetyFilter(barrier, dynamics, n_robots, gamma=gamma, dt=dt, mode=mode, solver=solver)
-        self.consensus = ConsensusFilter(barrier, k_L=k_L, dt=dt)
-        self.n = n_robots
+        self.consensus = ConsensusFilter(barrier, k_L=k_L, dt=dt, track_flows=track_flows)
+        self.n = self._n0 = n_robots
         self.mode = mode
+        self.exchange = check_choice("exchange", exchange, EXCHANGES)
+        self.live: np.ndarray | None = None
 
     def reset(self, x: States) -> Locals:
         """Start the consensus at ``y(0) = φ(x(0))``; warns if the start voids the guarantee.
@@ -50,6 +57,9 @@ class ShieldCore:
         ``x`` holds ``n`` robots, or ``E·n`` for E stacked swarms (then edges index the stacked rows).
         """
         y = self.consensus.reset(np.asarray(x, dtype=float))
+        self.live = np.ones(len(y), dtype=bool)
+        self.n = self._n0
+        self.filter.set_swarm_size(self.n)
         self._check_start(self.estimates)
         return y
 
@@ -67,12 +77,31 @@ class ShieldCore:
                 "safe action for them; start every robot where its own φ keeps Φ(n·φ_i) ≥ 0.",
                 GuaranteeWarning, stacklevel=4)
 
-    def decide(self, x: States, edges: Edges, u_nominal: Controls, edge_mask: BoolArray | None = None
-               ) -> FilterResult:
-        """Mix the neighbours' messages and filter every robot's nominal action."""
-        w = self.consensus.mix(edges, edge_mask)
+    def decide(self, x: States, edges: Edges, u_nominal: Controls, edge_mask: BoolArray | None = None,
+               delivery: tuple[FloatArray, BoolArray, int] | None = None) -> FilterResult:
+        """Mix the neighbours' messages and filter every robot's nominal action.
+
+        ``delivery`` is what the channel brought (``(values (E, 2, K), ok (E, 2), age)``, the env's
+        ``deliver``); without it the messages are the exact current ``y`` (a perfect channel).
+        """
+        if delivery is None:
+            w = self.consensus.mix(edges, edge_mask)
+        else:
+            values, ok, age = delivery
+            w = self.consensus.mix_received(edges, values, ok, self.exchange, age)
         z = self.consensus.y if self.mode == "continuous" else w
         return self.filter(x, z, u_nominal, phi=self.consensus.phi)
+
+    def fail(self, robots) -> None:
+        """Robots that failed: restore the survivors' sum invariant and rescale to the live count."""
+        robots = np.atleast_1d(np.asarray(robots, dtype=np.intp))
+        robots = robots[self.live[robots]]
+        if not robots.size:
+            return
+        self.consensus.remove(robots)
+        self.live[robots] = False
+        self.n = int(self.live.sum())
+        self.filter.set_swarm_size(max(self.n, 1))
 
     def observe(self, x_next: States) -> Locals:
         """The innovation step after the env moved."""

@@ -23,8 +23,8 @@ import scipy.sparse as sp
 from ccbf_marl.types import BoolArray, FloatArray
 
 # -- statuses: codes in arrays, names at the edge ---------------------------------------------------
-OK, CLIPPED, INFEASIBLE, SOLVER_FAILED, INVALID_NOMINAL = range(5)
-STATUS_NAMES = ("ok", "clipped", "infeasible", "solver_failed", "invalid_nominal")
+OK, CLIPPED, INFEASIBLE, SOLVER_FAILED, INVALID_NOMINAL, ROBOT_FAILED = range(6)
+STATUS_NAMES = ("ok", "clipped", "infeasible", "solver_failed", "invalid_nominal", "robot_failed")
 FALLBACK_STATUSES = (INFEASIBLE, SOLVER_FAILED)
 
 

@@ -35,6 +35,9 @@ class BatchedSwarmComm:
         if isinstance(n_envs, bool) or int(n_envs) != n_envs or n_envs < 1:
             raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
         cfg = self.config = config if config is not None else make_config(**kwargs)
+        if cfg.faults:
+            raise ValueError("BatchedSwarmComm simulates fault-free copies only; link drops, delays, noise "
+                             "and failures are modelled by the dict env (swarm_comm_v0.parallel_env)")
         self.n_envs, self.n_robots = int(n_envs), cfg.n_robots
         self.rows = self.n_envs * self.n_robots
         self.dt, self.neighbours, self.max_cycles = cfg.dt, cfg.neighbours, cfg.max_cycles

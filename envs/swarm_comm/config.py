@@ -18,6 +18,7 @@ ENV_NAME = "swarm_comm_v0"
 COMM_MODELS = ("disk", "probability")
 DYNAMICS = ("unicycle", "single_integrator")
 RENDER_MODES = ("human", "rgb_array")
+LINK_DROP_MODES = ("symmetric", "one_sided")
 
 PRESETS: dict[str, dict[str, Any]] = {
     # Fig. 4 of the paper: 8 Turtlebot3-like unicycles, 3 nearest neighbours, v ∈ [0, 0.1], ω ∈ [-1, 1],
@@ -87,6 +88,12 @@ class SwarmCommConfig:
     obs_clip: float = 10.0
     render_mode: str | None = None
     preset: str | None = None
+    link_drop: float = 0.0
+    link_drop_mode: str = "symmetric"
+    message_delay: int = 0
+    message_noise: float = 0.0
+    failures: Any = None
+    failure_rate: float = 0.0
 
     def __post_init__(self) -> None:
         def put(name: str, value: Any) -> None:
@@ -112,9 +119,50 @@ class SwarmCommConfig:
             put(name, _check_finite_nonneg(name, getattr(self, name)))
         if self.margin >= 1e-2:
             raise ConfigError(f"margin must lie in [0, 0.01), got {self.margin!r}")
+        self._check_faults(put)
         put("base_station", _check_point("base_station", self.base_station))
         put("goal", _check_point("goal", self.goal))
         self._check_start_is_safe()
+
+    def _check_faults(self, put) -> None:
+        """The fault model (all off by default; envs/swarm_comm/faults.py)."""
+        for name in ("link_drop", "failure_rate"):
+            v = getattr(self, name)
+            try:
+                ok = 0.0 <= float(v) < 1.0
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise ConfigError(f"{name} must be a probability in [0, 1), got {v!r}")
+            put(name, float(v))
+        check_choice("link_drop_mode", self.link_drop_mode, LINK_DROP_MODES)
+        put("message_delay", _check_int("message_delay", self.message_delay, 0))
+        put("message_noise", _check_finite_nonneg("message_noise", self.message_noise))
+        if self.failures is not None:
+            if not isinstance(self.failures, dict | tuple):
+                raise ConfigError(f"failures must be a dict {{'robot_i': step}}, got {self.failures!r}")
+            items = self.failures.items() if isinstance(self.failures, dict) else self.failures
+            parsed = []
+            for agent, step in items:
+                try:
+                    i = int(str(agent).removeprefix("robot_"))
+                except ValueError:
+                    i = -1
+                if not (str(agent).startswith("robot_") and 0 <= i < self.n_robots):
+                    raise ConfigError(f"failures: unknown agent {agent!r}; agents are robot_0 … "
+                                      f"robot_{self.n_robots - 1}")
+                parsed.append((i, _check_int(f"failures[{agent!r}]", step, 0)))
+            put("failures", tuple(sorted(parsed)))
+
+    @property
+    def failure_model(self) -> bool:
+        """Whether robots can fail (then observations carry a ``failed`` flag)."""
+        return bool(self.failures) or self.failure_rate > 0.0
+
+    @property
+    def faults(self) -> bool:
+        """Whether any fault (link drops, delay, noise, failures) is configured."""
+        return self.failure_model or self.link_drop > 0.0 or self.message_delay > 0 or self.message_noise > 0
 
     def _check_start_is_safe(self) -> None:
         """Every start position (a disc of ``start_radius`` about the base) must satisfy the requirement."""

@@ -158,6 +158,7 @@ from ccbf_marl.types import Edges, States
 from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm.config import ENV_NAME, SwarmCommConfig, make_config
+from envs.swarm_comm.faults import Faults
 from envs.swarm_comm.graph import Neighbours, edges_from_slots, k_nearest
 from envs.swarm_comm.world import link_status, make_barrier, make_dynamics, requirement_met, sample_start
 
@@ -205,8 +206,9 @@ class SwarmCommEnv(ParallelEnv):
         self._agent_set = frozenset(self.possible_agents)
         low, high = _float32_inside(self.dynamics.control_low, self.dynamics.control_high)
         self.action_spaces = {a: spaces.Box(low, high, dtype=np.float32) for a in self.possible_agents}
-        self.observation_spaces = {a: obs_mod.observation_space(cfg.neighbours, cfg.obs_clip)
-                                   for a in self.possible_agents}
+        space = obs_mod.observation_space(cfg.neighbours, cfg.obs_clip, failed_flag=cfg.failure_model)
+        self.observation_spaces = {a: space for a in self.possible_agents}
+        self.faults = Faults(cfg)
         self.state_space = obs_mod.state_space(cfg.n_robots, cfg.obs_clip)
         self._effort_scale = self.dynamics.control_high.copy()
         self._box = cfg.dynamics == "unicycle"
@@ -251,6 +253,38 @@ class SwarmCommEnv(ParallelEnv):
         """Whether the swarm requirement holds at the current poses (``cost == 0``)."""
         return self._met
 
+    @property
+    def can_fail(self) -> bool:
+        """Whether robots can fail in this configuration (the shield then tracks flows to recover)."""
+        return self.config.failure_model
+
+    @property
+    def imperfect_channel(self) -> bool:
+        """Whether messages can be lost, delayed or noisy (the shield then exchanges via ``deliver``)."""
+        return self.config.faults
+
+    @property
+    def failed(self) -> np.ndarray:
+        """``(n,)`` bool: the robots that have failed (stopped moving and communicating)."""
+        return self.faults.failed.copy()
+
+    def link_status(self) -> np.ndarray:
+        """``(E, 2)`` bool for ``communication_edges()``: ``[:, 0]`` robot i hears j this step, ``[:, 1]``
+        j hears i (all True without link drops)."""
+        if not self.config.faults:
+            return np.ones((len(self.communication_edges()), 2), dtype=bool)
+        return self.faults.link_ok
+
+    def deliver(self, messages: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        """Send every robot's message ``(n, K)`` over this step's links (call once per step).
+
+        Returns ``(values, ok, age)``: ``values`` ``(E, 2, K)`` what each end of each edge received (sent
+        ``age`` steps ago, ``age = message_delay`` once the episode is that old; with ``message_noise``),
+        ``ok`` ``(E, 2)`` which directions got through.
+        """
+        values, age = self.faults.deliver(self.communication_edges(), messages)
+        return values, self.link_status(), age
+
     def communication_edges(self) -> Edges:
         """``(E, 2)`` intp undirected edges ``i < j`` of the current k-NN graph, unique, sorted."""
         if self._edges is None:
@@ -277,22 +311,34 @@ class SwarmCommEnv(ParallelEnv):
         self._in_range, self._link = link_status(np.einsum("ij,ij->i", rb, rb), cfg)
         self._nb: Neighbours = k_nearest(p[:, :2], cfg.neighbours, cfg.neighbour_range)
         self._edges = None
-        self._b = self.barrier.value(p)
-        self._met = requirement_met(self._in_range, self._link, cfg)
+        if cfg.faults:
+            # links of failed robots leave the graph; the rest may drop this step
+            self._edges = self.faults.live_edges(edges_from_slots(self._nb.slots, self._nb.mask))
+            self.faults.sample_links(len(self._edges), self.np_random)
+        live = ~self.faults.failed
+        if live.all():
+            self._b = self.barrier.value(p)
+            self._met = requirement_met(self._in_range, self._link, cfg)
+        else:  # the requirement counts the live robots only
+            self._b = self.barrier.value(p[live]) if live.any() else -np.inf
+            self._met = requirement_met(self._in_range[live], self._link[live], cfg)
         self._cost = 0.0 if self._met else 1.0
 
     def _observations(self) -> dict[str, np.ndarray]:
         o = obs_mod.observe_all(self._poses, self._cos_sin, self.goal, self.base_station, self._link,
                                 self._nb, self.config.obs_clip)
+        if self.config.failure_model:
+            o = np.concatenate([o, self.faults.failed[:, None].astype(np.float32)], axis=1)
         return dict(zip(self.agents, o, strict=True))
 
     def _infos(self, clipped: list[bool]) -> dict[str, dict[str, Any]]:
         cost = self._cost
         at_goal = (self._d_goal <= self.config.goal_radius).tolist()
-        return {a: {"cost": cost, "failed": False, "in_range": r, "link_probability": lp,
+        failed = self.faults.failed.tolist()
+        return {a: {"cost": cost, "failed": f, "in_range": r, "link_probability": lp,
                     "at_goal": g, "action_clipped": c}
-                for a, r, lp, g, c in zip(self.agents, self._in_range.tolist(), self._link.tolist(),
-                                          at_goal, clipped, strict=True)}
+                for a, f, r, lp, g, c in zip(self.agents, failed, self._in_range.tolist(),
+                                             self._link.tolist(), at_goal, clipped, strict=True)}
 
     def _parse_actions(self, actions: dict[str, Any]) -> np.ndarray:
         if actions.keys() != self._live:
@@ -334,6 +380,7 @@ class SwarmCommEnv(ParallelEnv):
         self.num_moves = 0
         self.clip_count = 0
         self._poses = sample_start(self.np_random, self.config)
+        self.faults.reset(self.np_random)
         self._update()
         self._reached = self._d_goal <= self.config.goal_radius
         return self._observations(), self._infos([False] * self.n_robots)
@@ -347,6 +394,10 @@ class SwarmCommEnv(ParallelEnv):
         u, clipped = self._clip(self._parse_actions(actions))
         self.clip_count += int(np.count_nonzero(clipped))
         d_prev = self._d_goal
+        if cfg.failure_model:
+            self.faults.fail(self.num_moves, self.np_random)
+            if self.faults.failed.any():                 # a failed robot stops moving
+                u = np.where(self.faults.failed[:, None], 0.0, u)
         self._poses = self.dynamics.step(self._poses, u, self.dt)
         self._update()
         bonus, self._reached = rew_mod.arrival(self._d_goal, cfg.goal_radius, self._reached,

@@ -58,14 +58,18 @@ class ObsLayout:
         return HEAD + 3 * self.k
 
 
-def observation_space(k: int, obs_clip: float) -> spaces.Box:
-    """The float32 Box of one robot's observation (finite bounds)."""
+def observation_space(k: int, obs_clip: float, failed_flag: bool = False) -> spaces.Box:
+    """The float32 Box of one robot's observation (finite bounds); ``failed_flag`` appends entry
+    ``7 + 3k``, 1.0 once the robot has failed (only with a failure model)."""
     lay = ObsLayout(k)
-    low = np.full(lay.dim, -obs_clip, dtype=np.float32)
-    high = np.full(lay.dim, obs_clip, dtype=np.float32)
+    dim = lay.dim + int(failed_flag)
+    low = np.full(dim, -obs_clip, dtype=np.float32)
+    high = np.full(dim, obs_clip, dtype=np.float32)
     low[lay.heading], high[lay.heading] = -1.0, 1.0
     low[lay.link], high[lay.link] = 0.0, 1.0
     low[lay.mask], high[lay.mask] = 0.0, 1.0
+    if failed_flag:
+        low[-1], high[-1] = 0.0, 1.0
     return spaces.Box(low, high, dtype=np.float32)
 
 

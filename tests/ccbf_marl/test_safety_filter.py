@@ -169,7 +169,7 @@ def test_wrong_shapes_are_refused():
     f = SafetyFilter(OR, Unicycle(), 3)
     with pytest.raises(ValueError, match=r"u_nominal must have shape \(3, 2\), got \(3,\)"):
         f(np.zeros((3, 3)), np.zeros((3, 1, 1)), np.zeros(3))
-    with pytest.raises(ValueError, match=r"x must have shape \(n, 3\) with n a multiple of n_robots=3"):
+    with pytest.raises(ValueError, match=r"z must have shape \(2, 1, 1\), got \(3, 1, 1\)"):
         f(np.zeros((2, 3)), np.zeros((3, 1, 1)), np.zeros((3, 2)))
 
 
