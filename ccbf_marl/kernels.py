@@ -92,20 +92,27 @@ def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, dt, vmax, wmax, P):
         ok = ok and lo <= hi
     v = min(max(v_nom, lo), hi) if ok else 0.0
     if ok:  # verify the exact condition at v with the model's one-step map
-        px, py = x + v * dx - ox, y + v * dy - oy
-        q2 = px * px + py * py
-        if kind == 0.0:
-            phi_new = max(s2 - q2, 0.0)
-            lhs = n * (w + phi_new - phi) - eps
-        else:
-            phi_new = math.log1p(-P[5] * math.exp(-q2 / s2))
-            lhs = 1.0 - P[6] - eps - math.exp(n * (w + phi_new - phi))
-        ok = lhs >= rhs - VERIFY_RTOL * (1.0 + abs(lhs) + abs(rhs))
+        ok = _holds(x, y, v, dx, dy, w, phi, n, rhs, P)
     if not ok:
         v = 0.0
         if not zero_ok:
             status = INFEASIBLE
+    if v != v_nom and _holds(x, y, v_nom, dx, dy, w, phi, n, rhs, P):
+        v = v_nom  # a nominal that meets the condition is kept (the closed form may round a boundary case)
+        status = CLIPPED if clipped else OK
     return v, om, status, est, abs(v - v_nom), clipped
+
+
+def _holds(x, y, v, dx, dy, w, phi, n, rhs, P):
+    """The exact sampled condition at speed v (SafetyFilter.condition_holds for one robot)."""
+    kind, ox, oy, s2, eps = P[0], P[1], P[2], P[3], P[4]
+    px, py = x + v * dx - ox, y + v * dy - oy
+    q2 = px * px + py * py
+    if kind == 0.0:
+        lhs = n * (w + max(s2 - q2, 0.0) - phi) - eps
+    else:
+        lhs = 1.0 - P[6] - eps - math.exp(n * (w + math.log1p(-P[5] * math.exp(-q2 / s2)) - phi))
+    return lhs >= rhs - VERIFY_RTOL * (1.0 + abs(lhs) + abs(rhs))
 
 
 def _loop(robot):
@@ -123,6 +130,7 @@ def _loop(robot):
 
 
 if numba is not None:
+    _holds = numba.njit(cache=True)(_holds)          # _robot (compiled or not) calls the compiled one
     _robot_jit = numba.njit(cache=True, fastmath=False)(_robot)
     _run_jit = numba.njit(cache=True, fastmath=False)(_loop(_robot_jit))
 else:  # pragma: no cover

@@ -247,7 +247,11 @@ class SafetyFilter:
         ok &= self.condition_holds(x, w, np.where(ok[:, None], u, u_c), phi)
         # a candidate that fails verification gets the fallback, admissible exactly when zero_ok
         u = np.where(ok[:, None], u, self.dynamics.fallback(u_c))
-        return u, ok | zero_ok
+        # a nominal that meets the condition is returned as it is (the closed forms may round a
+        # boundary case a few ulps away from it)
+        nominal_ok = self.condition_holds(x, w, u_c, phi)
+        u = np.where(nominal_ok[:, None], u_c, u)
+        return u, ok | zero_ok | nominal_ok
 
     def _bisect(self, x, w, u_c, phi):
         """Admissible point nearest the nominal on the segment fallback → nominal (any barrier)."""

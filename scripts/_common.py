@@ -1,0 +1,296 @@
+"""Shared helpers of the scripts: the repository on the path, dataclass arguments, the episode runner,
+the policy registry, warning counting and JSON output.
+
+Importing this module puts the repository root first on ``sys.path``, so ``python scripts/<name>.py``
+finds ``agents``, ``ccbf_marl`` and ``envs`` of this checkout whatever is installed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import inspect
+import itertools
+import json
+import sys
+import time
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import agents  # noqa: E402
+from ccbf_marl import CCBFShield, GuaranteeWarning  # noqa: E402
+from envs import swarm_comm_v0  # noqa: E402
+
+DEFAULT_PPO = ROOT / "agents" / "pretrained" / "ppo_swarm.zip"
+BUILTIN_POLICIES = {"goto": agents.GoToGoal, "random": agents.RandomPolicy,
+                    "adversarial": agents.AdversarialPolicy}
+
+
+# -- arguments ---------------------------------------------------------------------------------------
+def parse_dataclass(cls: type, argv: list[str] | None, description: str,
+                    choices: dict[str, tuple] | None = None) -> Any:
+    """Parse ``argv`` into the dataclass ``cls``: one ``--flag`` per field, its docstring as help.
+
+    Booleans become ``--flag`` switches, lists take ``nargs="+"`` of the element type, ``float | None``
+    fields take a float.
+    """
+    p = argparse.ArgumentParser(description=description,
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    docs = field_docs(cls)
+    choices = choices or {}
+    for f in dataclasses.fields(cls):
+        flag = f"--{f.name.replace('_', '-')}"
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        kw: dict[str, Any] = {"default": default, "help": docs.get(f.name, "")}
+        if f.name in choices:
+            kw["choices"] = choices[f.name]
+        if isinstance(default, bool):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
+        elif isinstance(default, list):
+            elem = type(default[0]) if default else str
+            p.add_argument(flag, type=elem, nargs="+", **kw)
+        elif default is None:
+            p.add_argument(flag, type=float, **kw)
+        else:
+            p.add_argument(flag, type=type(default), **kw)
+    return cls(**vars(p.parse_args(argv)))
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The attribute docstrings (the string literal after each field) of a dataclass."""
+    import ast
+
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs = {}
+    for a, b in itertools.pairwise(body):
+        if (isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name) and isinstance(b, ast.Expr)
+                and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str)):
+            docs[a.target.id] = " ".join(b.value.value.split())
+    return docs
+
+
+def save_json(path: Path, obj: Any) -> Path:
+    """Write ``obj`` as indented JSON (numpy scalars and arrays converted; NaN/inf as strings)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(_plain(obj), indent=2) + "\n")
+    return path
+
+
+def _plain(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, np.generic):
+        return _plain(obj.item())
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return str(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+# -- warnings ----------------------------------------------------------------------------------------
+@contextmanager
+def count_guarantee_warnings(counter: list[int]) -> Iterator[None]:
+    """Catch :class:`GuaranteeWarning` inside the block (each one is counted in ``counter[0]``, none is
+    shown or raised); every other warning is re-issued after the block."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", GuaranteeWarning)
+        yield
+    others = []
+    for w in caught:
+        if issubclass(w.category, GuaranteeWarning):
+            counter[0] += 1
+        else:
+            others.append(w)
+    for w in others:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+
+
+# -- policies ----------------------------------------------------------------------------------------
+def policy_unavailable(spec: str) -> str | None:
+    """Why the policy ``spec`` cannot be built here, or ``None`` if it can.
+
+    Specs: ``goto``, ``random``, ``adversarial``, ``ppo`` (the default pretrained file
+    ``agents/pretrained/ppo_swarm.zip``) and ``ppo:PATH`` (a saved SB3 model), both loaded with
+    ``agents.SB3Policy.load``.
+    """
+    name, _, path = spec.partition(":")
+    if name in BUILTIN_POLICIES and not path:
+        return None
+    if name != "ppo":
+        return f"unknown policy {spec!r}; known: {[*BUILTIN_POLICIES, 'ppo', 'ppo:PATH']}"
+    if _sb3_policy() is None:
+        return "agents has no SB3Policy (or its dependencies are missing)"
+    file = Path(path) if path else DEFAULT_PPO
+    if not file.is_file():
+        shown = file.relative_to(ROOT) if file.is_absolute() and file.is_relative_to(ROOT) else file
+        return f"no pretrained model at {shown}"
+    return None
+
+
+def _sb3_policy():
+    """``agents.SB3Policy`` (or ``agents.learned.SB3Policy`` if not re-exported yet), else ``None``."""
+    cls = getattr(agents, "SB3Policy", None)
+    if cls is None:
+        try:
+            from agents.learned import SB3Policy as cls
+        except ImportError:
+            return None
+    return cls
+
+
+def make_policy(spec: str, env) -> agents.Policy:
+    """Build the policy ``spec`` (see :func:`policy_unavailable`) for ``env``."""
+    reason = policy_unavailable(spec)
+    if reason is not None:
+        raise ValueError(f"policy {spec!r} is unavailable: {reason}")
+    name, _, path = spec.partition(":")
+    if name in BUILTIN_POLICIES:
+        return BUILTIN_POLICIES[name](env)
+    load = _sb3_policy().load
+    file = Path(path) if path else DEFAULT_PPO
+    # SB3Policy.load(path) is the agreed entry point; pass the env too if the loader takes one
+    if "env" in inspect.signature(load).parameters:
+        return load(file, env=env)
+    return load(file)
+
+
+# -- episodes ----------------------------------------------------------------------------------------
+def make_env(mode: str, gamma: float = 5.0, k_L: float = 5.0, **env_kwargs: Any) -> CCBFShield:
+    """``CCBFShield(swarm_comm_v0.parallel_env(**env_kwargs), mode=mode)``; ``mode="off"`` filters nothing
+    but keeps observations, estimates and logging identical, so every policy sees the same inputs."""
+    return CCBFShield(swarm_comm_v0.parallel_env(**env_kwargs), gamma=gamma, k_L=k_L, mode=mode)
+
+
+@dataclass
+class Episode:
+    """One episode's measurements (see :func:`run_episode`)."""
+
+    steps: int
+    violation_steps: int
+    """steps after which ``env.unwrapped.requirement_met()`` is False"""
+    min_barrier: float
+    success_rate: float
+    mean_return: float
+    intervention_rate: float
+    mean_delta_u: float
+    fallbacks: int
+    steps_per_s: float
+    summary: dict
+    """the shield's episode summary (``infos[a]["shield"]["episode"]`` of the last step)"""
+    barrier: list[float] = field(default_factory=list)
+    """B(x(t)) at reset and after every step (with ``trace=True``)"""
+    estimates: list[list[float]] = field(default_factory=list)
+    """every robot's ``barrier_estimate`` Φ(n·y_i(t)), same instants (with ``trace=True``)"""
+    positions: list[np.ndarray] = field(default_factory=list)
+    """``(n, 2)`` positions at the same instants (with ``trace=True``)"""
+    frames: list[np.ndarray] = field(default_factory=list)
+    """``rgb_array`` frames every ``frame_every`` steps (with ``frame_every``)"""
+
+    @property
+    def violation_rate(self) -> float:
+        """``violation_steps / steps``."""
+        return self.violation_steps / max(self.steps, 1)
+
+
+def run_episode(env: CCBFShield, policy, seed: int | None, trace: bool = False,
+                frame_every: int = 0) -> Episode:
+    """Run one episode of ``policy`` in the shielded ``env`` from ``reset(seed=seed)``.
+
+    Violations are judged from the env's own ``requirement_met()`` after every step (not from the
+    barrier, whose margin is stricter). ``success_rate`` is the fraction of robots within
+    ``goal_radius`` of the goal at the episode's end; ``mean_return`` the mean over robots of the summed
+    rewards; ``intervention_rate``, ``mean_delta_u`` and ``fallbacks`` come from the shield's summary.
+    """
+    base = env.unwrapped
+    policy.reset(seed)
+    obs, infos = env.reset(seed=seed)
+    agents_ = list(env.possible_agents)
+    ep = Episode(0, 0, float("inf"), 0.0, 0.0, 0.0, 0.0, 0, 0.0, {})
+
+    def record(infos):
+        if trace:
+            ep.barrier.append(float(base.barrier_value()))
+            ep.estimates.append([float(infos[a]["shield"]["barrier_estimate"]) for a in agents_])
+            ep.positions.append(base.poses[:, :2].copy())
+
+    record(infos)
+    if frame_every:
+        ep.frames.append(env.render())
+    returns = np.zeros(len(agents_))
+    t0 = time.perf_counter()
+    while env.agents:
+        obs, rewards, _, _, infos = env.step(policy.act(obs))
+        ep.steps += 1
+        ep.violation_steps += not base.requirement_met()
+        ep.min_barrier = min(ep.min_barrier, float(base.barrier_value()))
+        returns += [rewards[a] for a in agents_]
+        record(infos)
+        if frame_every and ep.steps % frame_every == 0:
+            ep.frames.append(env.render())
+    elapsed = time.perf_counter() - t0
+    summary = infos[agents_[0]]["shield"]["episode"]
+    d_goal = np.linalg.norm(base.poses[:, :2] - base.goal, axis=1)
+    ep.success_rate = float(np.mean(d_goal <= base.config.goal_radius))
+    ep.mean_return = float(returns.mean())
+    ep.intervention_rate = float(summary["intervention_rate"])
+    ep.mean_delta_u = float(summary["mean_delta_u"])
+    ep.fallbacks = int(summary["fallbacks"])
+    ep.steps_per_s = ep.steps / elapsed if elapsed > 0 else float("nan")
+    ep.summary = summary
+    return ep
+
+
+def mean_std(values: list[float]) -> dict[str, float]:
+    """``{"mean", "std"}`` of ``values``; the std is the sample std (ddof = 1), 0 for a single value."""
+    a = np.asarray(values, dtype=float)
+    return {"mean": float(a.mean()), "std": float(a.std(ddof=1)) if a.size > 1 else 0.0}
+
+
+def progress(total: int, desc: str, disable: bool = False):
+    """A tqdm progress bar on stderr, or a minimal stand-in if tqdm is not installed."""
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return _Progress(total, desc, disable)
+    return tqdm(total=total, desc=desc, disable=disable, unit="ep", dynamic_ncols=True, mininterval=0.5)
+
+
+class _Progress:
+    """Prints ``desc: k/total`` every 10 % when tqdm is missing."""
+
+    def __init__(self, total: int, desc: str, disable: bool) -> None:
+        self.total, self.desc, self.disable, self.k = max(total, 1), desc, disable, 0
+
+    def update(self, k: int = 1) -> None:
+        before = 10 * self.k // self.total
+        self.k += k
+        if not self.disable and 10 * self.k // self.total > before:
+            print(f"{self.desc}: {self.k}/{self.total}", file=sys.stderr, flush=True)
+
+    def set_postfix_str(self, s: str) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
