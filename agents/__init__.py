@@ -1,7 +1,30 @@
-"""Policies that act on local observations (and, later, the SB3 training path)."""
+"""Policies that act on local observations, and the SB3 training path.
+
+``SB3Policy`` (:mod:`agents.learned`), ``SwarmVecEnv`` (:mod:`agents.vec_env`) and the training names
+(:mod:`agents.training`) import stable-baselines3 and torch, so they load on first access: ``import
+agents`` stays light for users of the heuristics alone.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 from agents.base import ArrayPolicy, Policy
 from agents.heuristic import GoToGoal
 from agents.simple import AdversarialPolicy, RandomPolicy
 
-__all__ = ["AdversarialPolicy", "ArrayPolicy", "GoToGoal", "Policy", "RandomPolicy"]
+_LAZY = {"SB3Policy": "agents.learned", "SwarmVecEnv": "agents.vec_env",
+         "ShieldMetricsCallback": "agents.training", "TrainConfig": "agents.training",
+         "train": "agents.training"}
+
+__all__ = ["AdversarialPolicy", "ArrayPolicy", "GoToGoal", "Policy", "RandomPolicy", "SB3Policy",
+           "ShieldMetricsCallback", "SwarmVecEnv", "TrainConfig", "train"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'agents' has no attribute {name!r}")

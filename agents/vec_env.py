@@ -107,6 +107,18 @@ class SwarmVecEnv(VecEnv):
             self.episode_returns[rows] = 0.0
         return full, reward.astype(np.float32), dones, infos
 
+    def set_poses(self, poses: np.ndarray) -> np.ndarray:
+        """Place every robot (``(E·n, 3)`` rows ``[x, y, θ]``, copy-major) as if an episode started there:
+        the consensus restarts at ``y = φ(x)`` and the step counters at 0. Returns the observations.
+
+        For tests and for comparing with the dict env from the same start (``env.unwrapped.poses``).
+        """
+        obs = self.world.set_poses(poses)
+        self.world.t[:] = 0
+        self.core.reset(self.world.poses)
+        self.episode_returns[:] = 0.0
+        return self._full(obs)
+
     def _full(self, obs: np.ndarray) -> np.ndarray:
         extra = self.core.features(self.world.neighbour_slots, self.world.neighbour_mask)
         return np.concatenate([obs, extra], axis=1)

@@ -354,7 +354,11 @@ class SwarmCommEnv(ParallelEnv):
             u = None
         if u is None or u.shape != (self.n_robots, 2):
             for a in self.agents:
-                r = np.asarray(actions[a], dtype=np.float64)
+                try:
+                    r = np.asarray(actions[a], dtype=np.float64)
+                except (TypeError, ValueError):
+                    raise ValueError(f"{ENV_NAME}: action of {a} must be numeric, "
+                                     f"got {actions[a]!r}") from None
                 if r.shape != (2,):
                     raise ValueError(f"{ENV_NAME}: action of {a} must have shape (2,), got shape {r.shape}")
             raise ValueError(f"{ENV_NAME}: actions must be numeric arrays of shape (2,)")

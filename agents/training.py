@@ -1,0 +1,280 @@
+"""Training a shared policy under the shield with SB3's PPO (parameter sharing over all robot slots).
+
+One PPO policy acts for every robot: :class:`~agents.vec_env.SwarmVecEnv` turns ``E`` swarm copies of
+``n`` robots into ``E·n`` SB3 slots, so a rollout of ``n_steps`` collects ``n_steps·E·n`` transitions
+and the policy only ever sees a robot's local observation (plus the shield's appended fields)::
+
+    config = TrainConfig(timesteps=200_000, shield="sampled")
+    model, history = train(config)          # history: one row per rollout (the training curve)
+    model.save("model.zip")
+
+What is logged, per rollout, to SB3's logger (stdout/CSV, TensorBoard when it is installed) by
+:class:`ShieldMetricsCallback`: ``shield/intervention_rate`` (fraction of robot-steps whose action the
+shield changed), ``shield/cost_rate`` (fraction of swarm-steps with the env's cost 1, i.e. the
+requirement broken), ``shield/fallbacks`` (robot-steps that got the fallback action) and
+``shield/mean_delta_u`` (mean ‖Δu‖ = ‖filtered − nominal‖). :class:`TrainingCurveCallback` writes the
+same plus the mean episode return (VecMonitor's, per robot) to a CSV.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import importlib.util
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+
+SHIELD_MODES = ("sampled", "continuous", "off")
+COMM_MODELS = ("disk", "probability")
+CURVE_FIELDS = ("timesteps", "episodes", "mean_episode_return", "intervention_rate", "cost_rate",
+                "fallbacks", "mean_delta_u", "wall_time_s")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on (saved as ``config.json`` next to the model).
+
+    Env: ``n_robots``, ``comm_model``, ``neighbours``, ``max_cycles`` (training episodes may be shorter
+    than the env's default 400 steps), ``shield`` (the shield's mode during training), ``gamma_shield``
+    and ``k_L`` (its γ and consensus gain), ``intervention_penalty`` (λ of ``−λ·‖Δu‖``). Batch:
+    ``n_envs`` swarm copies. PPO: the usual hyper-parameters; ``net_arch`` is the hidden layer sizes
+    of both the actor and the critic; ``log_std_init`` the initial log std of the Gaussian policy,
+    relative to half the action box's width per dimension.
+    ``torch_threads``: torch's intra-op threads.
+    """
+
+    timesteps: int = 2_000_000
+    n_robots: int = 8
+    comm_model: str = "disk"
+    neighbours: int = 3
+    max_cycles: int = 400
+    shield: str = "sampled"
+    gamma_shield: float = 5.0
+    k_L: float = 5.0
+    intervention_penalty: float = 0.0
+    seed: int = 0
+    n_envs: int = 8
+    learning_rate: float = 1e-3
+    n_steps: int = 128
+    batch_size: int = 2048
+    n_epochs: int = 5
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    log_std_init: float = -0.5
+    net_arch: tuple[int, ...] = (64, 64)
+    torch_threads: int = 1
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "net_arch", tuple(int(h) for h in self.net_arch))
+        checks = {
+            "timesteps": self.timesteps >= 1, "n_robots": self.n_robots >= 1, "n_envs": self.n_envs >= 1,
+            "max_cycles": self.max_cycles >= 1, "n_steps": self.n_steps >= 2,
+            "batch_size": self.batch_size >= 2,
+            "n_epochs": self.n_epochs >= 1, "learning_rate": self.learning_rate > 0,
+            "gamma": 0 < self.gamma <= 1, "gae_lambda": 0 <= self.gae_lambda <= 1,
+            "clip_range": self.clip_range > 0, "ent_coef": self.ent_coef >= 0,
+            "intervention_penalty": self.intervention_penalty >= 0, "torch_threads": self.torch_threads >= 1,
+            "net_arch": len(self.net_arch) >= 1 and min(self.net_arch) >= 1,
+            "log_std_init": math.isfinite(self.log_std_init),
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"TrainConfig: invalid value(s) for {bad}: "
+                             + ", ".join(f"{k}={getattr(self, k)!r}" for k in bad))
+        if self.shield not in SHIELD_MODES:
+            raise ValueError(f"TrainConfig: shield must be one of {SHIELD_MODES}, got {self.shield!r}")
+        if self.comm_model not in COMM_MODELS:
+            raise ValueError(f"TrainConfig: comm_model must be one of {COMM_MODELS}, got {self.comm_model!r}")
+
+    @property
+    def rollout_size(self) -> int:
+        """Transitions per rollout: ``n_steps · n_envs · n_robots``."""
+        return self.n_steps * self.n_envs * self.n_robots
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """The ``swarm_comm_v0`` keywords of this run."""
+        return {"n_robots": self.n_robots, "comm_model": self.comm_model, "neighbours": self.neighbours,
+                "max_cycles": self.max_cycles}
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["net_arch"] = list(self.net_arch)
+        return d
+
+
+class ShieldMetricsCallback(BaseCallback):
+    """Log the shield's metrics of every rollout to SB3's logger (module docstring).
+
+    Reads the per-slot infos of :class:`~agents.vec_env.SwarmVecEnv` (``intervened``, ``cost``,
+    ``fallback``, ``delta_u``), which pass unchanged through ``VecMonitor``/``VecCheckNan``.
+    ``last`` holds the latest rollout's values (the curve callback reads it).
+    """
+
+    KEYS = ("intervened", "cost", "fallback", "delta_u")
+
+    def __init__(self, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self._sums = dict.fromkeys(self.KEYS, 0.0)
+        self._count = 0
+        self.last: dict[str, float] = {}
+
+    def _on_rollout_start(self) -> None:
+        self._sums = dict.fromkeys(self.KEYS, 0.0)
+        self._count = 0
+
+    def _on_step(self) -> bool:
+        infos = self.locals.get("infos") or []
+        for k in self.KEYS:
+            self._sums[k] += float(sum(info.get(k, 0.0) for info in infos))
+        self._count += len(infos)
+        return True
+
+    def _on_rollout_end(self) -> None:
+        c = max(self._count, 1)
+        self.last = {"intervention_rate": self._sums["intervened"] / c, "cost_rate": self._sums["cost"] / c,
+                     "fallbacks": self._sums["fallback"], "mean_delta_u": self._sums["delta_u"] / c}
+        for k, v in self.last.items():
+            self.logger.record(f"shield/{k}", v)
+
+
+class TrainingCurveCallback(BaseCallback):
+    """Append one row per rollout (``CURVE_FIELDS``) to ``history`` and, if ``path`` is given, a CSV.
+
+    ``mean_episode_return`` is the mean of SB3's ``ep_info_buffer`` (the last ≤ 100 finished robot
+    episodes recorded by ``VecMonitor``; NaN before the first one ends).
+    """
+
+    def __init__(self, metrics: ShieldMetricsCallback, path: str | Path | None = None,
+                 verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.metrics, self.path = metrics, Path(path) if path is not None else None
+        self.history: list[dict[str, float]] = []
+        self._t0 = time.perf_counter()
+
+    def _on_training_start(self) -> None:
+        self._t0 = time.perf_counter()
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            with self.path.open("w", newline="") as f:
+                csv.writer(f).writerow(CURVE_FIELDS)
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        buf = self.model.ep_info_buffer
+        ret = float(np.mean([e["r"] for e in buf])) if buf else float("nan")
+        row = {"timesteps": int(self.num_timesteps), "episodes": len(buf), "mean_episode_return": ret,
+               **{k: float(self.metrics.last.get(k, float("nan")))
+                  for k in ("intervention_rate", "cost_rate", "fallbacks", "mean_delta_u")},
+               "wall_time_s": time.perf_counter() - self._t0}
+        self.history.append(row)
+        if self.path is not None:
+            with self.path.open("a", newline="") as f:
+                csv.writer(f).writerow([row[k] for k in CURVE_FIELDS])
+
+
+class _TqdmCallback(BaseCallback):
+    """A tqdm progress bar over timesteps (SB3's own ``progress_bar=True`` also needs ``rich``)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.bar = None
+
+    def _on_training_start(self) -> None:
+        from tqdm import tqdm
+
+        total = self.locals["total_timesteps"] - self.model.num_timesteps
+        self.bar = tqdm(total=total, unit="step", unit_scale=True, dynamic_ncols=True, desc="train")
+
+    def _on_step(self) -> bool:
+        self.bar.update(self.training_env.num_envs)
+        return True
+
+    def _on_training_end(self) -> None:
+        self.bar.close()
+
+
+def make_vec_env(config: TrainConfig, seed: int | None = None):
+    """``VecMonitor(SwarmVecEnv(...))`` for ``config`` (episode stats per robot slot)."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from agents.vec_env import SwarmVecEnv
+
+    venv = SwarmVecEnv(n_envs=config.n_envs, shield=config.shield, gamma=config.gamma_shield, k_L=config.k_L,
+                       intervention_penalty=config.intervention_penalty,
+                       seed=config.seed if seed is None else seed, **config.env_kwargs())
+    return VecMonitor(venv)
+
+
+def progress_callback(enabled: bool) -> tuple[bool, list[BaseCallback]]:
+    """``(progress_bar argument for learn(), extra callbacks)``: SB3's bar if tqdm and rich are both
+    installed, else a plain tqdm bar, else none."""
+    if not enabled:
+        return False, []
+    have = {m: importlib.util.find_spec(m) is not None for m in ("tqdm", "rich")}
+    if all(have.values()):
+        return True, []
+    if have["tqdm"]:
+        return False, [_TqdmCallback()]
+    return False, []
+
+
+def _scale_log_std(model, log_std_init: float) -> None:
+    """Start each action dimension's std at ``exp(log_std_init)`` times half its box width.
+
+    The unicycle's box is ``v ∈ [0, 0.1]``, ``ω ∈ [-1, 1]``: one std for both would make v's exploration
+    bang-bang (almost every sample clipped to 0 or v_max), and the policy could never learn to slow
+    down at the goal. (Rescaling the action space to ``[-1, 1]²`` would do the same but give the model
+    a space that differs from the env's, which :class:`agents.SB3Policy` checks.)
+    """
+    import torch
+
+    space = model.action_space
+    half = np.maximum((space.high.astype(np.float64) - space.low.astype(np.float64)) / 2.0, 1e-8)
+    with torch.no_grad():
+        model.policy.log_std.copy_(torch.as_tensor(log_std_init + np.log(half), dtype=torch.float32))
+
+
+def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool = True, verbose: int = 0):
+    """Train PPO("MlpPolicy") on :class:`SwarmVecEnv` slots with one shared policy.
+
+    Args:
+        config: the run's :class:`TrainConfig`.
+        out: a directory for ``training_curve.csv`` (and TensorBoard logs when tensorboard is
+            installed); the caller saves the model. ``None`` writes nothing.
+        progress_bar: show a progress bar (see :func:`progress_callback`).
+        verbose: SB3's verbosity.
+    Returns:
+        ``(model, history)``: the trained PPO model and the training curve (one dict per rollout,
+        keys ``CURVE_FIELDS``).
+    """
+    import torch
+    from stable_baselines3 import PPO
+
+    torch.set_num_threads(config.torch_threads)
+    venv = make_vec_env(config)
+    out_dir = Path(out) if out is not None else None
+    tb = str(out_dir / "tb") if out_dir is not None and importlib.util.find_spec("tensorboard") else None
+    batch = min(config.batch_size, config.rollout_size)
+    model = PPO("MlpPolicy", venv, learning_rate=config.learning_rate, n_steps=config.n_steps,
+                batch_size=batch, n_epochs=config.n_epochs, gamma=config.gamma, gae_lambda=config.gae_lambda,
+                clip_range=config.clip_range, ent_coef=config.ent_coef, seed=config.seed, device="cpu",
+                policy_kwargs={"net_arch": list(config.net_arch), "log_std_init": config.log_std_init},
+                tensorboard_log=tb, verbose=verbose)
+    _scale_log_std(model, config.log_std_init)
+    metrics = ShieldMetricsCallback()
+    curve = TrainingCurveCallback(metrics, out_dir / "training_curve.csv" if out_dir is not None else None)
+    use_sb3_bar, extra = progress_callback(progress_bar)
+    model.learn(total_timesteps=config.timesteps, callback=CallbackList([metrics, curve, *extra]),
+                progress_bar=use_sb3_bar)
+    venv.close()
+    return model, curve.history

@@ -1,0 +1,155 @@
+"""Train one shared PPO policy for every robot of ``swarm_comm_v0``, under the CCBF shield.
+
+The robots of ``n_envs`` swarm copies are the slots of one SB3 VecEnv (``agents.SwarmVecEnv``); the
+shield (``--shield sampled`` by default) filters every action during training, the learner stores the
+policy's own (nominal) action. Writes ``OUT/model.zip``, ``OUT/config.json`` (the resolved arguments,
+the package versions and the git commit: everything needed to rerun) and ``OUT/training_curve.csv``
+(one row per rollout: timesteps, mean episode return, intervention rate, cost rate, …).
+
+    python scripts/train.py                                  # the default run: 2M steps, ~1-4 min
+    python scripts/train.py --timesteps 2000 --out /tmp/ppo  # a smoke run
+    python scripts/evaluate.py --policy ppo:outputs/ppo/model.zip --episodes 20 --json outputs/eval.json
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.metadata
+import platform
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import _common  # noqa: F401  (puts this checkout first on sys.path)
+from _common import ROOT, parse_dataclass, save_json
+
+from agents.learned import describe_space
+from agents.training import COMM_MODELS, SHIELD_MODES, TrainConfig, train
+
+PACKAGES = ("ccbf-marl", "numpy", "scipy", "gymnasium", "pettingzoo", "stable_baselines3", "torch", "osqp")
+
+
+@dataclass
+class Args:
+    """Command-line arguments of the training run (defaults: the repository's pretrained model)."""
+
+    timesteps: int = 2_000_000
+    """total environment transitions, counted per robot slot (one batch step = n_envs · n_robots)"""
+    n_robots: int = 8
+    """robots per swarm"""
+    comm_model: str = "disk"
+    """base-station link model: ``disk`` (OR constraint) or ``probability``"""
+    neighbours: int = 3
+    """k nearest neighbours in each robot's observation (changes the observation size)"""
+    max_cycles: int = 400
+    """steps per training episode (the env's default, the same as evaluation)"""
+    shield: str = "sampled"
+    """the shield's mode while training: ``sampled``, ``continuous`` or ``off``"""
+    gamma_shield: float = 5.0
+    """γ of the shield's condition"""
+    k_l: float = 5.0
+    """consensus gain k_L of the shield"""
+    intervention_penalty: float = 0.0
+    """λ ≥ 0: each robot's reward gets ``−λ·‖Δu‖`` (Δu = filtered − nominal action)"""
+    seed: int = 0
+    """seed of the env copies and of PPO"""
+    n_envs: int = 8
+    """swarm copies stepped together (SB3 slots = n_envs · n_robots)"""
+    learning_rate: float = 1e-3
+    """Adam learning rate"""
+    n_steps: int = 128
+    """batch steps per rollout (a rollout holds n_steps · n_envs · n_robots transitions)"""
+    batch_size: int = 2048
+    """minibatch size of the PPO update"""
+    n_epochs: int = 5
+    """passes over each rollout"""
+    gamma: float = 0.99
+    """discount factor"""
+    gae_lambda: float = 0.95
+    """GAE λ"""
+    clip_range: float = 0.2
+    """PPO clip range"""
+    ent_coef: float = 0.0
+    """entropy bonus coefficient"""
+    log_std_init: float = -0.5
+    """initial log std of the Gaussian policy"""
+    net_arch: list[int] = field(default_factory=lambda: [64, 64])
+    """hidden layer sizes of the actor and of the critic"""
+    torch_threads: int = 1
+    """torch intra-op threads (1 is fastest for this small MLP: with 2 threads on 2 busy cores torch
+    spins and runs several times slower)"""
+    out: str = "outputs/ppo"
+    """output directory (model.zip, config.json, training_curve.csv)"""
+    progress: bool = True
+    """show a progress bar"""
+    verbose: int = 0
+    """SB3 verbosity (1 prints the logger's table every rollout)"""
+
+    def config(self) -> TrainConfig:
+        """The :class:`agents.training.TrainConfig` of these arguments."""
+        names = {f.name for f in dataclasses.fields(TrainConfig)}
+        kw = {k: v for k, v in dataclasses.asdict(self).items() if k in names and k != "net_arch"}
+        return TrainConfig(**kw, k_L=self.k_l, net_arch=tuple(self.net_arch))
+
+
+def versions() -> dict[str, str]:
+    """Python, the platform and the installed versions of the packages this run depends on."""
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for p in PACKAGES:
+        try:
+            out[p] = importlib.metadata.version(p)
+        except importlib.metadata.PackageNotFoundError:
+            out[p] = "not installed"
+    return out
+
+
+def git_commit() -> dict[str, str | bool | None]:
+    """The checkout's commit and whether tracked files differ from it (None outside git)."""
+    def git(*a: str) -> str | None:
+        try:
+            return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True, check=True,
+                                  timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return None
+    commit = git("rev-parse", "HEAD")
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {"commit": commit, "dirty": bool(status) if status is not None else None}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    """Train, save the model, the config and the curve; returns the config record."""
+    args = parse_dataclass(Args, argv, __doc__.splitlines()[0],
+                           choices={"shield": SHIELD_MODES, "comm_model": COMM_MODELS})
+    config = args.config()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    model, history = train(config, out=out, progress_bar=args.progress, verbose=args.verbose)
+    wall = time.perf_counter() - t0
+    model.save(out / "model.zip")
+    record = {
+        "args": dataclasses.asdict(args),
+        "train_config": config.to_dict(),
+        "env_kwargs": config.env_kwargs(),
+        "command": [Path(sys.argv[0]).name, *(sys.argv[1:] if argv is None else argv)],
+        "observation_space": describe_space(model.observation_space),
+        "action_space": describe_space(model.action_space),
+        "wall_time_s": wall,
+        "timesteps_done": int(model.num_timesteps),
+        "final": history[-1] if history else {},
+        "versions": versions(),
+        "git": git_commit(),
+    }
+    save_json(out / "config.json", record)
+    last = record["final"]
+    print(f"trained {model.num_timesteps:,} steps in {wall:.0f} s → {out / 'model.zip'}; last rollout: "
+          f"return {last.get('mean_episode_return', float('nan')):.3f}, "
+          f"intervention rate {last.get('intervention_rate', float('nan')):.3f}, "
+          f"cost rate {last.get('cost_rate', float('nan')):.3f}")
+    return record
+
+
+if __name__ == "__main__":
+    main()
