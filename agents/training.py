@@ -113,34 +113,32 @@ class TrainConfig:
 class ShieldMetricsCallback(BaseCallback):
     """Log the shield's metrics of every rollout to SB3's logger (module docstring).
 
-    Reads the per-slot infos of :class:`~agents.vec_env.SwarmVecEnv` (``intervened``, ``cost``,
-    ``fallback``, ``delta_u``), which pass unchanged through ``VecMonitor``/``VecCheckNan``.
-    ``last`` holds the latest rollout's values (the curve callback reads it).
+    Reads the running totals ``shield_totals`` of :class:`~agents.vec_env.SwarmVecEnv` (through
+    ``VecMonitor``/``VecCheckNan``, via ``training_env.unwrapped``) at the start and end of each rollout:
+    intervention rate, cost rate, fallbacks and mean ‖Δu‖ per robot-step. ``last`` holds the latest
+    rollout's values (the curve callback reads it).
     """
-
-    KEYS = ("intervened", "cost", "fallback", "delta_u")
 
     def __init__(self, verbose: int = 0) -> None:
         super().__init__(verbose)
-        self._sums = dict.fromkeys(self.KEYS, 0.0)
-        self._count = 0
+        self._start: dict[str, float] = {}
         self.last: dict[str, float] = {}
 
+    def _totals(self) -> dict[str, float]:
+        return dict(self.training_env.unwrapped.shield_totals)
+
     def _on_rollout_start(self) -> None:
-        self._sums = dict.fromkeys(self.KEYS, 0.0)
-        self._count = 0
+        self._start = self._totals()
 
     def _on_step(self) -> bool:
-        infos = self.locals.get("infos") or []
-        for k in self.KEYS:
-            self._sums[k] += float(sum(info.get(k, 0.0) for info in infos))
-        self._count += len(infos)
         return True
 
     def _on_rollout_end(self) -> None:
-        c = max(self._count, 1)
-        self.last = {"intervention_rate": self._sums["intervened"] / c, "cost_rate": self._sums["cost"] / c,
-                     "fallbacks": self._sums["fallback"], "mean_delta_u": self._sums["delta_u"] / c}
+        now = self._totals()
+        d = {k: now[k] - self._start.get(k, 0.0) for k in now}
+        c = max(d["slot_steps"], 1.0)
+        self.last = {"intervention_rate": d["intervened"] / c, "cost_rate": d["cost"] / c,
+                     "fallbacks": d["fallback"], "mean_delta_u": d["delta_u"] / c}
         for k, v in self.last.items():
             self.logger.record(f"shield/{k}", v)
 

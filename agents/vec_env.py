@@ -14,8 +14,10 @@ SB3's VecEnv contract: ``reset()`` returns observations and fills ``reset_infos`
 returns ``(obs, rewards, dones, infos)`` with ``dones`` True on the step a copy ends, and for those
 slots ``infos[i]["terminal_observation"]`` (the last observation) and ``infos[i]["TimeLimit.truncated"]``
 (always True: the task only ends by time), while ``obs`` already holds the next episode's first
-observation (automatic reset). Every slot's info carries ``cost`` (the copy's), ``intervened`` and
-``delta_u``, which :class:`agents.training.ShieldMetricsCallback` logs.
+observation (automatic reset). Every slot's info carries ``cost`` (the copy's; Safety-Gymnasium's key); the
+shield's per-robot decisions of the last step are in ``last`` (a ``FilterResult``: ``intervened``,
+``delta``, ``status``, …) and running totals in ``shield_totals``, which
+:class:`agents.training.ShieldMetricsCallback` logs — arrays, not one dict entry per slot and field.
 
 The learner stores the action the policy sampled (the *nominal* one): the filter is part of the
 environment it learns. ``intervention_penalty`` λ subtracts ``λ·‖Δu‖`` from a robot's reward.
@@ -30,7 +32,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from ccbf_marl.shield_core import OBS_CLIP, ShieldCore
-from ccbf_marl.solvers import FALLBACK_STATUSES
+from ccbf_marl.solvers import is_fallback
 from envs.swarm_comm.batched import BatchedSwarmComm
 
 
@@ -65,6 +67,7 @@ class SwarmVecEnv(VecEnv):
         self._actions: np.ndarray | None = None
         self.last = None  # the last step's FilterResult, for callbacks and tests
         self.episode_returns = np.zeros(w.rows)
+        self.shield_totals = dict.fromkeys(("slot_steps", "intervened", "cost", "fallback", "delta_u"), 0.0)
 
     # -- SB3 API -----------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
@@ -91,10 +94,16 @@ class SwarmVecEnv(VecEnv):
         n = self.n_robots
         dones = np.repeat(truncated, n)
         cost_rows = np.repeat(cost, n)
-        fallback = np.isin(res.status, FALLBACK_STATUSES)
-        infos = [{"cost": c, "intervened": i, "delta_u": d, "fallback": f}
-                 for c, i, d, f in zip(cost_rows.tolist(), res.intervened.tolist(), res.delta.tolist(),
-                                       fallback.tolist(), strict=True)]
+        fallback = is_fallback(res.status)
+        # running totals as arrays: a callback reads them in O(1) instead of summing E·n info dicts
+        t = self.shield_totals
+        t["slot_steps"] += self.num_envs
+        t["intervened"] += int(np.count_nonzero(res.intervened))
+        t["cost"] += float(cost.sum()) * n
+        t["fallback"] += int(np.count_nonzero(fallback))
+        t["delta_u"] += float(res.delta.sum())
+        # one small dict per slot is SB3's contract; only the Safety-Gymnasium "cost" goes in it
+        infos = [{"cost": c} for c in cost_rows.tolist()]
         self.episode_returns += reward
         if truncated.any():
             rows = np.flatnonzero(dones)

@@ -72,9 +72,16 @@ class EpisodeStats:
         }
 
 
+_COLUMNS = (("episode", np.int32), ("step", np.int64), ("robot", np.int32), ("barrier_true", np.float64),
+            ("barrier_estimate", np.float64), ("status", np.int8), ("intervened", np.bool_),
+            ("delta_u", np.float64), ("violation", np.bool_))
+
+
 @dataclass
 class ViolationLog:
     """Per-step records ``(episode, step, robot, B, estimate, status, intervened, ‖Δu‖, violation)``.
+
+    Rows live in typed column arrays that grow by doubling (~40 bytes a row), not in Python objects.
 
     Args:
         log_all: keep every robot's row on every step, not only the notable ones.
@@ -86,7 +93,21 @@ class ViolationLog:
     max_rows: int | None = 1_000_000
     rows: int = 0
     dropped: int = 0
-    _chunks: list = field(default_factory=list)
+    _cols: dict = field(default_factory=dict)
+
+    def _reserve(self, extra: int) -> None:
+        need = self.rows + extra
+        cap = len(self._cols["step"]) if self._cols else 0
+        if need <= cap:
+            return
+        new_cap = max(need, 2 * cap, 1024)
+        if self.max_rows is not None:
+            new_cap = min(new_cap, self.max_rows)
+        for name, dtype in _COLUMNS:
+            col = np.empty(new_cap, dtype=dtype)
+            if cap:
+                col[: self.rows] = self._cols[name][: self.rows]
+            self._cols[name] = col
 
     def record(self, episode: int, step: int, barrier_true: float, estimate: np.ndarray, status: np.ndarray,
                intervened: np.ndarray, delta: np.ndarray, violated: bool) -> None:
@@ -100,19 +121,22 @@ class ViolationLog:
             idx = idx[:room]
             if not idx.size:
                 return
-        self._chunks.append((episode, step, barrier_true, violated, idx, estimate[idx].copy(),
-                             status[idx].copy(), intervened[idx].copy(), delta[idx].copy()))
+        self._reserve(idx.size)
+        sl = slice(self.rows, self.rows + idx.size)
+        c = self._cols
+        c["episode"][sl], c["step"][sl], c["robot"][sl] = episode, step, idx
+        c["barrier_true"][sl], c["barrier_estimate"][sl] = barrier_true, estimate[idx]
+        c["status"][sl], c["intervened"][sl], c["delta_u"][sl] = status[idx], intervened[idx], delta[idx]
+        c["violation"][sl] = violated
         self.rows += idx.size
 
     def records(self) -> list[dict]:
         """All kept rows as dicts with the keys :data:`FIELDS`."""
-        out = []
-        for ep, step, b, viol, idx, est, st, itv, dl in self._chunks:
-            for k in range(idx.size):
-                out.append({"episode": ep, "step": step, "robot": int(idx[k]), "barrier_true": b,
-                            "barrier_estimate": float(est[k]), "status": STATUS_NAMES[st[k]],
-                            "intervened": bool(itv[k]), "delta_u": float(dl[k]), "violation": bool(viol)})
-        return out
+        if not self.rows:
+            return []
+        cols = {name: self._cols[name][: self.rows].tolist() for name, _ in _COLUMNS}
+        cols["status"] = [STATUS_NAMES[s] for s in cols["status"]]
+        return [dict(zip(FIELDS, row, strict=True)) for row in zip(*(cols[f] for f in FIELDS), strict=True)]
 
     def write(self, path: str | Path) -> Path:
         """Write the records as CSV (``.csv``) or JSON lines (``.jsonl``), chosen by the suffix."""
@@ -131,5 +155,5 @@ class ViolationLog:
         return path
 
     def clear(self) -> None:
-        self._chunks.clear()
+        self._cols.clear()
         self.rows = self.dropped = 0

@@ -43,6 +43,7 @@ agent, a shape other than ``(2,)``, a NaN or infinite entry.
 | 6 | link: disk 1.0 if ``‖p − o‖ ≤ comm_radius`` else 0.0; probability ``p_max·exp(−(d/comm_radius)²)`` |
 | 7 … 7+2k−1 | k nearest neighbours' offsets ``(dx, dy)``, robot frame, nearest first; 0 where masked |
 | 7+2k … 7+3k−1 | mask: 1.0 real neighbour, 0.0 padding (``n − 1 < k``) or beyond ``neighbour_range`` |
+| 7+3k | only with a failure model (``failures`` or ``failure_rate``): 1.0 once the robot has failed |
 
 ``envs.swarm_comm.observations.ObsLayout(k)`` names these slices. ``state()``: per robot
 ``[x, y, cos θ, sin θ]`` (x, y clipped), then the base station (2) and the goal (2).
@@ -66,7 +67,7 @@ implies ``B(x) < 0``; a shield that holds B at 0 to rounding (``B ≈ −1e-16``
 requirement and is not charged. ``requirement_met()`` gives the same verdict as a bool.
 
 ## Infos (per robot, after reset and every step)
-``cost`` (float, above), ``failed`` (False: no failure model in v0), ``in_range`` (bool; disk:
+``cost`` (float, above), ``failed`` (bool: the robot has failed, see Faults), ``in_range`` (bool; disk:
 ``d ≤ comm_radius``; probability: ``p_i ≥ min_success``), ``link_probability`` (float; probability
 model ``p_i``, disk 1.0/0.0), ``at_goal`` (bool, ``d ≤ goal_radius`` now), ``action_clipped`` (bool,
 this step; False at reset).
@@ -76,7 +77,17 @@ this step; False at reset).
 ``base_station``, ``goal`` ``(2,)`` float64; ``comm_radius``, ``min_success``, ``dt``, ``n_robots``,
 ``neighbours``; ``dynamics``; ``barrier``; ``config``; ``communication_edges()`` → ``(E, 2)`` intp edges
 ``i < j``, unique, sorted, for the current poses; ``neighbour_slots`` ``(n, k)`` intp (the observation's
-neighbours, nearest first, padding = own index) and ``neighbour_mask`` ``(n, k)`` bool.
+neighbours, nearest first, padding = own index) and ``neighbour_mask`` ``(n, k)`` bool. With faults:
+``failed`` ``(n,)`` bool, ``link_status()`` ``(E, 2)`` bool (which direction of each edge gets through
+this step), ``deliver(messages)`` → ``(values (E, 2, K), ok (E, 2), age)`` (the message channel: drops,
+delay, noise), ``can_fail`` and ``imperfect_channel`` (whether the shield must track flows or use
+``deliver``). Failed robots' links are not in ``communication_edges()``.
+
+## Faults (``envs/swarm_comm/faults.py``; all off by default, all from the seeded generator)
+Link drops (``link_drop`` per link per step, ``link_drop_mode``), message delay and noise act on the
+channel the shield's messages go through (``deliver``); robot failures act on the physics: a failed
+robot stops moving and communicating, stays in the agent list (flagged in ``infos[a]["failed"]`` and
+the observation) and no longer counts for the requirement, ``barrier_value()`` or the cost.
 
 ## Arguments (``envs/swarm_comm/config.py``; unknown keywords raise ``TypeError``, bad values ``ValueError``)
 ``n_robots=8``: number of robots (integer ≥ 1).
@@ -136,12 +147,25 @@ uint8 frames).
 ``preset=None``: ``"paper_fig4"`` sets Fig. 4's setting (8 robots, 3 neighbours, unicycle with
 v ∈ [0, 0.1] and ω ∈ [-1, 1], disk model); explicit keywords override it.
 
+``link_drop=0.0``: probability in [0, 1) that a communication link drops on a step.
+
+``link_drop_mode="symmetric"``: ``"symmetric"`` (both ends lose a dropped link) or ``"one_sided"`` (one
+direction, chosen at random, is lost).
+
+``message_delay=0``: steps (integer ≥ 0) a message takes to arrive.
+
+``message_noise=0.0``: standard deviation (≥ 0) of Gaussian noise added to every received value.
+
+``failures=None``: ``{"robot_i": step}``: robot i fails at that env step (before it moves).
+
+``failure_rate=0.0``: probability in [0, 1) that a live robot fails on a step.
+
 ## Seeding
 Only through ``reset(seed=...)`` (``gymnasium.utils.seeding.np_random``); ``options`` is accepted and
 ignored.
 
 ## Version history
-* v0: initial.
+* v0: initial (dynamics, rewards, spaces, the k-NN graph, and the fault model, which is off by default).
 """
 
 from __future__ import annotations

@@ -46,7 +46,7 @@ def test_truncation_step_follows_the_contract(shield):
     for t in range(1, T + 1):
         obs, rew, dones, infos = venv.step(random_actions(venv, rng))
         assert rew.shape == dones.shape == (E * N,)
-        assert all({"cost", "intervened", "delta_u", "fallback"} <= info.keys() for info in infos)
+        assert all("cost" in info for info in infos)
         if t < T:
             assert not dones.any()
             assert not any("terminal_observation" in i or "TimeLimit.truncated" in i for i in infos)
@@ -136,7 +136,7 @@ def test_rewards_obs_and_shield_match_the_dict_env_from_the_same_start(shield):
         np.testing.assert_array_equal([i["cost"] for i in infos_v], cost_d)
         interv_d = np.concatenate([[o[4][a]["shield"]["intervened"] for a in envs[0].possible_agents]
                                    for o in out])
-        np.testing.assert_array_equal([i["intervened"] for i in infos_v], interv_d)
+        np.testing.assert_array_equal(venv.last.intervened, interv_d)
         interventions += int(interv_d.sum())
     assert (interventions > 0) == (shield == "sampled")   # the comparison covers the filter's decisions
 
@@ -150,10 +150,24 @@ def test_intervention_penalty_lowers_the_reward_by_lambda_delta():
     a.reset(), b.reset()
     u = np.tile(np.array([0.1, 0.0], np.float32), (E * N, 1))   # full speed ahead: the shield acts
     for _ in range(T - 1):
-        _, ra, _, ia = a.step(u)
+        _, ra, _, _ = a.step(u)
         _, rb, _, _ = b.step(u)
-        delta = np.array([i["delta_u"] for i in ia])
+        delta = a.last.delta
         np.testing.assert_allclose(rb, ra - 0.5 * delta, rtol=1e-6, atol=1e-7)
+
+
+def test_shield_totals_add_up_what_the_filter_did():
+    venv = SwarmVecEnv(n_envs=E, n_robots=N, start_radius=0.45, seed=3)   # start near the disc's edge
+    venv.reset()
+    u = np.tile(np.array([0.1, 0.0], np.float32), (E * N, 1))
+    interventions, delta = 0, 0.0
+    for _ in range(300):
+        venv.step(u)
+        interventions += int(venv.last.intervened.sum())
+        delta += float(venv.last.delta.sum())
+    t = venv.shield_totals
+    assert t["slot_steps"] == 300 * E * N and t["intervened"] == interventions > 0
+    assert t["delta_u"] == pytest.approx(delta) and t["fallback"] == 0
 
 
 def test_bad_penalty_is_refused():
