@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from scripts._common import parse_dataclass  # noqa: E402
+from scripts._common import parse_dataclass
 
 
 @dataclass
