@@ -98,7 +98,8 @@ def main(argv=None) -> dict:
     print(f"requirement broken          {broken} steps; fallbacks {summary['fallbacks']}; "
           f"links lost {summary['links_lost']:,}")
     print(f"resident memory             {mem.min() / 1e6:.1f}–{mem.max() / 1e6:.1f} MB over the run; "
-          f"growth over the second half {out['memory_growth_bytes'] / 1e3:+.0f} kB; log rows {env.log.rows:,}")
+          f"growth over the second half {out['memory_growth_bytes'] / 1e3:+.0f} kB; "
+          f"log rows {env.log.rows:,}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=2))
