@@ -31,8 +31,9 @@ except ImportError:  # pragma: no cover - exercised where numba is absent
     numba = None
 
 
-def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, dt, vmax, wmax, P):
-    """One robot (plain Python floats; compiled by numba when available). Returns (v, ω, status, est)."""
+def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, dt, vmax, wmax, P, active):
+    """One robot (plain Python floats; compiled by numba when available). Returns (v, ω, status, est,
+    |Δv|, clipped). ``active=False`` is mode "off": sanitise and clip only."""
     kind, ox, oy, s2, eps = P[0], P[1], P[2], P[3], P[4]
     # estimate Σ_m Φ_m(n·w) and the fallback's verdict (it keeps φ: Φ(nw) ≥ ρΦ(nw) ⟺ Φ(nw) ≥ 0)
     if kind == 0.0:
@@ -48,6 +49,8 @@ def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, dt, vmax, wmax, P):
     v_nom = min(max(v_raw, 0.0), vmax)
     clipped = v_nom != v_raw or om != om_raw
     status = CLIPPED if clipped else OK
+    if not active:
+        return v_nom, om, status, est, 0.0, clipped
     half = 0.5 * om * dt
     sinc = math.sin(half) / half if half != 0.0 else 1.0
     s = dt * sinc
@@ -116,10 +119,11 @@ def _holds(x, y, v, dx, dy, w, phi, n, rhs, P):
 
 
 def _loop(robot):
-    def run(x, w, phi, u, n, rho, dt, vmax, wmax, P, out_u, out_status, out_est, out_delta, out_clipped):
+    def run(x, w, phi, u, n, rho, dt, vmax, wmax, P, active, out_u, out_status, out_est, out_delta,
+            out_clipped):
         for i in range(x.shape[0]):
             v, om, st, est, dv, cl = robot(x[i, 0], x[i, 1], x[i, 2], w[i], phi[i], u[i, 0], u[i, 1], n, rho,
-                                           dt, vmax, wmax, P)
+                                           dt, vmax, wmax, P, active)
             out_u[i, 0] = v
             out_u[i, 1] = om
             out_status[i] = st
@@ -137,7 +141,7 @@ else:  # pragma: no cover
     _run_jit = None
 
 
-def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backend="auto"):
+def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backend="auto", active=True):
     """The fused filter for all rows.
 
     Returns ``u (N, 2)``, ``status (N,) int8``, ``estimate (N,)``, ``delta (N,)`` (``|v − v_nom|``: ω is
@@ -148,6 +152,7 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backen
         n: swarm size; rho: ``exp(−nγdt)``; params: the barrier's ``radial_params``.
         backend: ``"auto"`` (numba if installed), ``"numba"`` or ``"python"`` (the same loop uncompiled,
             for tests).
+        active: ``False`` for mode ``"off"``: the same sanitising, clipping and telemetry, no filtering.
     """
     N = x.shape[0]
     out_u = np.empty((N, 2))
@@ -160,8 +165,8 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backen
     run = _run_jit if backend in ("auto", "numba") and _run_jit is not None else _loop(_robot)
     run(np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(w, dtype=np.float64),
         np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
-        float(n), float(rho), float(dt), float(vmax), float(wmax), params, out_u, out_status, out_est,
-        out_delta, out_clipped)
+        float(n), float(rho), float(dt), float(vmax), float(wmax), params, bool(active), out_u, out_status,
+        out_est, out_delta, out_clipped)
     return out_u, out_status, out_est, out_delta, out_clipped
 
 

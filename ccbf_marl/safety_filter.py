@@ -120,7 +120,7 @@ class SafetyFilter:
                 GuaranteeWarning, stacklevel=2)
         self._osqp: OSQPBoxHalfspace | None = None
         # the compiled fused path (ccbf_marl.kernels) where it applies; fused=False forces the general one
-        self._fused = bool(fused and kernels.HAVE_NUMBA and mode == "sampled"
+        self._fused = bool(fused and kernels.HAVE_NUMBA and mode in ("sampled", "off")
                            and isinstance(dynamics, Unicycle) and hasattr(barrier, "radial_params"))
 
     def set_swarm_size(self, n: int) -> None:
@@ -144,7 +144,7 @@ class SafetyFilter:
             phi = self.barrier.phi(x) if phi is None else phi
             u, status, est, delta, clipped = kernels.sampled_unicycle_radial(
                 x, z[:, 0, 0], phi[:, 0, 0], u_nom, self.n, self.rho, self.dt, self.dynamics.v_max,
-                self.dynamics.w_max, self.barrier.radial_params)
+                self.dynamics.w_max, self.barrier.radial_params, active=self.mode == "sampled")
             return FilterResult(u, status, (delta > 0.0) & (status != INVALID_NOMINAL), clipped, delta, est)
         rows = x.shape[0]
         valid = np.all(np.isfinite(u_nom), axis=1)

@@ -62,6 +62,7 @@ def dict_rate(make, seconds: float, seed: int) -> tuple[float, int]:
     env.reset(seed=seed)
     n = len(env.agents)
     bounds = {a: (env.action_space(a).low, env.action_space(a).high) for a in env.possible_agents}
+    env.step({a: rng.uniform(*bounds[a]).astype(np.float32) for a in env.agents})  # warm-up (numba load)
     steps, timed = 0, 0.0
     while timed < seconds:
         if not env.agents:

@@ -56,6 +56,21 @@ def general_rho(n, dt, gamma=5.0):
 
 
 @pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
+@pytest.mark.parametrize("name", list(BARRIERS))
+def test_off_mode_kernel_matches_the_general_path(name):
+    barrier = BARRIERS[name]
+    rng = np.random.default_rng(2)
+    x, w, u = boundary_case(rng, barrier, 300)
+    a = SafetyFilter(barrier, Unicycle(), 300, mode="off")(x, w, u)
+    b = SafetyFilter(barrier, Unicycle(), 300, mode="off", fused=False)(x, w, u)
+    np.testing.assert_array_equal(a.u, b.u)
+    np.testing.assert_array_equal(a.status, b.status)
+    np.testing.assert_array_equal(a.clipped, b.clipped)
+    np.testing.assert_allclose(a.estimate, b.estimate, atol=1e-12)
+    assert not a.intervened.any() and not a.delta.any()
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
 def test_filter_uses_the_kernel_and_agrees():
     barrier = BARRIERS["or"]
     rng = np.random.default_rng(1)
