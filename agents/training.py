@@ -46,7 +46,9 @@ class TrainConfig:
     ``n_envs`` swarm copies. PPO: the usual hyper-parameters; ``net_arch`` is the hidden layer sizes
     of both the actor and the critic; ``log_std_init`` the initial log std of the Gaussian policy,
     relative to half the action box's width per dimension.
-    ``torch_threads``: torch's intra-op threads.
+    ``torch_threads``: torch's intra-op threads. ``store``: what the learner stores, ``"nominal"``
+    (the action the policy sampled; the filter is part of the environment it learns) or ``"filtered"``
+    (the action the env received, with its log-probability recomputed; :class:`StoreFilteredAction`).
     """
 
     timesteps: int = 2_000_000
@@ -71,6 +73,7 @@ class TrainConfig:
     log_std_init: float = -0.5
     net_arch: tuple[int, ...] = (64, 64)
     torch_threads: int = 1
+    store: str = "nominal"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "net_arch", tuple(int(h) for h in self.net_arch))
@@ -89,6 +92,8 @@ class TrainConfig:
         if bad:
             raise ValueError(f"TrainConfig: invalid value(s) for {bad}: "
                              + ", ".join(f"{k}={getattr(self, k)!r}" for k in bad))
+        if self.store not in ("nominal", "filtered"):
+            raise ValueError(f"TrainConfig: store must be 'nominal' or 'filtered', got {self.store!r}")
         if self.shield not in SHIELD_MODES:
             raise ValueError(f"TrainConfig: shield must be one of {SHIELD_MODES}, got {self.shield!r}")
         if self.comm_model not in COMM_MODELS:
@@ -141,6 +146,31 @@ class ShieldMetricsCallback(BaseCallback):
                      "fallbacks": d["fallback"], "mean_delta_u": d["delta_u"] / c}
         for k, v in self.last.items():
             self.logger.record(f"shield/{k}", v)
+
+
+class StoreFilteredAction(BaseCallback):
+    """Make PPO learn from the action the env received instead of the one it sampled.
+
+    SB3's rollout collection stores ``actions`` and ``log_probs`` *after* calling the callbacks with its
+    locals, so replacing, in place, the rows the shield changed by the filtered action (and recomputing
+    every row's log-probability under the current policy, which leaves the unchanged rows' values as
+    they were) makes the buffer hold ``(obs, filtered action, its log-prob)``: the PPO ratio is then
+    that of the executed action. Rows the shield did not change keep the sampled (unclipped) action.
+    """
+
+    def _on_step(self) -> bool:
+        import torch
+
+        last = self.training_env.unwrapped.last
+        changed = np.asarray(last.intervened, dtype=bool)
+        if changed.any():
+            actions = self.locals["actions"]
+            actions[changed] = last.u[changed].astype(actions.dtype)
+            with torch.no_grad():
+                act = torch.as_tensor(actions, device=self.model.device)
+                _, log_prob, _ = self.model.policy.evaluate_actions(self.locals["obs_tensor"], act)
+            self.locals["log_probs"].copy_(log_prob)
+        return True
 
 
 class TrainingCurveCallback(BaseCallback):
@@ -272,7 +302,8 @@ def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool
     metrics = ShieldMetricsCallback()
     curve = TrainingCurveCallback(metrics, out_dir / "training_curve.csv" if out_dir is not None else None)
     use_sb3_bar, extra = progress_callback(progress_bar)
-    model.learn(total_timesteps=config.timesteps, callback=CallbackList([metrics, curve, *extra]),
+    store = [StoreFilteredAction()] if config.store == "filtered" else []
+    model.learn(total_timesteps=config.timesteps, callback=CallbackList([metrics, curve, *store, *extra]),
                 progress_bar=use_sb3_bar)
     venv.close()
     return model, curve.history

@@ -80,6 +80,9 @@ class Args:
     torch_threads: int = 1
     """torch intra-op threads (1 is fastest for this small MLP: with 2 threads on 2 busy cores torch
     spins and runs several times slower)"""
+    store: str = "nominal"
+    """what the learner stores: ``nominal`` (the sampled action) or ``filtered`` (the executed one,
+    with its log-probability recomputed)"""
     out: str = "outputs/ppo"
     """output directory (model.zip, config.json, training_curve.csv)"""
     progress: bool = True

@@ -173,3 +173,32 @@ def test_shield_totals_add_up_what_the_filter_did():
 def test_bad_penalty_is_refused():
     with pytest.raises(ValueError, match="intervention_penalty"):
         make(intervention_penalty=-1.0)
+
+
+def test_store_filtered_action_puts_the_executed_action_in_the_buffer():
+    """With store='filtered' the rollout buffer holds the action the env received, where it changed."""
+    import torch
+    from stable_baselines3 import PPO
+
+    from agents.training import StoreFilteredAction
+
+    venv = SwarmVecEnv(n_envs=8, n_robots=1, start_radius=0.45, seed=0)  # a lone robot near the edge
+    model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    seen = []
+
+    class Spy(StoreFilteredAction):
+        def _on_step(self):
+            ok = super()._on_step()
+            with torch.no_grad():   # the stored log-prob is the stored action's under this policy
+                _, lp, _ = self.model.policy.evaluate_actions(
+                    self.locals["obs_tensor"], torch.as_tensor(self.locals["actions"]))
+            seen.append((venv.last.intervened.copy(), venv.last.u.copy(), self.locals["actions"].copy(),
+                         lp.numpy(), self.locals["log_probs"].numpy().copy()))
+            return ok
+
+    model.learn(total_timesteps=64 * 8 * 3, callback=Spy())
+    changed = np.concatenate([c for c, *_ in seen])
+    assert changed.any()
+    for c, u, a, lp, stored in seen:
+        np.testing.assert_allclose(a[c], u[c], rtol=1e-6)
+        np.testing.assert_allclose(stored, lp, rtol=1e-5, atol=1e-5)
