@@ -1,4 +1,4 @@
-"""Fused sampled-mode filter for the unicycle under the built-in radial barriers.
+"""Fused filter (sampled, continuous and off modes) for the unicycle under the built-in radial barriers.
 
 The general filter (:mod:`ccbf_marl.safety_filter`) is written for any barrier and model and spends most
 of its time in numpy's per-call overhead (tens of small array operations per call). For the case that
@@ -31,9 +31,13 @@ except ImportError:  # pragma: no cover - exercised where numba is absent
     numba = None
 
 
-def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, dt, vmax, wmax, P, active):
+OFF, SAMPLED, CONTINUOUS = 0, 1, 2
+
+
+def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mode):
     """One robot (plain Python floats; compiled by numba when available). Returns (v, ω, status, est,
-    |Δv|, clipped). ``active=False`` is mode "off": sanitise and clip only."""
+    |Δv|, clipped). ``mode``: OFF (sanitise and clip only), SAMPLED (``w`` is the mixed value) or
+    CONTINUOUS (eq. 16; ``w`` is the robot's y)."""
     kind, ox, oy, s2, eps = P[0], P[1], P[2], P[3], P[4]
     # estimate Σ_m Φ_m(n·w) and the fallback's verdict (it keeps φ: Φ(nw) ≥ ρΦ(nw) ⟺ Φ(nw) ≥ 0)
     if kind == 0.0:
@@ -49,8 +53,10 @@ def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, dt, vmax, wmax, P, active):
     v_nom = min(max(v_raw, 0.0), vmax)
     clipped = v_nom != v_raw or om != om_raw
     status = CLIPPED if clipped else OK
-    if not active:
+    if mode == OFF:
         return v_nom, om, status, est, 0.0, clipped
+    if mode == CONTINUOUS:
+        return _continuous(x, y, th, w, v_nom, om, n, gamma, vmax, P, est, status, clipped)
     half = 0.5 * om * dt
     sinc = math.sin(half) / half if half != 0.0 else 1.0
     s = dt * sinc
@@ -106,6 +112,37 @@ def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, dt, vmax, wmax, P, active):
     return v, om, status, est, abs(v - v_nom), clipped
 
 
+def _continuous(x, y, th, yi, v_nom, om, n, gamma, vmax, P, est, status, clipped):
+    """Eq. (16) for the unicycle: ``a_v·v ≥ b`` with ``a_v = Φ'(n y)·∂φ/∂p·(cos θ, sin θ)`` (ω does not
+    enter: φ depends on the position only) and ``b = −γ·Φ(n y)``; v nearest the nominal in [0, v_max]."""
+    kind, ox, oy, s2 = P[0], P[1], P[2], P[3]
+    rx, ry = x - ox, y - oy
+    q2 = rx * rx + ry * ry
+    if kind == 0.0:
+        gx, gy = (-2.0 * rx, -2.0 * ry) if q2 <= s2 else (0.0, 0.0)   # d_φ of eq. (20)
+        dphi_outer = 1.0
+    else:
+        p = P[5] * math.exp(-q2 / s2)
+        c = 2.0 * p / (s2 * (1.0 - p))                                 # ∂/∂p log(1 − p(x))
+        gx, gy = c * rx, c * ry
+        dphi_outer = -math.exp(n * yi)
+    av = dphi_outer * (gx * math.cos(th) + gy * math.sin(th))
+    b = -gamma * est
+    lo, hi = 0.0, vmax
+    if av > 0.0:
+        lo = max(b / av, 0.0)
+    elif av < 0.0:
+        hi = min(b / av, vmax)
+    ok = (lo <= hi) if av != 0.0 else (b <= 0.0)
+    v = min(max(v_nom, lo), hi) if ok else 0.0
+    if ok:
+        ok = av * v >= b - VERIFY_RTOL * (1.0 + abs(b) + abs(av) * abs(v))
+    if not ok:
+        v = 0.0
+        status = INFEASIBLE
+    return v, om, status, est, abs(v - v_nom), clipped
+
+
 def _holds(x, y, v, dx, dy, w, phi, n, rhs, P):
     """The exact sampled condition at speed v (SafetyFilter.condition_holds for one robot)."""
     kind, ox, oy, s2, eps = P[0], P[1], P[2], P[3], P[4]
@@ -118,12 +155,12 @@ def _holds(x, y, v, dx, dy, w, phi, n, rhs, P):
     return lhs >= rhs - VERIFY_RTOL * (1.0 + abs(lhs) + abs(rhs))
 
 
-def _loop(robot):
-    def run(x, w, phi, u, n, rho, dt, vmax, wmax, P, active, out_u, out_status, out_est, out_delta,
+def _loop(robot, prange=range):
+    def run(x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status, out_est, out_delta,
             out_clipped):
-        for i in range(x.shape[0]):
+        for i in prange(x.shape[0]):
             v, om, st, est, dv, cl = robot(x[i, 0], x[i, 1], x[i, 2], w[i], phi[i], u[i, 0], u[i, 1], n, rho,
-                                           dt, vmax, wmax, P, active)
+                                           gamma, dt, vmax, wmax, P, mode)
             out_u[i, 0] = v
             out_u[i, 1] = om
             out_status[i] = st
@@ -133,15 +170,21 @@ def _loop(robot):
     return run
 
 
+PARALLEL_MIN_ROWS = 20_000   # below this numba's thread pool costs more than it saves
+
 if numba is not None:
-    _holds = numba.njit(cache=True)(_holds)          # _robot (compiled or not) calls the compiled one
+    _holds = numba.njit(cache=True)(_holds)          # _robot (compiled or not) calls the compiled ones
+    _continuous = numba.njit(cache=True)(_continuous)
     _robot_jit = numba.njit(cache=True, fastmath=False)(_robot)
     _run_jit = numba.njit(cache=True, fastmath=False)(_loop(_robot_jit))
+    # rows are independent, so the parallel loop gives bit-identical results
+    _run_par = numba.njit(cache=True, fastmath=False, parallel=True)(_loop(_robot_jit, numba.prange))
 else:  # pragma: no cover
-    _run_jit = None
+    _run_jit = _run_par = None
 
 
-def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backend="auto", active=True):
+def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backend="auto", mode=SAMPLED,
+                            gamma=0.0):
     """The fused filter for all rows.
 
     Returns ``u (N, 2)``, ``status (N,) int8``, ``estimate (N,)``, ``delta (N,)`` (``|v − v_nom|``: ω is
@@ -152,7 +195,8 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backen
         n: swarm size; rho: ``exp(−nγdt)``; params: the barrier's ``radial_params``.
         backend: ``"auto"`` (numba if installed), ``"numba"`` or ``"python"`` (the same loop uncompiled,
             for tests).
-        active: ``False`` for mode ``"off"``: the same sanitising, clipping and telemetry, no filtering.
+        mode: ``SAMPLED`` (``w`` the mixed values), ``CONTINUOUS`` (eq. 16 with ``gamma``; ``w`` the
+            robots' y) or ``OFF`` (the same sanitising, clipping and telemetry, no filtering).
     """
     N = x.shape[0]
     out_u = np.empty((N, 2))
@@ -162,11 +206,14 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backen
     out_clipped = np.empty(N, dtype=np.bool_)
     if backend == "numba" and _run_jit is None:
         raise ImportError("backend='numba' needs numba: pip install 'ccbf-marl[fast]'")
-    run = _run_jit if backend in ("auto", "numba") and _run_jit is not None else _loop(_robot)
+    if backend in ("auto", "numba") and _run_jit is not None:
+        run = _run_par if N >= PARALLEL_MIN_ROWS else _run_jit
+    else:
+        run = _loop(_robot)
     run(np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(w, dtype=np.float64),
         np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
-        float(n), float(rho), float(dt), float(vmax), float(wmax), params, bool(active), out_u, out_status,
-        out_est, out_delta, out_clipped)
+        float(n), float(rho), float(gamma), float(dt), float(vmax), float(wmax), params, int(mode), out_u,
+        out_status, out_est, out_delta, out_clipped)
     return out_u, out_status, out_est, out_delta, out_clipped
 
 

@@ -53,6 +53,7 @@ MODES = ("sampled", "continuous", "off")
 SOLVERS = ("auto", "closed_form", "osqp")
 BISECTION_STEPS = 60          # 2⁻⁶⁰ of the segment: below float resolution
 VERIFY_RTOL = 1e-12           # rounding slack of the verification, far below the barrier margins
+_KERNEL_MODES = {"off": kernels.OFF, "sampled": kernels.SAMPLED, "continuous": kernels.CONTINUOUS}
 
 
 @dataclass(frozen=True)
@@ -120,7 +121,7 @@ class SafetyFilter:
                 GuaranteeWarning, stacklevel=2)
         self._osqp: OSQPBoxHalfspace | None = None
         # the compiled fused path (ccbf_marl.kernels) where it applies; fused=False forces the general one
-        self._fused = bool(fused and kernels.HAVE_NUMBA and mode in ("sampled", "off")
+        self._fused = bool(fused and kernels.HAVE_NUMBA and solver != "osqp"
                            and isinstance(dynamics, Unicycle) and hasattr(barrier, "radial_params"))
 
     def set_swarm_size(self, n: int) -> None:
@@ -144,7 +145,8 @@ class SafetyFilter:
             phi = self.barrier.phi(x) if phi is None else phi
             u, status, est, delta, clipped = kernels.sampled_unicycle_radial(
                 x, z[:, 0, 0], phi[:, 0, 0], u_nom, self.n, self.rho, self.dt, self.dynamics.v_max,
-                self.dynamics.w_max, self.barrier.radial_params, active=self.mode == "sampled")
+                self.dynamics.w_max, self.barrier.radial_params, mode=_KERNEL_MODES[self.mode],
+                gamma=self.gamma)
             return FilterResult(u, status, (delta > 0.0) & (status != INVALID_NOMINAL), clipped, delta, est)
         rows = x.shape[0]
         valid = np.all(np.isfinite(u_nom), axis=1)

@@ -57,6 +57,39 @@ def general_rho(n, dt, gamma=5.0):
 
 @pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
 @pytest.mark.parametrize("name", list(BARRIERS))
+@pytest.mark.parametrize("gamma", [0.5, 5.0])
+def test_continuous_mode_kernel_matches_the_general_path(name, gamma):
+    barrier = BARRIERS[name]
+    rng = np.random.default_rng(3)
+    x, y, u = boundary_case(rng, barrier, 400)
+    a = SafetyFilter(barrier, Unicycle(), 400, gamma=gamma, dt=1e-4, mode="continuous")(x, y, u)
+    b = SafetyFilter(barrier, Unicycle(), 400, gamma=gamma, dt=1e-4, mode="continuous", fused=False)(x, y, u)
+    assert b.intervened.sum() > 10
+    np.testing.assert_allclose(a.u, b.u, atol=1e-12, rtol=0)
+    np.testing.assert_array_equal(a.status, b.status)
+    np.testing.assert_allclose(a.delta, b.delta, atol=1e-12)
+    np.testing.assert_allclose(a.estimate, b.estimate, atol=1e-12)
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
+def test_parallel_kernel_is_bit_identical():
+    barrier = BARRIERS["probability"]
+    rng = np.random.default_rng(4)
+    n = 30_000
+    x, w, u = boundary_case(rng, barrier, n)
+    args = (x, w[:, 0, 0], barrier.phi(x)[:, 0, 0], u, n, 0.9, 0.05, 0.1, 1.0, barrier.radial_params)
+    par = sampled_unicycle_radial(*args)                    # n ≥ PARALLEL_MIN_ROWS: the prange loop
+    from ccbf_marl import kernels
+    seq = [np.empty((n, 2)), np.empty(n, np.int8), np.empty(n), np.empty(n), np.empty(n, bool)]
+    kernels._run_jit(np.ascontiguousarray(x), np.ascontiguousarray(args[1]), np.ascontiguousarray(args[2]),
+                     np.ascontiguousarray(u), float(n), 0.9, 0.0, 0.05, 0.1, 1.0, barrier.radial_params,
+                     kernels.SAMPLED, *seq)
+    for p_, s_ in zip(par, seq, strict=True):
+        np.testing.assert_array_equal(p_, s_)
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
+@pytest.mark.parametrize("name", list(BARRIERS))
 def test_off_mode_kernel_matches_the_general_path(name):
     barrier = BARRIERS[name]
     rng = np.random.default_rng(2)
