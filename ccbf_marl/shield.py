@@ -118,7 +118,11 @@ class CCBFShield(BaseParallelWrapper):
         if not self.core.live.all():  # a failed neighbour sends no message
             mask = mask & self.core.live[base.neighbour_slots]
         extra = self.core.features(base.neighbour_slots, mask, est)
-        return {a: np.concatenate([o, extra[self._row[a]]]) for a, o in obs.items()}
+        names = list(obs)
+        rows = [self._row[a] for a in names]
+        # one concatenation for all robots, then row views (not one concatenate call per agent)
+        full = np.concatenate([np.stack([obs[a] for a in names]), extra[rows]], axis=1)
+        return dict(zip(names, full, strict=True))
 
     def _parse(self, actions: dict[str, Any]) -> np.ndarray:
         live = self.env.agents
