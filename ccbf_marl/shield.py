@@ -23,8 +23,10 @@ Infos. ``infos[a]["cost"]`` is the env's; ``infos[a]["shield"]`` holds ``barrier
 step, computed centrally, for logging only), ``barrier_estimate`` (the robot's estimate after the
 step's consensus update: the same instant), ``intervened``, ``action_nominal`` (as received),
 ``action_filtered`` (what the env received), ``delta_u`` (‖filtered − clipped nominal‖), ``status``
-(``ok``, ``clipped``, ``infeasible``, ``solver_failed``, ``invalid_nominal``) and ``fallback``. The last
-step's shield info also holds ``episode``, the summary of :class:`~ccbf_marl.log.EpisodeStats`.
+(``ok``, ``clipped``, ``infeasible``, ``solver_failed``, ``invalid_nominal``, ``robot_failed``),
+``fallback``, ``links_lost`` (graph links this robot could not use this step: dropped, one-sided, or a
+failed neighbour's) and ``message_age`` (steps since the mixed messages were sent). The last step's
+shield info also holds ``episode``, the summary of :class:`~ccbf_marl.log.EpisodeStats`.
 
 Bad input. A NaN/inf nominal → ``invalid_nominal``, the model's fallback, counted, the episode goes
 on. Out of bounds → clipped, then filtered, counted (``clipped``). Wrong shape, a non-numeric action,
@@ -171,11 +173,16 @@ class CCBFShield(BaseParallelWrapper):
         edges = base.communication_edges()
         delivery = base.deliver(self.core.y.reshape(len(self._agents), -1)) if self._channel else None
         res = self.core.decide(base.poses, edges, u_nom, delivery=delivery)
+        n = len(self._agents)
+        lost = np.zeros(n, dtype=np.int64)
+        age = 0
         if delivery is not None:  # graph links an end did not use this step (lost, or one-sided)
-            ok = delivery[1]
+            ok, age = delivery[1], int(delivery[2])
             if self.core.exchange == "handshake":
                 ok = np.repeat(ok.all(axis=1, keepdims=True), 2, axis=1)
-            self.stats.links_lost += int(np.count_nonzero(~ok))
+            lost = np.bincount(edges[:, 0], ~ok[:, 0], n) + np.bincount(edges[:, 1], ~ok[:, 1], n)
+            lost = lost.astype(np.int64)
+            self.stats.links_lost += int(lost.sum())
         if not self.core.live.all():  # failed robots: their actions do not matter, mark them
             dead = ~self.core.live
             res.status[dead] = ROBOT_FAILED
@@ -216,7 +223,7 @@ class CCBFShield(BaseParallelWrapper):
         summary = None if self.env.agents else self.stats.summary()
         # per-agent dicts from Python lists (one conversion per array, not one per robot and field);
         # the action rows are views of arrays made fresh this step, so nothing aliases later state
-        est_l, itv_l, dl_l = est.tolist(), res.intervened.tolist(), res.delta.tolist()
+        est_l, itv_l, dl_l, lost_l = est.tolist(), res.intervened.tolist(), res.delta.tolist(), lost.tolist()
         fb_l = fallback.tolist()
         st_l = [STATUS_NAMES[s] for s in res.status.tolist()]
         for a, info in infos.items():
@@ -224,7 +231,7 @@ class CCBFShield(BaseParallelWrapper):
             info["shield"] = {
                 "barrier_true": b, "barrier_estimate": est_l[i], "intervened": itv_l[i],
                 "action_nominal": u_nom[i], "action_filtered": res.u[i], "delta_u": dl_l[i],
-                "status": st_l[i], "fallback": fb_l[i],
+                "status": st_l[i], "fallback": fb_l[i], "links_lost": lost_l[i], "message_age": age,
             }
             if summary is not None:
                 info["shield"]["episode"] = summary

@@ -42,6 +42,20 @@ def test_symmetric_link_drops_keep_the_guarantee(p, comm_model):
         assert sum_err < 1e-12
 
 
+def test_every_lost_link_and_message_age_is_in_the_info():
+    env = CCBFShield(swarm_comm_v0.parallel_env(n_robots=6, link_drop=0.4, message_delay=2, max_cycles=30))
+    pol = GoToGoal(env)
+    obs, _ = env.reset(seed=1)
+    per_robot = 0
+    ages = []
+    while env.agents:
+        obs, _, _, _, infos = env.step(pol.act(obs))
+        per_robot += sum(i["shield"]["links_lost"] for i in infos.values())
+        ages.append(infos["robot_0"]["shield"]["message_age"])
+    assert per_robot == infos["robot_0"]["shield"]["episode"]["links_lost"] > 0
+    assert ages[:3] == [0, 1, 2] and set(ages[2:]) == {2}
+
+
 def test_one_sided_drops_break_the_naive_exchange_not_the_handshake():
     naive = [run(seed=s, exchange="naive", link_drop=0.3, link_drop_mode="one_sided") for s in range(3)]
     shake = [run(seed=s, exchange="handshake", link_drop=0.3, link_drop_mode="one_sided") for s in range(3)]
