@@ -71,6 +71,7 @@ def apply_flows(flat: FloatArray, edges: Edges, into_i: FloatArray, into_j: Floa
 
 EXCHANGES = ("handshake", "naive")
 MAX_AGE = 64  # longest message delay (steps) the handshake remembers its own past values for
+MAX_TRACKED = 4096  # largest swarm whose per-neighbour flows are tracked (dense n² floats)
 
 
 class ConsensusFilter:
@@ -101,6 +102,10 @@ class ConsensusFilter:
         self._history.clear()
         if self.track_flows:
             n = x.shape[0]
+            if n > MAX_TRACKED:
+                raise ConfigError(f"failure recovery keeps each robot's net flow per neighbour as a dense "
+                                  f"(n, n) array; n={n} exceeds {MAX_TRACKED} (about "
+                                  f"{n * n * 8 / 1e9:.1f} GB). Use fewer robots or an env without failures.")
             self.flows = np.zeros((n, n, self.barrier.n_terms * self.barrier.width))
         return self.y
 
