@@ -19,7 +19,7 @@ from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm.config import SwarmCommConfig, make_config
 from envs.swarm_comm.env import _float32_inside
-from envs.swarm_comm.graph import edges_from_slots_batched, k_nearest_batched
+from envs.swarm_comm.graph import connect_components, edges_from_slots_batched, k_nearest_batched
 from envs.swarm_comm.world import link_status, make_barrier, make_dynamics, sample_start
 
 
@@ -103,7 +103,16 @@ class BatchedSwarmComm:
     def communication_edges(self) -> Edges:
         """Undirected edges of all copies, indices into the stacked rows (copies never connect)."""
         if self._edges is None:
-            self._edges = edges_from_slots_batched(self._nb.slots, self._nb.mask, self.n_robots)
+            edges = edges_from_slots_batched(self._nb.slots, self._nb.mask, self.n_robots)
+            if self.config.graph == "knn_connected":  # per copy (copies never connect)
+                n = self.n_robots
+                parts = []
+                for e in range(self.n_envs):
+                    sel = edges[(edges[:, 0] >= e * n) & (edges[:, 0] < (e + 1) * n)] - e * n
+                    parts.append(connect_components(self.poses[e * n:(e + 1) * n, :2], sel,
+                                                    self.config.neighbour_range) + e * n)
+                edges = np.vstack(parts).astype(np.intp)
+            self._edges = edges
         return self._edges
 
     @property

@@ -19,6 +19,7 @@ COMM_MODELS = ("disk", "probability")
 DYNAMICS = ("unicycle", "single_integrator")
 RENDER_MODES = ("human", "rgb_array")
 LINK_DROP_MODES = ("symmetric", "one_sided")
+GRAPHS = ("knn", "knn_connected")  # = envs.swarm_comm.graph.GRAPHS
 
 PRESETS: dict[str, dict[str, Any]] = {
     # Fig. 4 of the paper: 8 Turtlebot3-like unicycles, 3 nearest neighbours, v ∈ [0, 0.1], ω ∈ [-1, 1],
@@ -67,6 +68,7 @@ class SwarmCommConfig:
     n_robots: int = 8
     neighbours: int = 3
     neighbour_range: float | None = None
+    graph: str = "knn"
     comm_model: str = "disk"
     comm_radius: float = 0.5
     p_max: float = 0.9
@@ -105,6 +107,7 @@ class SwarmCommConfig:
         if self.neighbour_range is not None:
             put("neighbour_range", check_positive("neighbour_range", self.neighbour_range))
         check_choice("comm_model", self.comm_model, COMM_MODELS)
+        check_choice("graph", self.graph, GRAPHS)
         check_choice("dynamics", self.dynamics, DYNAMICS)
         if self.render_mode is not None:
             check_choice("render_mode", self.render_mode, RENDER_MODES)

@@ -98,6 +98,11 @@ in the observation (integer ≥ 1; the paper's experiment uses 3).
 ``neighbour_range=None``: if a positive float, k-NN links longer than this are cut (masked in the
 observation, absent from the graph).
 
+``graph="knn"``: the communication graph. ``"knn"`` is the k-NN union (the paper's |N_i| = 3), which
+can split the swarm into closed groups: safety holds, but consensus then averages within each group
+and a group can hold back forever. ``"knn_connected"`` adds the fewest shortest links that reconnect
+it (within ``neighbour_range``, if set); the observation's neighbour slots stay the k nearest.
+
 ``comm_model="disk"``: ``"disk"`` (the OR constraint, §V-A) or ``"probability"`` (the Gaussian link
 model, §V-B).
 
@@ -183,7 +188,7 @@ from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm.config import ENV_NAME, SwarmCommConfig, make_config
 from envs.swarm_comm.faults import Faults
-from envs.swarm_comm.graph import Neighbours, edges_from_slots, k_nearest
+from envs.swarm_comm.graph import Neighbours, connect_components, edges_from_slots, k_nearest
 from envs.swarm_comm.world import link_status, make_barrier, make_dynamics, requirement_met, sample_start
 
 
@@ -312,8 +317,14 @@ class SwarmCommEnv(ParallelEnv):
     def communication_edges(self) -> Edges:
         """``(E, 2)`` intp undirected edges ``i < j`` of the current k-NN graph, unique, sorted."""
         if self._edges is None:
-            self._edges = edges_from_slots(self._nb.slots, self._nb.mask)
+            self._edges = self._graph_edges()
         return self._edges
+
+    def _graph_edges(self) -> Edges:
+        edges = edges_from_slots(self._nb.slots, self._nb.mask)
+        if self.config.graph == "knn_connected":
+            edges = connect_components(self._poses[:, :2], edges, self.config.neighbour_range)
+        return edges
 
     @property
     def neighbour_slots(self) -> np.ndarray:
@@ -337,7 +348,7 @@ class SwarmCommEnv(ParallelEnv):
         self._edges = None
         if cfg.faults:
             # links of failed robots leave the graph; the rest may drop this step
-            self._edges = self.faults.live_edges(edges_from_slots(self._nb.slots, self._nb.mask))
+            self._edges = self.faults.live_edges(self._graph_edges())
             self.faults.sample_links(len(self._edges), self.np_random)
         live = ~self.faults.failed
         if live.all():

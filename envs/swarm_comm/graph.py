@@ -185,3 +185,42 @@ def edges_from_slots_batched(slots: IntArray, mask: BoolArray, n: int) -> Edges:
     adj &= np.triu(np.ones((n, n), dtype=bool), 1)
     e, i, j = np.nonzero(adj)
     return np.stack([e * n + i, e * n + j], axis=1).astype(np.intp, copy=False)
+
+
+GRAPHS = ("knn", "knn_connected")
+
+
+def connect_components(positions: Positions, edges: Edges, neighbour_range: float | None = None) -> Edges:
+    """Add the fewest shortest links that make the graph connected (``graph="knn_connected"``).
+
+    The k-NN union can split a swarm into closed groups; consensus then tracks each group's average,
+    not the swarm's, and a group may hold back forever although the swarm is safe (a liveness failure;
+    safety is unaffected because W stays doubly stochastic). While there are several components, the
+    smallest one is joined to the nearest robot outside it (a Borůvka step). With ``neighbour_range`` a
+    bridge longer than the range is not added (robots out of range cannot talk), so the graph may stay
+    split. Returns the edges ``i < j``, unique, sorted.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    p = np.asarray(positions, dtype=np.float64)
+    n = p.shape[0]
+    extra: list[tuple[int, int]] = []
+    while n > 1:
+        e = np.vstack([edges, np.array(extra, dtype=np.intp).reshape(-1, 2)])
+        graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+        n_comp, labels = connected_components(graph, directed=False)
+        if n_comp == 1:
+            break
+        c = int(np.argmin(np.bincount(labels)))
+        inside, outside = np.flatnonzero(labels == c), np.flatnonzero(labels != c)
+        dist, j = cKDTree(p[outside]).query(p[inside], k=1)
+        m = int(np.argmin(dist))
+        if neighbour_range is not None and dist[m] > neighbour_range:
+            break
+        a, b = int(inside[m]), int(outside[j[m]])
+        extra.append((min(a, b), max(a, b)))
+    if not extra:
+        return edges
+    out = np.unique(np.vstack([edges, np.array(extra, dtype=np.intp)]), axis=0)
+    return out.astype(np.intp, copy=False)
