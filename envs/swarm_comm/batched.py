@@ -20,7 +20,7 @@ from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm.config import SwarmCommConfig, make_config
 from envs.swarm_comm.env import _float32_inside
 from envs.swarm_comm.graph import connect_components, edges_from_slots_batched, k_nearest_batched
-from envs.swarm_comm.world import link_status, make_barrier, make_dynamics, sample_start
+from envs.swarm_comm.world import make_barrier, make_dynamics, pose_terms, sample_start
 
 
 class BatchedSwarmComm:
@@ -87,10 +87,8 @@ class BatchedSwarmComm:
 
     def _update(self) -> None:
         p, cfg = self.poses, self.config
-        self._cos_sin = (np.cos(p[:, 2]), np.sin(p[:, 2]))
-        self._d_goal = np.hypot(p[:, 0] - self.goal[0], p[:, 1] - self.goal[1])
-        rb = p[:, :2] - self.base_station
-        self._in_range, self._link = link_status(np.einsum("ij,ij->i", rb, rb), cfg)
+        self._cos_sin, self._d_goal, self._in_range, self._link = pose_terms(p, self.goal, self.base_station,
+                                                                             cfg)
         self._nb = k_nearest_batched(p[:, :2].reshape(self.n_envs, self.n_robots, 2), cfg.neighbours,
                                      cfg.neighbour_range)
         self._edges = None

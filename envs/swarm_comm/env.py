@@ -189,7 +189,7 @@ from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm.config import ENV_NAME, SwarmCommConfig, make_config
 from envs.swarm_comm.faults import Faults
 from envs.swarm_comm.graph import Neighbours, connect_components, edges_from_slots, k_nearest
-from envs.swarm_comm.world import link_status, make_barrier, make_dynamics, requirement_met, sample_start
+from envs.swarm_comm.world import make_barrier, make_dynamics, pose_terms, requirement_met, sample_start
 
 
 def _float32_inside(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -340,10 +340,8 @@ class SwarmCommEnv(ParallelEnv):
     def _update(self) -> None:
         """Recompute everything that depends on the poses (once per reset/step)."""
         p, cfg = self._poses, self.config
-        self._cos_sin = (np.cos(p[:, 2]), np.sin(p[:, 2]))
-        self._d_goal = np.hypot(p[:, 0] - self.goal[0], p[:, 1] - self.goal[1])
-        rb = p[:, :2] - self.base_station
-        self._in_range, self._link = link_status(np.einsum("ij,ij->i", rb, rb), cfg)
+        self._cos_sin, self._d_goal, self._in_range, self._link = pose_terms(p, self.goal, self.base_station,
+                                                                             cfg)
         self._nb: Neighbours = k_nearest(p[:, :2], cfg.neighbours, cfg.neighbour_range)
         self._edges = None
         if cfg.faults:

@@ -70,3 +70,13 @@ def requirement_met(in_range: BoolArray, link: FloatArray, cfg: SwarmCommConfig)
     if cfg.comm_model == "disk":
         return bool(in_range.any())
     return bool(-np.expm1(np.sum(np.log1p(-link))) >= cfg.min_success)
+
+
+def pose_terms(poses: States, goal: FloatArray, base: FloatArray, cfg: SwarmCommConfig):
+    """What the env and its batched twin derive from the poses before the graph: ``(cos θ, sin θ)``,
+    the distance to the goal, and the base-station link (:func:`link_status`), all ``(n,)``."""
+    cos_sin = (np.cos(poses[:, 2]), np.sin(poses[:, 2]))
+    d_goal = np.hypot(poses[:, 0] - goal[0], poses[:, 1] - goal[1])
+    rb = poses[:, :2] - base
+    in_range, link = link_status(np.einsum("ij,ij->i", rb, rb), cfg)
+    return cos_sin, d_goal, in_range, link
