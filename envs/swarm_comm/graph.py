@@ -20,6 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ccbf_marl.types import BoolArray, Edges, FloatArray, IntArray, Positions
+from envs.swarm_comm import graph_kernels
 
 BRUTE_MAX = 64
 
@@ -86,6 +87,9 @@ def k_nearest(positions: Positions, k: int, neighbour_range: float | None = None
     if k_eff <= 0:
         return Neighbours(np.repeat(own, k, axis=1), np.zeros((n, k), dtype=bool), np.zeros((n, k, 2)))
     if method == "auto":
+        if n <= BRUTE_MAX and graph_kernels.HAVE_NUMBA:  # the compiled twin of "brute", bit-identical
+            slots, mask, rel = graph_kernels.knn_small(p[None], k, neighbour_range)
+            return Neighbours(slots[0].astype(np.intp, copy=False), mask[0], rel[0])
         method = "brute" if n <= BRUTE_MAX else "kdtree"
     if method == "brute":
         cand, d2, rel = _brute(p, k_eff)
@@ -110,6 +114,8 @@ def k_nearest(positions: Positions, k: int, neighbour_range: float | None = None
 def edges_from_slots(slots: IntArray, mask: BoolArray) -> Edges:
     """``(E, 2)`` intp undirected edges ``(i, j)``, ``i < j``, unique, sorted lexicographically."""
     n = slots.shape[0]
+    if n <= BRUTE_MAX and graph_kernels.HAVE_NUMBA:
+        return graph_kernels.edges_small(slots[None], mask[None])
     if n <= BRUTE_MAX:  # small swarms: a symmetric adjacency matrix beats sorting the pair codes
         adj = np.zeros((n, n), dtype=bool)
         adj[np.arange(n)[:, None], slots] = mask
@@ -139,6 +145,10 @@ def k_nearest_batched(positions: FloatArray, k: int, neighbour_range: float | No
     E, n, _ = p.shape
     k_eff = min(k, n - 1)
     offset = (np.arange(E, dtype=np.intp) * n)[:, None, None]
+    if 0 < k_eff and n <= BRUTE_MAX and graph_kernels.HAVE_NUMBA:
+        slots, mask, rel = graph_kernels.knn_small(p, k, neighbour_range)
+        return Neighbours((slots + offset).astype(np.intp).reshape(E * n, k), mask.reshape(E * n, k),
+                          rel.reshape(E * n, k, 2))
     if k_eff <= 0 or n > BRUTE_MAX:
         parts = [k_nearest(p[e], k, neighbour_range) for e in range(E)]
         slots = np.stack([q.slots for q in parts]) + offset
@@ -178,6 +188,9 @@ def edges_from_slots_batched(slots: IntArray, mask: BoolArray, n: int) -> Edges:
     E = rows // n
     if n > BRUTE_MAX:
         return edges_from_slots(slots, mask)
+    if graph_kernels.HAVE_NUMBA:
+        local = slots - (np.arange(rows, dtype=np.intp) // n * n)[:, None]
+        return graph_kernels.edges_small(local.reshape(E, n, -1), mask.reshape(E, n, -1))
     local = (slots - (np.arange(rows, dtype=np.intp) // n * n)[:, None]).reshape(E, n, -1)
     adj = np.zeros((E, n, n), dtype=bool)
     adj[np.arange(E)[:, None, None], np.arange(n)[None, :, None], local] = mask.reshape(E, n, -1)
