@@ -93,7 +93,11 @@ def batched_rate(n_envs: int, shield: str, seconds: float, seed: int) -> tuple[f
 def main(argv=None) -> list[dict]:
     args = parse_args(argv)
     secs = 1.0 if args.quick else args.seconds
-    from mpe2 import simple_spread_v3
+    try:  # the baseline the figures were measured with; mpe2 >= 1.2 renamed it (pyproject pins < 1.2)
+        from mpe2 import simple_spread_v3 as spread
+    except ImportError:  # pragma: no cover - a newer mpe2 installed by hand
+        from mpe2 import simple_spread_v4 as spread
+    spread_name = spread.__name__.rsplit(".", 1)[-1]
 
     from ccbf_marl import CCBFShield
     from envs import swarm_comm_v0
@@ -122,9 +126,9 @@ def main(argv=None) -> list[dict]:
             rate, agents = batched_rate(E, shield, secs, args.seed)
             add("batched", f"SwarmVecEnv E={E} n=8 {shield}", agents, rate)
     for N in args.mpe:
-        rate, agents = dict_rate(lambda N=N: simple_spread_v3.parallel_env(N=N, continuous_actions=True),
+        rate, agents = dict_rate(lambda N=N: spread.parallel_env(N=N, continuous_actions=True),
                                  secs, args.seed)
-        add("dict", f"mpe2 simple_spread_v3 N={N}", agents, rate)
+        add("dict", f"mpe2 {spread_name} N={N}", agents, rate)
 
     def get(name):
         return next(r for r in rows if r["name"] == name)
@@ -136,7 +140,7 @@ def main(argv=None) -> list[dict]:
             r = get(f"swarm_comm_v0 n={n} {mode}")["env_steps_per_s"]
             print(f"  n={n:<5} {mode:<10} shielded/raw steps/s = {r / raw:.2f}")
     if 10 in args.mpe and 8 in args.sizes:
-        mpe = get("mpe2 simple_spread_v3 N=10")["agent_steps_per_s"]
+        mpe = get(f"mpe2 {spread_name} N=10")["agent_steps_per_s"]
         shielded = get("swarm_comm_v0 n=8 sampled")["agent_steps_per_s"]
         print(f"  shielded n=8 (sampled) vs MPE2 N=10 agent-steps/s = {shielded / mpe:.1f}x (target >= 20x)")
     if args.json:
