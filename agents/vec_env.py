@@ -66,7 +66,6 @@ class SwarmVecEnv(VecEnv):
         self._seed = seed
         self._actions: np.ndarray | None = None
         self.last = None  # the last step's FilterResult, for callbacks and tests
-        self.episode_returns = np.zeros(w.rows)
         self.shield_totals = dict.fromkeys(("slot_steps", "intervened", "cost", "fallback", "delta_u"), 0.0)
 
     # -- SB3 API -----------------------------------------------------------------------------------
@@ -76,7 +75,6 @@ class SwarmVecEnv(VecEnv):
         obs = self.world.reset(seed=seed)
         self._reset_seeds()
         self.core.reset(self.world.poses)
-        self.episode_returns[:] = 0.0
         self.reset_infos = [{} for _ in range(self.num_envs)]
         return self._full(obs)
 
@@ -104,7 +102,6 @@ class SwarmVecEnv(VecEnv):
         t["delta_u"] += float(res.delta.sum())
         # one small dict per slot is SB3's contract; only the Safety-Gymnasium "cost" goes in it
         infos = [{"cost": c} for c in cost_rows.tolist()]
-        self.episode_returns += reward
         if truncated.any():
             rows = np.flatnonzero(dones)
             for r in rows:
@@ -113,7 +110,6 @@ class SwarmVecEnv(VecEnv):
             new = w.reset_envs(truncated)
             self.core.reset_rows(w.poses, rows)
             full[rows] = self._full(new)[rows]
-            self.episode_returns[rows] = 0.0
         return full, reward.astype(np.float32), dones, infos
 
     def set_poses(self, poses: np.ndarray) -> np.ndarray:
@@ -125,7 +121,6 @@ class SwarmVecEnv(VecEnv):
         obs = self.world.set_poses(poses)
         self.world.t[:] = 0
         self.core.reset(self.world.poses)
-        self.episode_returns[:] = 0.0
         return self._full(obs)
 
     def _full(self, obs: np.ndarray) -> np.ndarray:

@@ -140,6 +140,13 @@ class CCBFShield(BaseParallelWrapper):
             raise ValueError(f"CCBFShield: no action for live agent(s) {missing}; every live agent must act")
         c = self.core.filter.dynamics.control_dim
         u = np.zeros((len(self._agents), c))
+        try:  # fast path: every action converts at once; the loop below names the one that does not
+            stacked = np.array([actions[a] for a in live], dtype=np.float64)
+        except (TypeError, ValueError):
+            stacked = None
+        if stacked is not None and stacked.shape == (len(live), c):
+            u[[self._row[a] for a in live]] = stacked
+            return u
         for a in live:
             try:
                 r = np.asarray(actions[a], dtype=np.float64)

@@ -35,52 +35,52 @@ PACKAGES = ("ccbf-marl", "numpy", "scipy", "gymnasium", "pettingzoo", "stable_ba
 class Args:
     """Command-line arguments of the training run (defaults: the repository's pretrained model)."""
 
-    timesteps: int = 2_000_000
+    timesteps: int = TrainConfig.timesteps
     """total environment transitions, counted per robot slot (one batch step = n_envs · n_robots)"""
-    n_robots: int = 8
+    n_robots: int = TrainConfig.n_robots
     """robots per swarm"""
-    comm_model: str = "disk"
+    comm_model: str = TrainConfig.comm_model
     """base-station link model: ``disk`` (OR constraint) or ``probability``"""
-    neighbours: int = 3
+    neighbours: int = TrainConfig.neighbours
     """k nearest neighbours in each robot's observation (changes the observation size)"""
-    max_cycles: int = 400
+    max_cycles: int = TrainConfig.max_cycles
     """steps per training episode (the env's default, the same as evaluation)"""
-    shield: str = "sampled"
+    shield: str = TrainConfig.shield
     """the shield's mode while training: ``sampled``, ``continuous`` or ``off``"""
-    gamma_shield: float = 5.0
+    gamma_shield: float = TrainConfig.gamma_shield
     """γ of the shield's condition"""
-    k_l: float = 5.0
+    k_l: float = TrainConfig.k_L
     """consensus gain k_L of the shield"""
-    intervention_penalty: float = 0.0
+    intervention_penalty: float = TrainConfig.intervention_penalty
     """λ ≥ 0: each robot's reward gets ``−λ·‖Δu‖`` (Δu = filtered − nominal action)"""
-    seed: int = 0
+    seed: int = TrainConfig.seed
     """seed of the env copies and of PPO"""
-    n_envs: int = 8
+    n_envs: int = TrainConfig.n_envs
     """swarm copies stepped together (SB3 slots = n_envs · n_robots)"""
-    learning_rate: float = 1e-3
+    learning_rate: float = TrainConfig.learning_rate
     """Adam learning rate"""
-    n_steps: int = 128
+    n_steps: int = TrainConfig.n_steps
     """batch steps per rollout (a rollout holds n_steps · n_envs · n_robots transitions)"""
-    batch_size: int = 2048
+    batch_size: int = TrainConfig.batch_size
     """minibatch size of the PPO update"""
-    n_epochs: int = 5
+    n_epochs: int = TrainConfig.n_epochs
     """passes over each rollout"""
-    gamma: float = 0.99
+    gamma: float = TrainConfig.gamma
     """discount factor"""
-    gae_lambda: float = 0.95
+    gae_lambda: float = TrainConfig.gae_lambda
     """GAE λ"""
-    clip_range: float = 0.2
+    clip_range: float = TrainConfig.clip_range
     """PPO clip range"""
-    ent_coef: float = 0.0
+    ent_coef: float = TrainConfig.ent_coef
     """entropy bonus coefficient"""
-    log_std_init: float = -0.5
+    log_std_init: float = TrainConfig.log_std_init
     """initial log std of the Gaussian policy"""
-    net_arch: list[int] = field(default_factory=lambda: [64, 64])
+    net_arch: list[int] = field(default_factory=lambda: list(TrainConfig.net_arch))
     """hidden layer sizes of the actor and of the critic"""
-    torch_threads: int = 1
+    torch_threads: int = TrainConfig.torch_threads
     """torch intra-op threads (1 is fastest for this small MLP: with 2 threads on 2 busy cores torch
     spins and runs several times slower)"""
-    store: str = "nominal"
+    store: str = TrainConfig.store
     """what the learner stores: ``nominal`` (the sampled action) or ``filtered`` (the executed one,
     with its log-probability recomputed)"""
     out: str = "outputs/ppo"

@@ -129,11 +129,6 @@ def edges_from_slots(slots: IntArray, mask: BoolArray) -> Edges:
     return np.stack([code // n, code % n], axis=1).astype(np.intp)
 
 
-def degrees(edges: Edges, n: int) -> IntArray:
-    """``(n,)`` the degree of every robot in the undirected graph."""
-    return np.bincount(edges.ravel(), minlength=n)
-
-
 def k_nearest_batched(positions: FloatArray, k: int, neighbour_range: float | None = None) -> Neighbours:
     """:func:`k_nearest` for ``E`` swarms at once: ``positions`` ``(E, n, 2)``.
 

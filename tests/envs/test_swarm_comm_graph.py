@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ccbf_marl.consensus import degrees
 from envs import swarm_comm_v0
-from envs.swarm_comm.graph import degrees, edges_from_slots, k_nearest
+from envs.swarm_comm.graph import edges_from_slots, k_nearest
 
 
 def _check_edges(edges: np.ndarray, n: int) -> None:
