@@ -36,6 +36,22 @@ from ccbf_marl.solvers import is_fallback
 from envs.swarm_comm.batched import BatchedSwarmComm
 
 
+class _SharedInfo(dict):
+    """A read-only info dict that several slots share (see ``SwarmVecEnv.step_wait``); copy it to edit."""
+
+    def _refuse(self, *args, **kwargs):
+        raise TypeError("SwarmVecEnv shares this info dict between slots; it is read-only. Copy it first: "
+                        "info = dict(info)")
+
+    __setitem__ = __delitem__ = update = pop = popitem = clear = setdefault = __ior__ = _refuse
+
+    def __reduce__(self):  # pickles (e.g. into a replay buffer) as the plain dict it reads as
+        return dict, (dict(self),)
+
+
+_COST_INFOS = np.array([_SharedInfo(cost=0.0), _SharedInfo(cost=1.0)], dtype=object)
+
+
 class SwarmVecEnv(VecEnv):
     """``E·n`` robot slots of ``E`` swarm copies as one SB3 VecEnv (module docstring).
 
@@ -59,6 +75,7 @@ class SwarmVecEnv(VecEnv):
         self.core = ShieldCore(w.barrier, w.dynamics, w.n_robots, w.dt, gamma=gamma, k_L=k_L, mode=shield)
         extra = w.barrier.n_terms * w.barrier.width * (1 + w.neighbours) + 1
         inner = w.observation_space
+        self._extra, self._inner_dim = extra, inner.shape[0]
         obs_space = spaces.Box(np.concatenate([inner.low, np.full(extra, -OBS_CLIP, np.float32)]),
                                np.concatenate([inner.high, np.full(extra, OBS_CLIP, np.float32)]),
                                dtype=np.float32)
@@ -72,11 +89,11 @@ class SwarmVecEnv(VecEnv):
     def reset(self) -> np.ndarray:
         seed = self._seeds[0] if self._seeds[0] is not None else self._seed
         self._seed = None
-        obs = self.world.reset(seed=seed)
+        self.world.reset(seed=seed)
         self._reset_seeds()
         self.core.reset(self.world.poses)
         self.reset_infos = [{} for _ in range(self.num_envs)]
-        return self._full(obs)
+        return self._full()
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
@@ -84,11 +101,12 @@ class SwarmVecEnv(VecEnv):
     def step_wait(self):
         w = self.world
         res = self.core.decide(w.poses, w.communication_edges(), self._actions)
-        obs, reward, cost, truncated, _ = w.step(res.u)
+        _, reward, cost, truncated, _ = w.step(res.u, observe=False)
         self.core.observe(w.poses)
         self.last = res
-        reward = reward - self.penalty * res.delta
-        full = self._full(obs)
+        if self.penalty:
+            reward = reward - self.penalty * res.delta
+        full = self._full()
         n = self.n_robots
         dones = np.repeat(truncated, n)
         cost_rows = np.repeat(cost, n)
@@ -100,16 +118,19 @@ class SwarmVecEnv(VecEnv):
         t["cost"] += float(cost.sum()) * n
         t["fallback"] += int(np.count_nonzero(fallback))
         t["delta_u"] += float(res.delta.sum())
-        # one small dict per slot is SB3's contract; only the Safety-Gymnasium "cost" goes in it
-        infos = [{"cost": c} for c in cost_rows.tolist()]
+        # One dict per slot is SB3's contract. Building E·n fresh dicts cost more than the whole physics
+        # at 1024 × 8, so a slot gets one of two shared read-only dicts, {"cost": 0.0} or {"cost": 1.0}
+        # (SB3 and its wrappers only write to the infos of finished slots, or copy first); a finished
+        # slot gets its own plain dict.
+        infos = _COST_INFOS[(cost_rows > 0.0).view(np.int8)].tolist()
         if truncated.any():
             rows = np.flatnonzero(dones)
             for r in rows:
-                infos[r]["terminal_observation"] = full[r].copy()
-                infos[r]["TimeLimit.truncated"] = True
-            new = w.reset_envs(truncated)
+                infos[r] = {"cost": float(cost_rows[r]), "terminal_observation": full[r].copy(),
+                            "TimeLimit.truncated": True}
+            w.reset_envs(truncated)
             self.core.reset_rows(w.poses, rows)
-            full[rows] = self._full(new)[rows]
+            full[rows] = self._full()[rows]
         return full, reward.astype(np.float32), dones, infos
 
     def set_poses(self, poses: np.ndarray) -> np.ndarray:
@@ -118,14 +139,16 @@ class SwarmVecEnv(VecEnv):
 
         For tests and for comparing with the dict env from the same start (``env.unwrapped.poses``).
         """
-        obs = self.world.set_poses(poses)
+        self.world.set_poses(poses)
         self.world.t[:] = 0
         self.core.reset(self.world.poses)
-        return self._full(obs)
+        return self._full()
 
-    def _full(self, obs: np.ndarray) -> np.ndarray:
-        extra = self.core.features(self.world.neighbour_slots, self.world.neighbour_mask)
-        return np.concatenate([obs, extra], axis=1)
+    def _full(self) -> np.ndarray:
+        """The slots' observations: the env's columns, then the shield's, filled in one buffer."""
+        w = self.world
+        out = w.observe(extra=self._extra)
+        return self.core.features(w.neighbour_slots, w.neighbour_mask, out=out, col0=self._inner_dim)
 
     def close(self) -> None:
         pass

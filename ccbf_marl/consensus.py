@@ -24,6 +24,7 @@ from collections import deque
 
 import numpy as np
 
+from ccbf_marl import consensus_kernels
 from ccbf_marl.barriers import ConsensusBarrier
 from ccbf_marl.errors import ConfigError, check_positive
 from ccbf_marl.types import BoolArray, Edges, FloatArray, Locals, States
@@ -122,6 +123,15 @@ class ConsensusFilter:
         if self.y is None:
             raise RuntimeError("ConsensusFilter.mix before reset(x)")
         n = self.y.shape[0]
+        if (edge_mask is None and self.flows is None and consensus_kernels.HAVE_NUMBA
+                and isinstance(edges, np.ndarray) and edges.ndim == 2 and edges.shape[1] == 2
+                and edges.dtype == np.intp):
+            # the compiled loop: the same arithmetic in the same order, so the same w bit for bit
+            w, bad = consensus_kernels.mix(np.ascontiguousarray(self.y.reshape(n, -1)), edges,
+                                           self.k_L * self.dt)
+            if bad < 0:
+                self.w = w.reshape(self.y.shape)
+                return self.w
         e = check_edges(edges, n)
         if edge_mask is not None:
             mask = np.asarray(edge_mask, dtype=bool)

@@ -34,6 +34,18 @@ def wrap_angle(theta: FloatArray) -> FloatArray:
     return (theta + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def _chord(half: FloatArray, dt: float) -> FloatArray:
+    """``dt·sin(h)/h`` (``dt`` at ``h = 0``), the chord per unit v, with ``h = ω·dt/2``.
+
+    Written as ``sin(h)/h``, not ``np.sinc(h/π)``: the same operations as the compiled filter
+    (:mod:`ccbf_marl.kernels`) and world step (:mod:`envs.swarm_comm.world_kernels`), so the numpy and
+    the compiled paths agree to the last bit wherever numpy's ``sin``/``cos`` are libm's.
+    """
+    h = np.asarray(half, dtype=np.float64)
+    safe = np.where(h != 0.0, h, 1.0)
+    return dt * np.where(h != 0.0, np.sin(safe) / safe, 1.0)
+
+
 @dataclass(frozen=True)
 class Unicycle:
     """Turtlebot3-like unicycle, controls ``[v, ω]`` with ``v ∈ [0, v_max]``, ``ω ∈ [-w_max, w_max]`` (§VI).
@@ -71,7 +83,7 @@ class Unicycle:
         """The exact one-step map ``x⁺ = F(x, u, dt)`` (module docstring)."""
         v, w = u[..., 0], u[..., 1]
         half = 0.5 * w * dt
-        s = dt * np.sinc(half / np.pi)          # dt·sinc(ω·dt/2): the chord per unit v (module docstring)
+        s = _chord(half, dt)
         heading = x[..., 2] + half
         out = np.empty_like(x)
         # x + v·d with d = s·(cos, sin), in the same order as displacement() and the fused kernel
@@ -83,8 +95,7 @@ class Unicycle:
     def displacement(self, x: States, w: FloatArray, dt: float) -> FloatArray:
         """``(…, 2)`` the position change per unit v over one step at turn rate ``w``: ``p⁺ = p + v·d``."""
         half = 0.5 * w * dt
-        # np.sinc(t) = sin(πt)/(πt), so sinc(half) in the unnormalised sense is np.sinc(half/π).
-        s = dt * np.sinc(half / np.pi)
+        s = _chord(half, dt)
         heading = x[..., 2] + half
         return np.stack([s * np.cos(heading), s * np.sin(heading)], axis=-1)
 

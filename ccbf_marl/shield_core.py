@@ -16,6 +16,7 @@ import warnings
 
 import numpy as np
 
+from ccbf_marl import consensus_kernels
 from ccbf_marl.barriers import ConsensusBarrier
 from ccbf_marl.consensus import EXCHANGES, ConsensusFilter
 from ccbf_marl.dynamics import Dynamics
@@ -107,15 +108,28 @@ class ShieldCore:
         """The innovation step after the env moved."""
         return self.consensus.update(np.asarray(x_next, dtype=float))
 
-    def features(self, slots, mask, estimates: FloatArray | None = None) -> FloatArray:
+    def features(self, slots, mask, estimates: FloatArray | None = None, out: np.ndarray | None = None,
+                 col0: int = 0) -> FloatArray:
         """``(rows, Y·(1 + k) + 1)`` the fields the shield appends to each robot's observation: own y
         (flattened), own estimate, and the neighbours' y-messages in the ``(rows, k)`` slots (indices
-        into the same rows), zeros where ``mask`` is False; clipped to ``±OBS_CLIP``."""
+        into the same rows), zeros where ``mask`` is False; clipped to ``±OBS_CLIP``, float32.
+
+        With ``out`` (float32, ``(rows, ≥ col0 + width)``) the fields are written into
+        ``out[:, col0:col0 + width]`` and ``out`` is returned (the SB3 adapter's observation buffer).
+        """
         y = self.consensus.y.reshape(len(slots), -1)
-        nbr = (y[slots] * mask[..., None]).reshape(len(slots), -1)
         est = self.estimates if estimates is None else estimates
-        out = np.concatenate([y, est[:, None], nbr], axis=1)
-        return np.clip(out, -OBS_CLIP, OBS_CLIP).astype(np.float32)
+        if consensus_kernels.HAVE_NUMBA:  # the same values, one compiled pass
+            if out is None:
+                out, col0 = np.empty((len(slots), y.shape[1] * (1 + slots.shape[1]) + 1), np.float32), 0
+            return consensus_kernels.features(np.ascontiguousarray(y), est, slots, mask, OBS_CLIP, out, col0)
+        nbr = (y[slots] * mask[..., None]).reshape(len(slots), -1)
+        fields = np.clip(np.concatenate([y, est[:, None], nbr], axis=1), -OBS_CLIP, OBS_CLIP)
+        fields = fields.astype(np.float32)
+        if out is None:
+            return fields
+        out[:, col0:col0 + fields.shape[1]] = fields
+        return out
 
     @property
     def y(self) -> Locals:

@@ -17,6 +17,7 @@ from gymnasium.utils import seeding
 from ccbf_marl.types import Edges, FloatArray, States
 from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
+from envs.swarm_comm import world_kernels
 from envs.swarm_comm.config import SwarmCommConfig, make_config
 from envs.swarm_comm.env import _float32_inside
 from envs.swarm_comm.graph import connect_components, edges_from_slots_batched, k_nearest_batched
@@ -53,6 +54,9 @@ class BatchedSwarmComm:
         self.np_random, _ = seeding.np_random(None)
         self.poses: States = np.zeros((self.rows, 3))
         self.t = np.zeros(self.n_envs, dtype=np.int64)
+        # the compiled step of world_kernels (same values as the numpy one, bit for bit); unicycle only
+        self._compiled = world_kernels.HAVE_NUMBA and cfg.dynamics == "unicycle"
+        self._frozen = np.zeros(self.rows, dtype=bool)   # no failures in the batch: nobody is frozen
         self.render_mode = None  # SB3 asks; the batch does not render (use the dict env for that)
 
     # -- state ---------------------------------------------------------------------------------------
@@ -85,17 +89,27 @@ class BatchedSwarmComm:
         self._reached = self._d_goal <= self.config.goal_radius
         return self._observations()
 
-    def _update(self) -> None:
+    def _update(self, terms: world_kernels.StepTerms | None = None) -> None:
         p, cfg = self.poses, self.config
-        self._cos_sin, self._d_goal, self._in_range, self._link = pose_terms(p, self.goal, self.base_station,
-                                                                             cfg)
+        if terms is None:
+            self._cos_sin, self._d_goal, self._in_range, self._link = pose_terms(p, self.goal,
+                                                                                 self.base_station, cfg)
+        else:
+            self._cos_sin, self._d_goal, self._in_range, self._link = (terms.cos_sin, terms.d_goal,
+                                                                       terms.in_range, terms.link)
         self._nb = k_nearest_batched(p[:, :2].reshape(self.n_envs, self.n_robots, 2), cfg.neighbours,
                                      cfg.neighbour_range)
         self._edges = None
 
-    def _observations(self) -> np.ndarray:
+    def _observations(self, out: np.ndarray | None = None) -> np.ndarray:
         return obs_mod.observe_all(self.poses, self._cos_sin, self.goal, self.base_station, self._link,
-                                   self._nb, self.config.obs_clip)
+                                   self._nb, self.config.obs_clip, out=out)
+
+    def observe(self, extra: int = 0) -> np.ndarray:
+        """``(E·n, D + extra)`` float32: the current observations in the first ``D`` columns, ``extra``
+        columns left for the caller to fill (the SB3 adapter appends the shield's fields there)."""
+        out = np.empty((self.rows, self.observation_space.shape[0] + extra), dtype=np.float32)
+        return self._observations(out)
 
     # -- the shield protocol, on stacked rows ---------------------------------------------------------
     def communication_edges(self) -> Edges:
@@ -133,11 +147,14 @@ class BatchedSwarmComm:
         return -np.expm1(log_fail) >= self.config.min_success
 
     # -- step ------------------------------------------------------------------------------------------
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, FloatArray, FloatArray, np.ndarray, dict]:
+    def step(self, actions: np.ndarray, observe: bool = True
+             ) -> tuple[np.ndarray | None, FloatArray, FloatArray, np.ndarray, dict]:
         """Advance all copies one period.
 
         Args:
             actions: ``(E·n, 2)`` finite actions (out-of-bounds rows are clipped and counted).
+            observe: build the observations; ``False`` returns None in their place (a caller that
+                builds them itself with :meth:`observe` saves one pass).
         Returns:
             observations ``(E·n, D)`` float32, rewards ``(E·n,)``, cost ``(E,)``, truncated ``(E,)`` bool
             and an info dict of arrays (``clipped`` ``(E·n,)``, ``at_goal`` ``(E·n,)``).
@@ -150,16 +167,23 @@ class BatchedSwarmComm:
             raise ValueError(f"action of row {bad} (env {bad // self.n_robots}, robot "
                              f"{bad % self.n_robots}) is not finite: {u[bad].tolist()}")
         cfg = self.config
-        u, clipped = self.dynamics.clip(u)
-        d_prev = self._d_goal
-        self.poses = self.dynamics.step(self.poses, u, self.dt)
-        self._update()
-        bonus, self._reached = rew_mod.arrival(self._d_goal, cfg.goal_radius, self._reached,
-                                               cfg.arrival_bonus)
-        r = (rew_mod.progress(d_prev, self._d_goal, cfg.progress_coef) + bonus
-             + rew_mod.effort(u, self._effort_scale, cfg.effort_coef))
+        if self._compiled:  # one compiled pass: clip, move, pose terms, rewards (world_kernels)
+            terms = world_kernels.advance(self.poses, u, self._frozen, cfg, self.goal, self.base_station,
+                                          self._d_goal, self._reached)
+            clipped, r = terms.clipped, terms.reward
+            self.poses = terms.poses
+            self._update(terms)
+        else:
+            u, clipped = self.dynamics.clip(u)
+            d_prev = self._d_goal
+            self.poses = self.dynamics.step(self.poses, u, self.dt)
+            self._update()
+            bonus, self._reached = rew_mod.arrival(self._d_goal, cfg.goal_radius, self._reached,
+                                                   cfg.arrival_bonus)
+            r = (rew_mod.progress(d_prev, self._d_goal, cfg.progress_coef) + bonus
+                 + rew_mod.effort(u, self._effort_scale, cfg.effort_coef))
         self.t += 1
         truncated = self.t >= self.max_cycles
         cost = 1.0 - self.requirement_met().astype(np.float64)
         info = {"clipped": clipped, "at_goal": self._d_goal <= cfg.goal_radius}
-        return self._observations(), r, cost, truncated, info
+        return (self._observations() if observe else None), r, cost, truncated, info

@@ -186,6 +186,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from ccbf_marl.types import Edges, States
 from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
+from envs.swarm_comm import world_kernels
 from envs.swarm_comm.config import ENV_NAME, SwarmCommConfig, make_config
 from envs.swarm_comm.faults import Faults
 from envs.swarm_comm.graph import Neighbours, connect_components, edges_from_slots, k_nearest
@@ -243,6 +244,8 @@ class SwarmCommEnv(ParallelEnv):
         self._box = cfg.dynamics == "unicycle"
         self._low, self._high = self.dynamics.control_low, self.dynamics.control_high
         self._no_clip = np.zeros(cfg.n_robots, dtype=bool)
+        # the compiled step of world_kernels (same values as the numpy one, bit for bit); unicycle only
+        self._compiled = world_kernels.HAVE_NUMBA and cfg.dynamics == "unicycle"
         if cfg.dynamics == "single_integrator":
             self._effort_scale[:] = cfg.speed
         self.np_random, self.np_random_seed = None, None
@@ -337,11 +340,16 @@ class SwarmCommEnv(ParallelEnv):
         return self._nb.mask
 
     # -- internals ---------------------------------------------------------------------------------
-    def _update(self) -> None:
-        """Recompute everything that depends on the poses (once per reset/step)."""
+    def _update(self, terms: world_kernels.StepTerms | None = None) -> None:
+        """Recompute everything that depends on the poses (once per reset/step); ``terms`` carries the
+        pose terms when the compiled step already computed them."""
         p, cfg = self._poses, self.config
-        self._cos_sin, self._d_goal, self._in_range, self._link = pose_terms(p, self.goal, self.base_station,
-                                                                             cfg)
+        if terms is None:
+            self._cos_sin, self._d_goal, self._in_range, self._link = pose_terms(p, self.goal,
+                                                                                 self.base_station, cfg)
+        else:
+            self._cos_sin, self._d_goal, self._in_range, self._link = (terms.cos_sin, terms.d_goal,
+                                                                       terms.in_range, terms.link)
         self._nb: Neighbours = k_nearest(p[:, :2], cfg.neighbours, cfg.neighbour_range)
         self._edges = None
         if cfg.faults:
@@ -428,19 +436,27 @@ class SwarmCommEnv(ParallelEnv):
             raise RuntimeError(f"{ENV_NAME}: step() called before reset() or after the episode ended "
                                "(all agents truncated); call reset() first")
         cfg = self.config
-        u, clipped = self._clip(self._parse_actions(actions))
-        self.clip_count += int(np.count_nonzero(clipped))
-        d_prev = self._d_goal
+        u = self._parse_actions(actions)
         if cfg.failure_model:
             self.faults.fail(self.num_moves, self.np_random)
+        if self._compiled:  # one compiled pass: clip, move, pose terms, rewards (world_kernels)
+            terms = world_kernels.advance(self._poses, u, self.faults.failed, cfg, self.goal,
+                                          self.base_station, self._d_goal, self._reached)
+            clipped, r = terms.clipped, terms.reward
+            self._poses = terms.poses
+            self._update(terms)
+        else:
+            u, clipped = self._clip(u)
+            d_prev = self._d_goal
             if self.faults.failed.any():                 # a failed robot stops moving
                 u = np.where(self.faults.failed[:, None], 0.0, u)
-        self._poses = self.dynamics.step(self._poses, u, self.dt)
-        self._update()
-        bonus, self._reached = rew_mod.arrival(self._d_goal, cfg.goal_radius, self._reached,
-                                               cfg.arrival_bonus)
-        r = (rew_mod.progress(d_prev, self._d_goal, cfg.progress_coef) + bonus
-             + rew_mod.effort(u, self._effort_scale, cfg.effort_coef))
+            self._poses = self.dynamics.step(self._poses, u, self.dt)
+            self._update()
+            bonus, self._reached = rew_mod.arrival(self._d_goal, cfg.goal_radius, self._reached,
+                                                   cfg.arrival_bonus)
+            r = (rew_mod.progress(d_prev, self._d_goal, cfg.progress_coef) + bonus
+                 + rew_mod.effort(u, self._effort_scale, cfg.effort_coef))
+        self.clip_count += int(np.count_nonzero(clipped))
         self.num_moves += 1
         done = self.num_moves >= self.max_cycles
         agents = self.agents

@@ -27,6 +27,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ccbf_marl.types import FloatArray, States
+from envs.swarm_comm import world_kernels
 from envs.swarm_comm.graph import Neighbours
 
 HEAD = 7  # entries before the neighbour slots
@@ -81,8 +82,12 @@ def state_space(n: int, obs_clip: float) -> spaces.Box:
 
 
 def observe_all(poses: States, cos_sin: tuple[FloatArray, FloatArray], goal: FloatArray,
-                base: FloatArray, link: FloatArray, nb: Neighbours, obs_clip: float) -> np.ndarray:
+                base: FloatArray, link: FloatArray, nb: Neighbours, obs_clip: float,
+                out: np.ndarray | None = None, backend: str = "auto") -> np.ndarray:
     """``(n, 7 + 3k)`` float32 observations of all robots (layout in the module docstring).
+
+    With numba the compiled loop of :mod:`envs.swarm_comm.world_kernels` fills the rows (the same values,
+    bit for bit); ``backend="numpy"`` forces the array code below.
 
     Args:
         poses: ``(n, 3)`` robot poses.
@@ -92,8 +97,14 @@ def observe_all(poses: States, cos_sin: tuple[FloatArray, FloatArray], goal: Flo
         link: ``(n,)`` the link entry (index 6).
         nb: the neighbour slots, with their world-frame offsets.
         obs_clip: the clipping bound of positions.
+        out: a float32 ``(n, ≥ 7 + 3k)`` buffer to fill (its first ``7 + 3k`` columns; a wrapper may
+            append its own fields after them) and return; a fresh one if None.
     """
     n, k = nb.slots.shape
+    if out is None:
+        out = np.empty((n, HEAD + 3 * k), dtype=np.float32)
+    if backend == "auto" and world_kernels.HAVE_NUMBA:
+        return world_kernels.observe(poses, cos_sin, goal, base, link, nb, obs_clip, out)
     c, s = cos_sin
     # World-frame offsets of goal, base and the k neighbours as complex numbers dx + i·dy, rotated by −θ
     # (a product with e^{−iθ} = cos θ − i·sin θ) and clipped in one go.
@@ -106,13 +117,12 @@ def observe_all(poses: States, cos_sin: tuple[FloatArray, FloatArray], goal: Flo
     flat = rel.reshape(n, 2 * (2 + k))
     np.minimum(flat, obs_clip, out=flat)  # np.clip costs several µs of Python overhead at small n
     np.maximum(flat, -obs_clip, out=flat)
-    out = np.empty((n, HEAD + 3 * k), dtype=np.float32)
     out[:, 0] = c
     out[:, 1] = s
     out[:, 2:6] = flat[:, :4]
     out[:, 6] = link
     out[:, HEAD:HEAD + 2 * k] = flat[:, 4:]
-    out[:, HEAD + 2 * k:] = nb.mask
+    out[:, HEAD + 2 * k:HEAD + 3 * k] = nb.mask
     return out
 
 

@@ -1,0 +1,83 @@
+"""Compiled loops of the consensus state (numba, optional): the mixing step and the observation fields.
+
+:meth:`ccbf_marl.consensus.ConsensusFilter.mix` is a dozen numpy calls (validation, degrees, weights, the
+flows, one ``bincount`` pair per component); at n = 8 their overhead is ~40 µs of a ~100 µs shielded
+step, and at E·n = 8192 stacked rows each pass re-reads the arrays. These loops do the same arithmetic in
+the same order — per-edge flows accumulated into the two ends in edge order, as ``np.bincount`` does,
+then added to ``y`` — so they return the numpy result bit for bit
+(``tests/ccbf_marl/test_consensus_kernels.py``); the numpy code stays the path without numba.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - exercised where numba is absent
+    numba = None
+
+HAVE_NUMBA = numba is not None
+
+
+def _mix(flat, edges, kdt, out):
+    """``out = W·flat`` over ``edges`` (``ConsensusFilter.mix``); returns −1, or the first invalid edge."""
+    n, K = flat.shape
+    m_edges = edges.shape[0]
+    deg = np.zeros(n)
+    for m in range(m_edges):
+        i, j = edges[m, 0], edges[m, 1]
+        if i < 0 or j <= i or j >= n:
+            return m
+        deg[i] += 1.0
+        deg[j] += 1.0
+    into_lo = np.zeros((n, K))
+    into_hi = np.zeros((n, K))
+    for m in range(m_edges):
+        i, j = edges[m, 0], edges[m, 1]
+        eps = min(kdt, 1.0 / (1.0 + max(deg[i], deg[j])))
+        for c in range(K):
+            f = eps * (flat[j, c] - flat[i, c])
+            into_lo[i, c] += f
+            into_hi[j, c] += -f
+    for i in range(n):
+        for c in range(K):
+            out[i, c] = flat[i, c] + (into_lo[i, c] + into_hi[i, c])
+    return -1
+
+
+def _features(y, est, slots, mask, clip, out, col0):
+    """``ShieldCore.features`` into ``out[:, col0:]``: own y, own estimate, neighbours' y (0 if masked)."""
+    rows, K = y.shape
+    k = slots.shape[1]
+    for i in range(rows):
+        for c in range(K):
+            out[i, col0 + c] = min(max(y[i, c], -clip), clip)
+        out[i, col0 + K] = min(max(est[i], -clip), clip)
+        base = col0 + K + 1
+        for s in range(k):
+            j = slots[i, s]
+            on = 1.0 if mask[i, s] else 0.0
+            for c in range(K):
+                out[i, base + s * K + c] = min(max(y[j, c] * on, -clip), clip)
+
+
+if HAVE_NUMBA:
+    _mix_jit = numba.njit(cache=True)(_mix)
+    _features_jit = numba.njit(cache=True)(_features)
+
+
+def mix(flat: np.ndarray, edges: np.ndarray, kdt: float, backend: str = "auto") -> tuple[np.ndarray, int]:
+    """``(w (n, K), bad)``: the mixed values, and −1 or the index of the first edge not ``0 ≤ i < j < n``
+    (then ``w`` is undefined and the caller raises). ``edges`` must be an ``(E, 2)`` integer array."""
+    out = np.empty_like(flat)
+    run = _mix_jit if (HAVE_NUMBA and backend == "auto") else _mix
+    bad = run(flat, edges, float(kdt), out)
+    return out, int(bad)
+
+
+def features(y, est, slots, mask, clip, out, col0=0, backend: str = "auto") -> np.ndarray:
+    """Fill ``out[:, col0:col0 + K(1 + k) + 1]`` (float32) with the shield's fields; returns ``out``."""
+    run = _features_jit if (HAVE_NUMBA and backend == "auto") else _features
+    run(y, est, slots, mask, float(clip), out, int(col0))
+    return out

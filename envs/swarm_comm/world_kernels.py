@@ -1,0 +1,139 @@
+"""Compiled per-robot passes of the ``swarm_comm_v0`` step (numba, optional: ``pip install ccbf-marl[fast]``).
+
+The numpy step of the env makes some forty small array calls (clip, the arc, the pose terms, three reward
+terms, the observation layout). Each costs ~1 µs of overhead at n = 8 and touches memory once per call at
+E·n = 8192, so together they dominated the batched step. Two loops do the same robot by robot:
+
+* :func:`advance` — clip the action, move on the exact arc, then the pose terms (``cos θ``, ``sin θ``, the
+  distance to the goal, the base-station link) and the three reward terms;
+* :func:`observe` — the observation rows of :mod:`envs.swarm_comm.observations`, written into a caller's
+  buffer (the SB3 adapter appends the shield's fields in the same buffer).
+
+The arc is written exactly as the fused filter of :mod:`ccbf_marl.kernels` predicts it
+(``p⁺ = p + v·(dt·sin(ω dt/2)/(ω dt/2))·(cos, sin)(θ + ω dt/2)``), so with numba the shield's one-step
+prediction and the env's move are the same floating-point operations. Without numba the env uses
+:meth:`ccbf_marl.dynamics.Unicycle.step` and the numpy helpers, written with the same operations;
+``tests/envs/test_world_kernels.py`` holds the two paths together, bit for bit where numpy's ``sin``,
+``cos`` and ``hypot`` are libm's (the link probability is taken with numpy's ``exp`` in both). Unicycle
+only: the single integrator keeps the numpy path.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from envs.swarm_comm.world import link_status
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - exercised where numba is absent
+    numba = None
+
+HAVE_NUMBA = numba is not None
+
+
+def _advance(poses, u, frozen, dt, vmax, wmax, goal, base, disk, r2, goal_radius,
+             d_prev, reached, progress_coef, bonus, effort_coef, out_poses, out_cos, out_sin, out_d, out_in,
+             out_link, out_reward, out_clipped):
+    """One period for every row (module docstring); ``reached`` is updated in place."""
+    two_pi = 2.0 * math.pi
+    for i in range(poses.shape[0]):
+        v_raw, w_raw = u[i, 0], u[i, 1]
+        v = min(max(v_raw, 0.0), vmax)
+        w = min(max(w_raw, -wmax), wmax)
+        out_clipped[i] = v != v_raw or w != w_raw
+        if frozen[i]:                       # a failed robot stops (after the clip is counted)
+            v, w = 0.0, 0.0
+        half = 0.5 * w * dt
+        s = dt * (math.sin(half) / half if half != 0.0 else 1.0)
+        th = poses[i, 2]
+        x = poses[i, 0] + v * (s * math.cos(th + half))
+        y = poses[i, 1] + v * (s * math.sin(th + half))
+        th = (th + w * dt + math.pi) % two_pi - math.pi
+        out_poses[i, 0], out_poses[i, 1], out_poses[i, 2] = x, y, th
+        out_cos[i], out_sin[i] = math.cos(th), math.sin(th)
+        d = np.hypot(x - goal[0], y - goal[1])   # np.hypot: libm, compiled or not (math.hypot is not)
+        out_d[i] = d
+        rx, ry = x - base[0], y - base[1]
+        q2 = rx * rx + ry * ry
+        if disk:
+            inside = q2 <= r2
+            out_in[i], out_link[i] = inside, 1.0 if inside else 0.0
+        else:  # the caller turns q² into p = p_max·exp(−q²/R²) with numpy's exp (see advance)
+            out_link[i] = q2
+        first = d <= goal_radius and not reached[i]
+        reached[i] = reached[i] or first
+        zv, zw = v / vmax, w / wmax
+        out_reward[i] = (progress_coef * (d_prev[i] - d) + (bonus if first else 0.0)
+                         + (-effort_coef) * (zv * zv + zw * zw))
+
+
+def _observe(poses, cos, sin, goal, base, link, rel, mask, clip, out):
+    """Observation rows into ``out[:, :7 + 3k]`` (layout of :mod:`envs.swarm_comm.observations`)."""
+    n, k = mask.shape
+    for i in range(n):
+        c, s = cos[i], sin[i]
+        out[i, 0], out[i, 1] = c, s
+        # rotation by −θ as the numpy path's complex product (dx + i·dy)(c − i·s), then the clip
+        dx, dy = goal[0] - poses[i, 0], goal[1] - poses[i, 1]
+        out[i, 2] = max(min(dx * c - dy * -s, clip), -clip)
+        out[i, 3] = max(min(dx * -s + dy * c, clip), -clip)
+        dx, dy = base[0] - poses[i, 0], base[1] - poses[i, 1]
+        out[i, 4] = max(min(dx * c - dy * -s, clip), -clip)
+        out[i, 5] = max(min(dx * -s + dy * c, clip), -clip)
+        out[i, 6] = link[i]
+        for j in range(k):
+            dx, dy = rel[i, j, 0], rel[i, j, 1]
+            out[i, 7 + 2 * j] = max(min(dx * c - dy * -s, clip), -clip)
+            out[i, 8 + 2 * j] = max(min(dx * -s + dy * c, clip), -clip)
+            out[i, 7 + 2 * k + j] = 1.0 if mask[i, j] else 0.0
+
+
+if HAVE_NUMBA:
+    _advance_jit = numba.njit(cache=True)(_advance)
+    _observe_jit = numba.njit(cache=True)(_observe)
+
+
+class StepTerms:
+    """What :func:`advance` computes for all rows (arrays, ``(N,)`` unless noted)."""
+
+    __slots__ = ("clipped", "cos_sin", "d_goal", "in_range", "link", "poses", "reward")
+
+    def __init__(self, poses, cos_sin, d_goal, in_range, link, reward, clipped) -> None:
+        self.poses, self.cos_sin, self.d_goal = poses, cos_sin, d_goal
+        self.in_range, self.link, self.reward, self.clipped = in_range, link, reward, clipped
+
+
+def advance(poses, u, frozen, cfg, goal, base, d_prev, reached, backend: str = "auto") -> StepTerms:
+    """Clip, move and score every row in one pass (unicycle; module docstring).
+
+    Args:
+        poses: ``(N, 3)`` poses; u: ``(N, 2)`` finite actions (clipped here); frozen: ``(N,)`` bool, rows
+            that stand still whatever their action (failed robots).
+        cfg: the env's :class:`~envs.swarm_comm.config.SwarmCommConfig`.
+        goal, base: ``(2,)`` goal centre and base station. d_prev: ``(N,)`` distances to the goal before
+            the move. reached: ``(N,)`` bool, robots already paid the arrival bonus; updated in place.
+        backend: ``"auto"`` (numba) or ``"python"`` (the same loop uncompiled, for tests).
+    """
+    N = poses.shape[0]
+    out = StepTerms(np.empty((N, 3)), (np.empty(N), np.empty(N)), np.empty(N), np.empty(N, dtype=np.bool_),
+                    np.empty(N), np.empty(N), np.empty(N, dtype=np.bool_))
+    run = _advance_jit if (HAVE_NUMBA and backend == "auto") else _advance
+    run(poses, u, frozen, float(cfg.dt), float(cfg.v_max), float(cfg.w_max), goal, base,
+        cfg.comm_model == "disk", float(cfg.comm_radius) ** 2, float(cfg.goal_radius), d_prev, reached,
+        float(cfg.progress_coef), float(cfg.arrival_bonus), float(cfg.effort_coef), out.poses, out.cos_sin[0],
+        out.cos_sin[1], out.d_goal, out.in_range, out.link, out.reward, out.clipped)
+    if cfg.comm_model != "disk":
+        # numpy's vectorised exp may differ from libm's by an ulp; taking numpy's here keeps the link
+        # bit-identical to the numpy path (world.link_status), which the requirement and the cost read
+        out.in_range, out.link = link_status(out.link, cfg)
+    return out
+
+
+def observe(poses, cos_sin, goal, base, link, nb, obs_clip, out, backend: str = "auto") -> np.ndarray:
+    """Fill ``out[:, :7 + 3k]`` (float32, possibly wider) with the observations; returns ``out``."""
+    run = _observe_jit if (HAVE_NUMBA and backend == "auto") else _observe
+    run(poses, cos_sin[0], cos_sin[1], goal, base, link, nb.rel, nb.mask, float(obs_clip), out)
+    return out

@@ -1,0 +1,74 @@
+"""The compiled consensus loops equal the numpy code bit for bit (``ccbf_marl/consensus_kernels.py``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ccbf_marl import ConfigError, consensus_kernels, or_constraint
+from ccbf_marl.consensus import ConsensusFilter, mix, mixing_weights
+from ccbf_marl.dynamics import Unicycle
+from ccbf_marl.shield_core import OBS_CLIP, ShieldCore
+
+from .util import random_graph
+
+BACKENDS = ["python", pytest.param("auto", marks=pytest.mark.skipif(not consensus_kernels.HAVE_NUMBA,
+                                                                     reason="no numba"))]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_mix_kernel_equals_numpy_mix(backend):
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        n = int(rng.integers(2, 60))
+        K = int(rng.integers(1, 4))
+        edges = random_graph(rng, n, rng.uniform(0.05, 1.0)).astype(np.intp)
+        k_L, dt = rng.uniform(1, 50), rng.uniform(0.01, 0.2)
+        y = rng.normal(size=(n, K)) * 10.0 ** rng.integers(-3, 4)
+        want = mix(y, edges, mixing_weights(edges, n, k_L, dt))
+        got, bad = consensus_kernels.mix(y, edges, k_L * dt, backend=backend)
+        assert bad == -1
+        np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("bad_edge", [[3, 3], [4, 2], [-1, 2], [0, 9]])
+def test_filter_mix_rejects_bad_edges_on_the_compiled_path_too(bad_edge):
+    f = ConsensusFilter(or_constraint((0.0, 0.0), 1.0), k_L=5.0, dt=0.05)
+    f.reset(np.zeros((9, 3)))
+    edges = np.array([[0, 1], bad_edge, [5, 6]], dtype=np.intp)
+    with pytest.raises(ConfigError, match="0 <= i < j < n"):
+        f.mix(edges)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_features_kernel_equals_numpy_fields(backend, monkeypatch):
+    rng = np.random.default_rng(1)
+    n, k = 40, 5
+    core = ShieldCore(or_constraint((0.0, 0.0), 1.0), Unicycle(), n, 0.05)
+    core.reset(np.column_stack([rng.uniform(-0.5, 0.5, (n, 2)), np.zeros(n)]))
+    core.consensus.y = rng.normal(size=(n, 1, 1)) * np.where(rng.random((n, 1, 1)) < 0.1, 1e4, 1.0)
+    slots = rng.integers(0, n, size=(n, k)).astype(np.intp)
+    mask = rng.random((n, k)) < 0.7
+    est = rng.normal(size=n) * 2e3                                     # some beyond ±OBS_CLIP
+    monkeypatch.setattr(consensus_kernels, "HAVE_NUMBA", False)
+    want = core.features(slots, mask, est)
+    monkeypatch.undo()
+    assert (np.abs(want) == np.float32(OBS_CLIP)).any()
+    out = np.full((n, 3 + want.shape[1]), -5.0, dtype=np.float32)
+    y = core.y.reshape(n, -1)
+    got = consensus_kernels.features(y, est, slots, mask, OBS_CLIP, out, 3, backend=backend)
+    np.testing.assert_array_equal(got[:, 3:], want)
+    np.testing.assert_array_equal(got[:, :3], -5.0)
+
+
+def test_filter_mix_takes_the_same_values_on_both_paths(monkeypatch):
+    """ConsensusFilter.mix with the kernel and without it: the same w (and so the same trajectory)."""
+    rng = np.random.default_rng(2)
+    n = 30
+    x = np.column_stack([rng.uniform(-1, 1, (n, 2)), np.zeros(n)])
+    edges = random_graph(rng, n, 0.3).astype(np.intp)
+    f = ConsensusFilter(or_constraint((0.0, 0.0), 1.0), k_L=5.0, dt=0.05)
+    f.reset(x)
+    fast = f.mix(edges).copy()
+    monkeypatch.setattr(consensus_kernels, "HAVE_NUMBA", False)
+    np.testing.assert_array_equal(f.mix(edges), fast)
