@@ -12,10 +12,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from ccbf_marl import kernels as filter_kernels
+
 try:
     import numba
+    from numba import prange  # plain range outside a parallel compile
 except ImportError:  # pragma: no cover - exercised where numba is absent
-    numba = None
+    numba, prange = None, range
 
 HAVE_NUMBA = numba is not None
 
@@ -50,7 +53,7 @@ def _features(y, est, slots, mask, clip, out, col0):
     """``ShieldCore.features`` into ``out[:, col0:]``: own y, own estimate, neighbours' y (0 if masked)."""
     rows, K = y.shape
     k = slots.shape[1]
-    for i in range(rows):
+    for i in prange(rows):
         for c in range(K):
             out[i, col0 + c] = min(max(y[i, c], -clip), clip)
         out[i, col0 + K] = min(max(est[i], -clip), clip)
@@ -64,7 +67,8 @@ def _features(y, est, slots, mask, clip, out, col0):
 
 if HAVE_NUMBA:
     _mix_jit = numba.njit(cache=True)(_mix)
-    _features_jit = numba.njit(cache=True)(_features)
+    # (serial, threaded): rows are independent, so both give the same bits
+    _FEATURES = (numba.njit(cache=True)(_features), numba.njit(cache=True, parallel=True)(_features))
 
 
 def mix(flat: np.ndarray, edges: np.ndarray, kdt: float, backend: str = "auto") -> tuple[np.ndarray, int]:
@@ -78,6 +82,9 @@ def mix(flat: np.ndarray, edges: np.ndarray, kdt: float, backend: str = "auto") 
 
 def features(y, est, slots, mask, clip, out, col0=0, backend: str = "auto") -> np.ndarray:
     """Fill ``out[:, col0:col0 + K(1 + k) + 1]`` (float32) with the shield's fields; returns ``out``."""
-    run = _features_jit if (HAVE_NUMBA and backend == "auto") else _features
+    if HAVE_NUMBA and backend == "auto":
+        run = _FEATURES[len(y) >= filter_kernels.PARALLEL_MIN_ROWS]
+    else:
+        run = _features
     run(y, est, slots, mask, float(clip), out, int(col0))
     return out

@@ -157,7 +157,7 @@ def _holds(x, y, v, dx, dy, w, phi, n, rhs, P):
 
 def _loop(robot, prange=range):
     def run(x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status, out_est, out_delta,
-            out_clipped):
+            out_flags):
         for i in prange(x.shape[0]):
             v, om, st, est, dv, cl = robot(x[i, 0], x[i, 1], x[i, 2], w[i], phi[i], u[i, 0], u[i, 1], n, rho,
                                            gamma, dt, vmax, wmax, P, mode)
@@ -166,7 +166,8 @@ def _loop(robot, prange=range):
             out_status[i] = st
             out_est[i] = est
             out_delta[i] = dv
-            out_clipped[i] = cl
+            out_flags[i, 0] = cl                                   # clipped
+            out_flags[i, 1] = dv > 0.0 and st != INVALID_NOMINAL   # intervened
     return run
 
 
@@ -188,7 +189,8 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backen
     """The fused filter for all rows.
 
     Returns ``u (N, 2)``, ``status (N,) int8``, ``estimate (N,)``, ``delta (N,)`` (``|v − v_nom|``: ω is
-    never changed beyond its clip) and ``clipped (N,) bool``.
+    never changed beyond its clip), ``clipped (N,) bool`` and ``intervened (N,) bool`` (``delta > 0`` on
+    a valid nominal).
 
     Args:
         x: ``(N, 3)`` poses; w: ``(N,)`` mixed consensus values; phi: ``(N,)`` φ at x; u: ``(N, 2)`` nominals.
@@ -203,7 +205,7 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backen
     out_status = np.empty(N, dtype=np.int8)
     out_est = np.empty(N)
     out_delta = np.empty(N)
-    out_clipped = np.empty(N, dtype=np.bool_)
+    out_flags = np.empty((N, 2), dtype=np.bool_)
     if backend == "numba" and _run_jit is None:
         raise ImportError("backend='numba' needs numba: pip install 'ccbf-marl[fast]'")
     if backend in ("auto", "numba") and _run_jit is not None:
@@ -213,8 +215,8 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backen
     run(np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(w, dtype=np.float64),
         np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
         float(n), float(rho), float(gamma), float(dt), float(vmax), float(wmax), params, int(mode), out_u,
-        out_status, out_est, out_delta, out_clipped)
-    return out_u, out_status, out_est, out_delta, out_clipped
+        out_status, out_est, out_delta, out_flags)
+    return out_u, out_status, out_est, out_delta, out_flags[:, 0], out_flags[:, 1]
 
 
 HAVE_NUMBA = numba is not None

@@ -40,7 +40,9 @@ class EpisodeStats:
     recovery_steps: int | None = None
 
     def add(self, barrier_true: float, violated: bool, estimate: np.ndarray, status: np.ndarray,
-            intervened: np.ndarray, delta: np.ndarray, clipped: np.ndarray) -> None:
+            intervened: np.ndarray, delta: np.ndarray, clipped: np.ndarray,
+            fallback: np.ndarray | None = None) -> None:
+        """One step's decisions (``fallback``: ``is_fallback(status)`` if the caller has it)."""
         self.steps += 1
         self.robot_steps += status.size
         self.violation_steps += int(violated)
@@ -48,7 +50,7 @@ class EpisodeStats:
         self.min_estimate = min(self.min_estimate, float(estimate.min()))
         self.interventions += int(np.count_nonzero(intervened))
         self.delta_u_sum += float(delta.sum())
-        self.fallbacks += int(np.count_nonzero(is_fallback(status)))
+        self.fallbacks += int(np.count_nonzero(is_fallback(status) if fallback is None else fallback))
         self.invalid_nominals += int(np.count_nonzero(status == INVALID_NOMINAL))
         self.clipped += int(np.count_nonzero(clipped))
 

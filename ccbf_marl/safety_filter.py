@@ -143,11 +143,11 @@ class SafetyFilter:
         x, z, u_nom = self._check(x, z, u_nominal)
         if self._fused:
             phi = self.barrier.phi(x) if phi is None else phi
-            u, status, est, delta, clipped = kernels.sampled_unicycle_radial(
+            u, status, est, delta, clipped, intervened = kernels.sampled_unicycle_radial(
                 x, z[:, 0, 0], phi[:, 0, 0], u_nom, self.n, self.rho, self.dt, self.dynamics.v_max,
                 self.dynamics.w_max, self.barrier.radial_params, mode=_KERNEL_MODES[self.mode],
                 gamma=self.gamma)
-            return FilterResult(u, status, (delta > 0.0) & (status != INVALID_NOMINAL), clipped, delta, est)
+            return FilterResult(u, status, intervened, clipped, delta, est)
         rows = x.shape[0]
         valid = np.all(np.isfinite(u_nom), axis=1)
         fallback = self.dynamics.fallback(u_nom)

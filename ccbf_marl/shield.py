@@ -101,6 +101,7 @@ class CCBFShield(BaseParallelWrapper):
         self._K = self.barrier.n_terms * self.barrier.width
         self._k = int(base.neighbours)
         extra = self._K * (1 + self._k) + 1
+        self._extra = extra
         self._obs_spaces = {}
         for a in self._agents:
             inner = env.observation_space(a)
@@ -119,8 +120,17 @@ class CCBFShield(BaseParallelWrapper):
         mask = base.neighbour_mask
         if not self.core.live.all():  # a failed neighbour sends no message
             mask = mask & self.core.live[base.neighbour_slots]
-        extra = self.core.features(base.neighbour_slots, mask, est)
         names = list(obs)
+        arr = getattr(base, "observation_array", None) if self.env is base else None
+        if arr is not None and names == self._agents and arr.shape[0] == len(names):
+            # the env's own (n, D) array of these rows (protocol attribute): one copy into the wide
+            # buffer, the shield's fields written next to it, then row views (no per-agent call)
+            d = arr.shape[1]
+            full = np.empty((len(names), d + self._extra), dtype=np.float32)
+            full[:, :d] = arr
+            self.core.features(base.neighbour_slots, mask, est, out=full, col0=d)
+            return dict(zip(names, full, strict=True))
+        extra = self.core.features(base.neighbour_slots, mask, est)
         rows = [self._row[a] for a in names]
         # one concatenation for all robots, then row views (not one concatenate call per agent)
         full = np.concatenate([np.stack([obs[a] for a in names]), extra[rows]], axis=1)
@@ -145,6 +155,8 @@ class CCBFShield(BaseParallelWrapper):
         except (TypeError, ValueError):
             stacked = None
         if stacked is not None and stacked.shape == (len(live), c):
+            if live == self._agents:                 # every agent acts, in agent order: rows as they are
+                return stacked
             u[[self._row[a] for a in live]] = stacked
             return u
         for a in live:
@@ -196,7 +208,10 @@ class CCBFShield(BaseParallelWrapper):
             res.intervened[dead] = False
         live = self.env.agents
         row = self._row
-        filtered = {a: res.u[row[a]] for a in live}
+        if live == self._agents:
+            filtered = dict(zip(live, res.u, strict=True))
+        else:
+            filtered = {a: res.u[row[a]] for a in live}
         obs, rewards, terms, truncs, infos = self.env.step(filtered)
         self.core.observe(base.poses)
         self._t += 1
@@ -217,9 +232,10 @@ class CCBFShield(BaseParallelWrapper):
         # the env's cost judges the requirement itself; an env without one is judged by B < 0
         costs = [info["cost"] for info in infos.values() if "cost" in info]
         violated = any(c > 0.0 for c in costs) if costs else b < 0.0
-        self.stats.add(b, violated, est[live], res.status, res.intervened, res.delta, res.clipped)
-        self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated)
         fallback = is_fallback(res.status)
+        self.stats.add(b, violated, est if live.all() else est[live], res.status, res.intervened, res.delta,
+                       res.clipped, fallback)
+        self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated)
         if self.mode != "off" and fallback.any() and not self._warned:
             self._warned = True  # once per episode; every event is counted in the summary and the log
             names = [self._agents[i] for i in np.flatnonzero(fallback)[:10]]

@@ -253,6 +253,9 @@ class SwarmCommEnv(ParallelEnv):
         self.num_moves = 0
         self._poses: States | None = None
         self._renderer = None
+        # the last observations as one (n, D) float32 array in agent order, whose rows are the values of
+        # the observation dict (the shield reads it instead of re-stacking the dict; read-only use)
+        self.observation_array: np.ndarray | None = None
 
     # -- spaces ------------------------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:
@@ -370,6 +373,7 @@ class SwarmCommEnv(ParallelEnv):
                                 self._nb, self.config.obs_clip)
         if self.config.failure_model:
             o = np.concatenate([o, self.faults.failed[:, None].astype(np.float32)], axis=1)
+        self.observation_array = o
         return dict(zip(self.agents, o, strict=True))
 
     def _infos(self, clipped: list[bool]) -> dict[str, dict[str, Any]]:

@@ -24,12 +24,14 @@ import math
 
 import numpy as np
 
+from ccbf_marl import kernels as filter_kernels
 from envs.swarm_comm.world import link_status
 
 try:
     import numba
+    from numba import prange  # plain range outside a parallel compile
 except ImportError:  # pragma: no cover - exercised where numba is absent
-    numba = None
+    numba, prange = None, range
 
 HAVE_NUMBA = numba is not None
 
@@ -39,7 +41,7 @@ def _advance(poses, u, frozen, dt, vmax, wmax, goal, base, disk, r2, goal_radius
              out_link, out_reward, out_clipped):
     """One period for every row (module docstring); ``reached`` is updated in place."""
     two_pi = 2.0 * math.pi
-    for i in range(poses.shape[0]):
+    for i in prange(poses.shape[0]):
         v_raw, w_raw = u[i, 0], u[i, 1]
         v = min(max(v_raw, 0.0), vmax)
         w = min(max(w_raw, -wmax), wmax)
@@ -73,7 +75,7 @@ def _advance(poses, u, frozen, dt, vmax, wmax, goal, base, disk, r2, goal_radius
 def _observe(poses, cos, sin, goal, base, link, rel, mask, clip, out):
     """Observation rows into ``out[:, :7 + 3k]`` (layout of :mod:`envs.swarm_comm.observations`)."""
     n, k = mask.shape
-    for i in range(n):
+    for i in prange(n):
         c, s = cos[i], sin[i]
         out[i, 0], out[i, 1] = c, s
         # rotation by −θ as the numpy path's complex product (dx + i·dy)(c − i·s), then the clip
@@ -92,8 +94,19 @@ def _observe(poses, cos, sin, goal, base, link, rel, mask, clip, out):
 
 
 if HAVE_NUMBA:
-    _advance_jit = numba.njit(cache=True)(_advance)
-    _observe_jit = numba.njit(cache=True)(_observe)
+    # (serial, threaded) builds; rows are independent, so both give the same bits
+    _ADVANCE = (numba.njit(cache=True)(_advance), numba.njit(cache=True, parallel=True)(_advance))
+    _OBSERVE = (numba.njit(cache=True)(_observe), numba.njit(cache=True, parallel=True)(_observe))
+else:  # pragma: no cover
+    _ADVANCE, _OBSERVE = (_advance, _advance), (_observe, _observe)
+
+
+def _pick(builds, python, rows: int, backend: str):
+    """The uncompiled loop (``backend="python"`` or no numba), else the serial or the threaded build
+    (from ``ccbf_marl.kernels.PARALLEL_MIN_ROWS`` rows)."""
+    if not HAVE_NUMBA or backend == "python":
+        return python
+    return builds[rows >= filter_kernels.PARALLEL_MIN_ROWS]
 
 
 class StepTerms:
@@ -120,7 +133,7 @@ def advance(poses, u, frozen, cfg, goal, base, d_prev, reached, backend: str = "
     N = poses.shape[0]
     out = StepTerms(np.empty((N, 3)), (np.empty(N), np.empty(N)), np.empty(N), np.empty(N, dtype=np.bool_),
                     np.empty(N), np.empty(N), np.empty(N, dtype=np.bool_))
-    run = _advance_jit if (HAVE_NUMBA and backend == "auto") else _advance
+    run = _pick(_ADVANCE, _advance, N, backend)
     run(poses, u, frozen, float(cfg.dt), float(cfg.v_max), float(cfg.w_max), goal, base,
         cfg.comm_model == "disk", float(cfg.comm_radius) ** 2, float(cfg.goal_radius), d_prev, reached,
         float(cfg.progress_coef), float(cfg.arrival_bonus), float(cfg.effort_coef), out.poses, out.cos_sin[0],
@@ -134,6 +147,6 @@ def advance(poses, u, frozen, cfg, goal, base, d_prev, reached, backend: str = "
 
 def observe(poses, cos_sin, goal, base, link, nb, obs_clip, out, backend: str = "auto") -> np.ndarray:
     """Fill ``out[:, :7 + 3k]`` (float32, possibly wider) with the observations; returns ``out``."""
-    run = _observe_jit if (HAVE_NUMBA and backend == "auto") else _observe
+    run = _pick(_OBSERVE, _observe, len(poses), backend)
     run(poses, cos_sin[0], cos_sin[1], goal, base, link, nb.rel, nb.mask, float(obs_clip), out)
     return out

@@ -40,7 +40,7 @@ def test_kernel_matches_the_general_filter(name, dt, backend):
     n = 400
     x, w, u = boundary_case(rng, barrier, n)
     general = SafetyFilter(barrier, Unicycle(), n, gamma=5.0, dt=dt, fused=False)(x, w, u)
-    uk, status, est, delta, clipped = sampled_unicycle_radial(
+    uk, status, est, delta, clipped, intervened = sampled_unicycle_radial(
         x, w[:, 0, 0], barrier.phi(x)[:, 0, 0], u, n, general_rho(n, dt), dt, 0.1, 1.0,
         barrier.radial_params, backend=backend)
     assert general.intervened.sum() > 20
@@ -49,6 +49,7 @@ def test_kernel_matches_the_general_filter(name, dt, backend):
     np.testing.assert_allclose(est, general.estimate, atol=1e-12)
     np.testing.assert_allclose(delta, general.delta, atol=1e-12)
     np.testing.assert_array_equal(clipped, general.clipped)
+    np.testing.assert_array_equal(intervened, general.intervened)
 
 
 def general_rho(n, dt, gamma=5.0):
@@ -72,18 +73,17 @@ def test_continuous_mode_kernel_matches_the_general_path(name, gamma):
 
 
 @pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
-def test_parallel_kernel_is_bit_identical():
+def test_parallel_kernel_is_bit_identical(monkeypatch):
+    from ccbf_marl import kernels
     barrier = BARRIERS["probability"]
     rng = np.random.default_rng(4)
     n = 30_000
     x, w, u = boundary_case(rng, barrier, n)
     args = (x, w[:, 0, 0], barrier.phi(x)[:, 0, 0], u, n, 0.9, 0.05, 0.1, 1.0, barrier.radial_params)
-    par = sampled_unicycle_radial(*args)                    # n ≥ PARALLEL_MIN_ROWS: the prange loop
-    from ccbf_marl import kernels
-    seq = [np.empty((n, 2)), np.empty(n, np.int8), np.empty(n), np.empty(n), np.empty(n, bool)]
-    kernels._run_jit(np.ascontiguousarray(x), np.ascontiguousarray(args[1]), np.ascontiguousarray(args[2]),
-                     np.ascontiguousarray(u), float(n), 0.9, 0.0, 0.05, 0.1, 1.0, barrier.radial_params,
-                     kernels.SAMPLED, *seq)
+    assert n >= kernels.PARALLEL_MIN_ROWS
+    par = sampled_unicycle_radial(*args)                    # the prange loop
+    monkeypatch.setattr(kernels, "PARALLEL_MIN_ROWS", n + 1)
+    seq = sampled_unicycle_radial(*args)                    # the serial loop
     for p_, s_ in zip(par, seq, strict=True):
         np.testing.assert_array_equal(p_, s_)
 
