@@ -1,42 +1,96 @@
-"""Speed of the env and the shield: dict API (raw vs each shield mode), the batched array path, MPE2.
+"""Speed of the env and the shield: dict API (raw, each shield mode and solver), the array path, batched
+copies, the filter vs a per-robot OSQP loop, MPE2, and SB3 PPO rollouts with and without the shield.
 
-All rates in one run, so ratios compare like with like on a noisy machine. Dict-API rows draw one
-uniform random action per agent from its action box (seeded) and time ``step`` only; batched rows time
-``SwarmVecEnv.step`` (E copies × n robots, shield included) on fixed random actions.
+All rates come from one run, so ratios compare like with like on a noisy machine.
 
-    python scripts/bench_speed.py --quick          # ~1 minute
-    python scripts/bench_speed.py --json outputs/bench_speed.json
+* ``dict`` rows: ``swarm_comm_v0`` through the PettingZoo dict API, raw (no wrapper) or wrapped in
+  ``CCBFShield`` (``off``, ``sampled``, ``continuous``; ``continuous-osqp`` is continuous mode with
+  ``solver="osqp"``). One uniform random action per agent from its box (seeded, drawn outside the
+  timer); only ``step`` is timed (episode resets are not). Continuous modes run at ``dt = 0.02`` (their
+  guarantee needs a small ``n·γ·dt``), the others at the env's 0.05. MPE2's ``simple_spread`` rows
+  are timed the same way.
+* ``array`` rows: ``SwarmVecEnv(n_envs=E, n_robots=n, shield=...).step`` (E copies × n robots as arrays,
+  shield included), fresh random actions drawn outside the timer. E = 1 is the "array path" the dict
+  path is compared with; E > 1 are the batched rows.
+* ``filter`` rows: one ``SafetyFilter`` call for all n robots (the shield's fused filter) next to the
+  per-robot OSQP loop of ``scripts/bench_filter.py`` on the same inputs (robot-solves/s).
+* ``ppo`` rows: SB3 ``PPO("MlpPolicy")`` on ``VecMonitor(SwarmVecEnv(E copies × 8 robots))`` with the
+  shield ``off`` and ``sampled``, and on a zero-cost VecEnv with the same spaces, slot count and episode
+  ends (preallocated zeros): SB3's own ceiling. Rollout slot-steps/s, the iteration (rollout + train)
+  time, and the time spent in the shield (``ShieldCore.decide/observe/features/reset_rows``, timed
+  in place).
+  The three models run interleaved, one iteration each per round, the first round discarded.
+
+    python scripts/bench_speed.py --quick          # ~1.5 minutes
+    python scripts/bench_speed.py --json outputs/bench_speed.json --plot   # docs/figures/bench_speed.png
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
+import _common  # first: it puts this checkout on sys.path
 import numpy as np
+
+# Targets of the performance issue (ratios from rows of one run).
+TARGET_VS_MPE = 20.0           # × MPE2 simple_spread N = 10, agent-steps/s, shielded dict env at n = 10
+TARGET_BATCHED = 3e6           # agent-steps/s, SwarmVecEnv 1024 × 8, shield on
+TARGET_STEP_US = 1000.0        # µs per shielded step at n = 1000, one env (array path)
+TARGET_DICT_VS_ARRAY = 2.0     # dict path time / array path time at n = 1000
+TARGET_SHIELD_SHARE = 0.05     # shield time / PPO iteration time
+TARGET_CEILING = 0.90          # shielded rollout slot-steps/s / zero-cost ceiling
+
+DEFAULT_PLOT = "docs/figures/bench_speed.png"
 
 
 @dataclass
 class Args:
     """Command-line arguments."""
 
-    sizes: list[int] = field(default_factory=lambda: [8, 100, 1000])
-    """robot counts for the dict-API rows"""
-    modes: list[str] = field(default_factory=lambda: ["raw", "off", "sampled", "continuous"])
-    """``raw`` (no wrapper) and CCBFShield modes"""
+    sizes: list[int] = field(default_factory=lambda: [8, 10, 100, 1000, 10000])
+    """robot counts of the dict-API rows"""
+    modes: list[str] = field(
+        default_factory=lambda: ["raw", "off", "sampled", "continuous", "continuous-osqp"])
+    """``raw`` (no wrapper) and CCBFShield modes; ``continuous-osqp`` = continuous with solver="osqp\""""
+    large: int = 10000
+    """from this n on only ``large_modes`` run (time budget)"""
+    large_modes: list[str] = field(default_factory=lambda: ["raw", "sampled"])
+    """the modes of the dict rows at n ≥ ``large``"""
+    array_sizes: list[int] = field(default_factory=lambda: [8, 100, 1000])
+    """robot counts n of the array-path rows (one env, shield sampled)"""
     batch: list[int] = field(default_factory=lambda: [1, 64, 1024])
-    """env copies E of the batched rows (n = 8 robots each)"""
+    """env copies E of the batched rows (n = 8 robots each, shield off and sampled)"""
+    filter_sizes: list[int] = field(default_factory=lambda: [8, 1000])
+    """n of the SafetyFilter vs per-robot OSQP loop rows"""
     mpe: list[int] = field(default_factory=lambda: [3, 10, 30])
-    """N of MPE2's simple_spread_v3 rows"""
+    """N of MPE2's simple_spread rows"""
+    ppo: bool = True
+    """run the SB3 PPO section (``--no-ppo`` skips it)"""
+    ppo_envs: int = 64
+    """env copies E of the PPO section (× 8 robots = SB3 slots)"""
+    ppo_steps: int = 128
+    """PPO n_steps (vec steps per rollout)"""
+    ppo_batch: int = 2048
+    """PPO batch_size (capped at the rollout size)"""
+    ppo_epochs: int = 5
+    """PPO n_epochs"""
+    ppo_rounds: int = 5
+    """timed PPO iterations per model (after one discarded warm-up iteration)"""
+    ppo_threads: int = 1
+    """torch intra-op threads in the PPO section, 1 as in training (TrainConfig.torch_threads); 0 leaves
+    torch's default (one per core; on a shared 2-core machine its iterations vary up to 20×)"""
     seconds: float = 3.0
     """timed budget per row"""
     quick: bool = False
-    """shorter budget (1 s per row)"""
+    """shorter budget: 1 s per row, 2 timed PPO iterations"""
     json: str = ""
-    """write the figures to this path"""
+    """write every row and the target checks to this path"""
+    plot: str = ""
+    """write the scaling plot to this path (``--plot`` alone: docs/figures/bench_speed.png)"""
     seed: int = 0
     """seed of envs and actions"""
 
@@ -47,106 +101,475 @@ def parse_args(argv=None) -> Args:
         default = f.default_factory() if callable(f.default_factory) else f.default
         name = f"--{f.name.replace('_', '-')}"
         if isinstance(default, bool):
-            p.add_argument(name, action="store_true")
+            p.add_argument(name, action=argparse.BooleanOptionalAction, default=default)
         elif isinstance(default, list):
             p.add_argument(name, type=type(default[0]), nargs="+", default=default)
+        elif f.name == "plot":
+            p.add_argument(name, nargs="?", const=DEFAULT_PLOT, default=default)
         else:
             p.add_argument(name, type=type(default), default=default)
-    return Args(**vars(p.parse_args(argv)))
+    args = Args(**vars(p.parse_args(argv)))
+    if args.quick:
+        args.seconds = min(args.seconds, 1.0)
+        args.ppo_rounds = min(args.ppo_rounds, 2)
+    return args
 
 
+# -- dict and array rows -----------------------------------------------------------------------------
 def dict_rate(make, seconds: float, seed: int) -> tuple[float, int]:
-    """Env steps/s through the PettingZoo dict API under random actions; and the agent count."""
+    """Env steps/s through the PettingZoo dict API under random actions; and the agent count.
+
+    Each step's actions are one uniform draw per agent from its box (rows of one array draw: the drawing
+    stays cheap next to the timed ``step`` even at n = 10000)."""
     env = make()
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
     n = len(env.agents)
-    bounds = {a: (env.action_space(a).low, env.action_space(a).high) for a in env.possible_agents}
-    env.step({a: rng.uniform(*bounds[a]).astype(np.float32) for a in env.agents})  # warm-up (numba load)
+    agents = list(env.possible_agents)
+    row = {a: i for i, a in enumerate(agents)}
+    lo = np.stack([env.action_space(a).low for a in agents]).astype(np.float64)
+    hi = np.stack([env.action_space(a).high for a in agents]).astype(np.float64)
+
+    def actions():
+        u = rng.uniform(lo, hi).astype(np.float32)
+        return {a: u[row[a]] for a in env.agents}
+
+    env.step(actions())  # warm-up (numba load)
     steps, timed = 0, 0.0
     while timed < seconds:
         if not env.agents:
             env.reset()
-        actions = {a: rng.uniform(*bounds[a]).astype(np.float32) for a in env.agents}
+        act = actions()
         t0 = time.perf_counter()
-        env.step(actions)
+        env.step(act)
         timed += time.perf_counter() - t0
         steps += 1
     return steps / timed, n
 
 
-def batched_rate(n_envs: int, shield: str, seconds: float, seed: int) -> tuple[float, int]:
+def make_dict_env(n: int, mode: str):
+    from ccbf_marl import CCBFShield
+    from envs import swarm_comm_v0
+
+    shield_mode, _, solver = mode.partition("-")
+    env = swarm_comm_v0.parallel_env(n_robots=n, dt=0.02 if shield_mode == "continuous" else 0.05)
+    return env if mode == "raw" else CCBFShield(env, mode=shield_mode, solver=solver or "auto")
+
+
+def array_rate(n_envs: int, n_robots: int, shield: str, seconds: float, seed: int) -> tuple[float, int]:
+    """``SwarmVecEnv.step`` calls/s (E copies × n robots, shield included) under random actions."""
     from agents.vec_env import SwarmVecEnv
 
-    venv = SwarmVecEnv(n_envs=n_envs, shield=shield, n_robots=8, seed=seed)
+    venv = SwarmVecEnv(n_envs=n_envs, shield=shield, n_robots=n_robots, seed=seed)
     venv.reset()
     rng = np.random.default_rng(seed)
-    a = rng.uniform(venv.action_space.low, venv.action_space.high, size=(venv.num_envs, 2))
-    venv.step(a)
-    steps, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
+    lo, hi = venv.action_space.low, venv.action_space.high
+    venv.step(rng.uniform(lo, hi, size=(venv.num_envs, len(lo))))  # warm-up
+    steps, timed = 0, 0.0
+    while timed < seconds:
+        a = rng.uniform(lo, hi, size=(venv.num_envs, len(lo)))
+        t0 = time.perf_counter()
         venv.step(a)
+        timed += time.perf_counter() - t0
         steps += 1
-    return steps / (time.perf_counter() - t0), venv.num_envs
+    return steps / timed, venv.num_envs
 
 
-def main(argv=None) -> list[dict]:
+# -- the filter vs the per-robot OSQP loop -----------------------------------------------------------
+def filter_rows(sizes: list[int], seconds: float, seed: int) -> tuple[list[dict], list[dict]]:
+    """``bench_filter.bench_size`` for each n: the fused SafetyFilter (both modes) and the OSQP loop."""
+    import bench_filter
+
+    # every robot of the loop is timed (no extrapolation); 3 rounds of seconds/4 per measurement
+    bf_args = bench_filter.Args(sizes=sizes, osqp_subset=max(sizes), seconds=seconds / 4, rounds=3, seed=seed)
+    rng = np.random.default_rng(seed)
+    rows, agreement = [], []
+    for n in sizes:
+        r, a = bench_filter.bench_size(bf_args, n, rng)
+        rows += r
+        agreement.append(a)
+    return rows, agreement
+
+
+# -- SB3 PPO -----------------------------------------------------------------------------------------
+class Stopwatch:
+    """Accumulated wall time and calls of the functions :meth:`wrap` put it around."""
+
+    def __init__(self) -> None:
+        self.total, self.calls = 0.0, 0
+
+    def wrap(self, obj, name: str) -> None:
+        fn = getattr(obj, name)
+
+        def timed(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                self.total += time.perf_counter() - t0
+                self.calls += 1
+
+        setattr(obj, name, timed)  # an instance attribute: found before the class's method
+
+
+def zero_cost_vec_env(like, max_cycles: int):
+    """A VecEnv with ``like``'s spaces and slot count whose step costs (almost) nothing: preallocated
+    zero observations and rewards, ``dones`` all False except every ``max_cycles`` steps (all True, with
+    ``terminal_observation`` and ``TimeLimit.truncated`` as the real env gives them), prebuilt infos."""
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+    class ZeroCostVecEnv(VecEnv):
+        def __init__(self) -> None:
+            super().__init__(like.num_envs, like.observation_space, like.action_space)
+            n, shape = like.num_envs, like.observation_space.shape
+            self.max_cycles, self.t = max_cycles, 0
+            self._obs = np.zeros((n, *shape), dtype=np.float32)
+            self._rew = np.zeros(n, dtype=np.float32)
+            self._running, self._ended = np.zeros(n, dtype=bool), np.ones(n, dtype=bool)
+            self._infos = [{} for _ in range(n)]
+            terminal = np.zeros((n, *shape), dtype=np.float32)
+            self._end_infos = [{"terminal_observation": terminal[i], "TimeLimit.truncated": True}
+                               for i in range(n)]
+
+        def reset(self):
+            self.t = 0
+            return self._obs
+
+        def step_async(self, actions) -> None:
+            pass
+
+        def step_wait(self):
+            self.t += 1
+            if self.t < self.max_cycles:
+                return self._obs, self._rew, self._running, self._infos
+            self.t = 0
+            # SB3 adds the bootstrapped value to rewards in place at episode ends: a fresh array
+            return self._obs, np.zeros_like(self._rew), self._ended, self._end_infos
+
+        def close(self) -> None:
+            pass
+
+        def get_attr(self, attr_name, indices=None):
+            return [getattr(self, attr_name, None) for _ in self._get_indices(indices)]
+
+        def set_attr(self, attr_name, value, indices=None) -> None:
+            setattr(self, attr_name, value)
+
+        def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
+            return [getattr(self, method_name)(*method_args, **method_kwargs)
+                    for _ in self._get_indices(indices)]
+
+        def env_is_wrapped(self, wrapper_class, indices=None):
+            return [False for _ in self._get_indices(indices)]
+
+    return ZeroCostVecEnv()
+
+
+def ppo_rows(args: Args) -> tuple[list[dict], dict]:
+    """Rollout throughput and iteration times of PPO on the zero-cost env, shield off and sampled."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from agents.vec_env import SwarmVecEnv
+
+    if args.ppo_threads > 0:
+        torch.set_num_threads(args.ppo_threads)
+
+    class Phases(BaseCallback):
+        """Per iteration: rollout and train wall time, and the stopwatches' time in each."""
+
+        def __init__(self, env_watch: Stopwatch, shield_watch: Stopwatch) -> None:
+            super().__init__()
+            self.watches = (env_watch, shield_watch)
+            self.log: list[dict] = []
+
+        def _read(self) -> tuple[float, float, float]:
+            return time.perf_counter(), self.watches[0].total, self.watches[1].total
+
+        def _on_rollout_start(self) -> None:
+            self._start = self._read()
+
+        def _on_rollout_end(self) -> None:
+            self._end = self._read()
+
+        def _on_training_end(self) -> None:
+            (t0, e0, s0), (t1, e1, _), (t2, _, s2) = self._start, self._end, self._read()
+            self.log.append({"rollout_s": t1 - t0, "train_s": t2 - t1, "env_s": e1 - e0, "shield_s": s2 - s0})
+
+        def _on_step(self) -> bool:
+            return True
+
+    real = {s: SwarmVecEnv(n_envs=args.ppo_envs, n_robots=8, shield=s, seed=args.seed)
+            for s in ("off", "sampled")}
+    envs = {"zero-cost": zero_cost_vec_env(real["off"], int(real["off"].world.max_cycles)), **real}
+    runs = {}
+    for name, venv in envs.items():
+        env_watch, shield_watch = Stopwatch(), Stopwatch()
+        env_watch.wrap(venv, "step_wait")
+        if name != "zero-cost":
+            for method in ("decide", "observe", "features", "reset_rows"):
+                shield_watch.wrap(venv.core, method)
+        rollout = args.ppo_steps * venv.num_envs
+        model = PPO("MlpPolicy", VecMonitor(venv), n_steps=args.ppo_steps,
+                    batch_size=min(args.ppo_batch, rollout), n_epochs=args.ppo_epochs, device="cpu",
+                    seed=args.seed, verbose=0)
+        runs[name] = (model, Phases(env_watch, shield_watch), shield_watch)
+    # interleaved: one iteration of each model per round, so drift of the machine hits all three alike
+    for _ in range(1 + args.ppo_rounds):
+        for model, phases, _ in runs.values():
+            model.learn(args.ppo_steps * model.n_envs, callback=phases, reset_num_timesteps=False)
+    rows = []
+    slots = 8 * args.ppo_envs
+    logs = {name: phases.log[1:] for name, (_, phases, _) in runs.items()}  # round 0 (warm-up) dropped
+    for name, (_, _, shield_watch) in runs.items():
+        timed = logs[name]
+        tot = {k: sum(it[k] for it in timed) for k in timed[0]}
+        steps = args.ppo_steps * len(timed)
+        rate = steps / tot["rollout_s"]
+        iteration = tot["rollout_s"] + tot["train_s"]
+        # per round (the three models ran back to back in it): rollout rate / the ceiling's, shield share;
+        # their medians are robust to a burst of load from other processes on this shared machine
+        vs_ceiling = [logs["zero-cost"][i]["rollout_s"] / it["rollout_s"] for i, it in enumerate(timed)]
+        share = [it["shield_s"] / (it["rollout_s"] + it["train_s"]) for it in timed]
+        rows.append({
+            "kind": "ppo", "name": f"PPO rollout E={args.ppo_envs} n=8 {name}", "agents": slots,
+            "env_steps_per_s": rate, "agent_steps_per_s": rate * slots, "us_per_step": 1e6 / rate,
+            "shield": name, "iterations": len(timed), "rollout_s": tot["rollout_s"] / len(timed),
+            "train_s": tot["train_s"] / len(timed), "iteration_s": iteration / len(timed),
+            "env_us_per_step": 1e6 * tot["env_s"] / steps,
+            "sb3_us_per_step": 1e6 * (tot["rollout_s"] - tot["env_s"]) / steps,
+            "shield_s": tot["shield_s"] / len(timed), "shield_calls": shield_watch.calls,
+            "vs_ceiling": float(np.median(vs_ceiling)),
+            "shield_share": float(np.median(share)) if shield_watch.calls else float("nan"),
+            "rounds": timed,
+        })
+    info = {"torch_threads": torch.get_num_threads(), "n_steps": args.ppo_steps,
+            "batch_size": min(args.ppo_batch, args.ppo_steps * slots), "n_epochs": args.ppo_epochs,
+            "max_cycles": int(real["off"].world.max_cycles)}
+    return rows, info
+
+
+# -- targets, plot -----------------------------------------------------------------------------------
+def check(target: str, value, threshold: float, op: str, unit: str = "") -> dict:
+    met = None if value is None or not np.isfinite(value) else bool(
+        value >= threshold if op == ">=" else value <= threshold)
+    return {"target": target, "value": value, "threshold": threshold, "op": op, "unit": unit, "met": met}
+
+
+def targets(rows: list[dict], args: Args, spread_name: str) -> list[dict]:
+    by = {r["name"]: r for r in rows}
+
+    def val(name, key):
+        return by[name][key] if name in by else None
+
+    def ratio(a, b):
+        return None if a is None or b is None else a / b
+
+    E = args.ppo_envs
+    dict_1000, array_1000 = val("swarm_comm_v0 n=1000 sampled", "us_per_step"), \
+        val("SwarmVecEnv E=1 n=1000 sampled", "us_per_step")
+    return [
+        check("shielded dict env (sampled) n=10 / MPE2 N=10, agent-steps/s",
+              ratio(val("swarm_comm_v0 n=10 sampled", "agent_steps_per_s"),
+                    val(f"mpe2 {spread_name} N=10", "agent_steps_per_s")), TARGET_VS_MPE, ">=", "x"),
+        check("SwarmVecEnv 1024 x 8, shield sampled, agent-steps/s",
+              val("SwarmVecEnv E=1024 n=8 sampled", "agent_steps_per_s"), TARGET_BATCHED, ">=", "/s"),
+        check("n=1000, one env, shielded step (array path, sampled), µs",
+              array_1000, TARGET_STEP_US, "<=", "µs"),
+        check("n=1000, dict path / array path step time (sampled)",
+              ratio(dict_1000, array_1000), TARGET_DICT_VS_ARRAY, "<=", "x"),
+        check(f"shield time / PPO iteration time (E={E} x 8, sampled)",
+              val(f"PPO rollout E={E} n=8 sampled", "shield_share"), TARGET_SHIELD_SHARE, "<=", ""),
+        check(f"PPO rollout slot-steps/s, shielded / zero-cost ceiling (E={E} x 8)",
+              val(f"PPO rollout E={E} n=8 sampled", "vs_ceiling"), TARGET_CEILING, ">=", ""),
+    ]
+
+
+def fmt(value, unit: str) -> str:
+    if value is None or not np.isfinite(value):
+        return "not measured"
+    if unit == "/s":
+        return f"{value / 1e6:.2f} M/s"
+    if unit == "x":
+        return f"{value:.2f}x"
+    if unit == "µs":
+        return f"{value:,.0f} µs"
+    return f"{value:.3f}"
+
+
+def plot(rows: list[dict], path: Path, spread_name: str) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 4.5))
+    ax = fig.add_subplot()
+
+    def series(kind, suffix, filt=lambda r: True):
+        pts = sorted((r["robots"], r["agent_steps_per_s"]) for r in rows
+                     if r["kind"] == kind and r["name"].endswith(suffix) and filt(r))
+        return [p[0] for p in pts], [p[1] for p in pts]
+
+    for suffix, style, label in ((" raw", "o-", "dict API, no shield"),
+                                 (" sampled", "s-", "dict API, shield sampled")):
+        x, y = series("dict", suffix, lambda r: r["name"].startswith("swarm_comm_v0"))
+        ax.plot(x, y, style, label=label)
+    x, y = series("array", " sampled", lambda r: r["envs"] == 1)
+    ax.plot(x, y, "^-", label="array path (SwarmVecEnv E=1), sampled")
+    for r in rows:
+        if r["kind"] == "array" and r["envs"] > 1 and r["name"].endswith(" sampled"):
+            ax.plot([r["robots"]], [r["agent_steps_per_s"]], "D", color="C3")
+            ax.annotate(f"E={r['envs']}", (r["robots"], r["agent_steps_per_s"]), textcoords="offset points",
+                        xytext=(6, -3), fontsize=8)
+    ax.plot([], [], "D", color="C3", label="batched SwarmVecEnv E x 8, sampled")
+    x, y = series("dict", "", lambda r: r["name"].startswith("mpe2"))
+    ax.plot(x, y, "x--", color="grey", label=f"MPE2 {spread_name}")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("robots per env")
+    ax.set_ylabel("agent-steps/s")
+    ax.set_title("swarm_comm_v0 + CCBFShield throughput (one run)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+
+
+# -- main --------------------------------------------------------------------------------------------
+def main(argv=None) -> dict:
     args = parse_args(argv)
-    secs = 1.0 if args.quick else args.seconds
+    secs = args.seconds
     try:  # the baseline the figures were measured with; mpe2 >= 1.2 renamed it (pyproject pins < 1.2)
         from mpe2 import simple_spread_v3 as spread
     except ImportError:  # pragma: no cover - a newer mpe2 installed by hand
         from mpe2 import simple_spread_v4 as spread
     spread_name = spread.__name__.rsplit(".", 1)[-1]
 
-    from ccbf_marl import CCBFShield
-    from envs import swarm_comm_v0
+    rows: list[dict] = []
+    notes: list[str] = []
+    wall: dict[str, float] = {}  # seconds per section
+    mark = [time.perf_counter()]
 
-    rows = []
+    def lap(section):
+        now = time.perf_counter()
+        wall[section] = now - mark[0]
+        mark[0] = now
 
-    def add(kind, name, agents, rate):
-        rows.append({"kind": kind, "name": name, "agents": agents, "env_steps_per_s": rate,
-                     "agent_steps_per_s": rate * agents, "us_per_step": 1e6 / rate})
-        print(f"{kind:<8}{name:<34}{agents:>7}{rate:>14,.0f}{rate * agents:>16,.0f}{1e6 / rate:>12,.1f}",
-              flush=True)
 
-    print(f"{'kind':<8}{'name':<34}{'agents':>7}{'env steps/s':>14}{'agent-steps/s':>16}{'µs/step':>12}")
+    def add(kind, name, agents, rate, **extra):
+        row = {"kind": kind, "name": name, "agents": agents, "env_steps_per_s": rate,
+               "agent_steps_per_s": rate * agents, "us_per_step": 1e6 / rate, **extra}
+        rows.append(row)
+        show(row)
+
+    def show(row):
+        print(f"{row['kind']:<8}{row['name']:<40}{row['agents']:>7}{row['env_steps_per_s']:>14,.0f}"
+              f"{row['agent_steps_per_s']:>16,.0f}{row['us_per_step']:>12,.1f}", flush=True)
+
+    print(f"{'kind':<8}{'name':<40}{'agents':>7}{'env steps/s':>14}{'agent-steps/s':>16}{'µs/step':>12}")
     for n in args.sizes:
-        for mode in args.modes:
-            def make(n=n, mode=mode):
-                env = swarm_comm_v0.parallel_env(n_robots=n, dt=0.02 if mode == "continuous" else 0.05)
-                return env if mode == "raw" else CCBFShield(env, mode=mode)
-            import warnings
+        modes = [m for m in args.modes if n < args.large or m in args.large_modes]
+        if len(modes) < len(args.modes):
+            skipped = [m for m in args.modes if m not in modes]
+            notes.append(f"n={n}: skipped {skipped} (n >= --large {args.large})")
+        for mode in modes:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # continuous mode warns at large n·γ·dt; speed only here
-                rate, agents = dict_rate(make, secs, args.seed)
-            add("dict", f"swarm_comm_v0 n={n} {mode}", agents, rate)
-    for E in args.batch:
-        for shield in ("off", "sampled"):
-            rate, agents = batched_rate(E, shield, secs, args.seed)
-            add("batched", f"SwarmVecEnv E={E} n=8 {shield}", agents, rate)
+                rate, agents = dict_rate(lambda n=n, mode=mode: make_dict_env(n, mode), secs, args.seed)
+            add("dict", f"swarm_comm_v0 n={n} {mode}", agents, rate, envs=1, robots=n, mode=mode)
+    lap("dict")
+    configs = [(1, n, "sampled") for n in args.array_sizes]
+    configs += [(E, 8, s) for E in args.batch for s in ("off", "sampled") if (E, 8, s) not in configs]
+    for E, n, shield in configs:
+        rate, agents = array_rate(E, n, shield, secs, args.seed)
+        add("array", f"SwarmVecEnv E={E} n={n} {shield}", agents, rate, envs=E, robots=n, mode=shield)
+    lap("array")
     for N in args.mpe:
-        rate, agents = dict_rate(lambda N=N: spread.parallel_env(N=N, continuous_actions=True),
-                                 secs, args.seed)
-        add("dict", f"mpe2 {spread_name} N={N}", agents, rate)
+        rate, agents = dict_rate(lambda N=N: spread.parallel_env(N=N, continuous_actions=True), secs,
+                                 args.seed)
+        add("dict", f"mpe2 {spread_name} N={N}", agents, rate, envs=1, robots=N, mode="mpe2")
+    lap("mpe2")
+    agreement = []
+    if args.filter_sizes:
+        f_rows, agreement = filter_rows(args.filter_sizes, secs, args.seed)
+        for r in f_rows:
+            name = (f"OSQP loop n={r['n']} per robot" if r["solver"] == "osqp/loop"
+                    else f"SafetyFilter n={r['n']} {r['solver'].split('/')[1]}")
+            add("filter", name, r["n"], 1.0 / r["seconds_per_call"], envs=1, robots=r["n"], mode=r["solver"],
+                ratio_vs_osqp=r["ratio_vs_osqp"])
+    lap("filter")
+    ppo_info = {}
+    if args.ppo:
+        p_rows, ppo_info = ppo_rows(args)
+        for r in p_rows:
+            r.update(envs=args.ppo_envs, robots=8, mode=r["shield"])
+            rows.append(r)
+            show(r)
+    lap("ppo")
+    print("(filter rows: calls/s, robot-solves/s, µs per call; ppo rows: SB3 vec steps/s while collecting a "
+          "rollout, slot-steps/s, µs per vec step)")
+    for note in notes:
+        print(f"note: {note}")
+    print("wall time per section: " + ", ".join(f"{k} {v:.0f} s" for k, v in wall.items()))
 
-    def get(name):
-        return next(r for r in rows if r["name"] == name)
-
+    by = {r["name"]: r for r in rows}
     print("\nratios (same run):")
     for n in args.sizes:
-        raw = get(f"swarm_comm_v0 n={n} raw")["env_steps_per_s"]
-        for mode in args.modes[1:]:
-            r = get(f"swarm_comm_v0 n={n} {mode}")["env_steps_per_s"]
-            print(f"  n={n:<5} {mode:<10} shielded/raw steps/s = {r / raw:.2f}")
-    if 10 in args.mpe and 8 in args.sizes:
-        mpe = get(f"mpe2 {spread_name} N=10")["agent_steps_per_s"]
-        shielded = get("swarm_comm_v0 n=8 sampled")["agent_steps_per_s"]
-        print(f"  shielded n=8 (sampled) vs MPE2 N=10 agent-steps/s = {shielded / mpe:.1f}x (target >= 20x)")
+        raw = by.get(f"swarm_comm_v0 n={n} raw")
+        for mode in args.modes:
+            r = by.get(f"swarm_comm_v0 n={n} {mode}")
+            if raw and r and mode != "raw":
+                q = r['env_steps_per_s'] / raw['env_steps_per_s']
+                print(f"  n={n:<6} {mode:<16} shielded/raw steps/s = {q:.2f}")
+    for n in args.array_sizes:
+        d, a = by.get(f"swarm_comm_v0 n={n} sampled"), by.get(f"SwarmVecEnv E=1 n={n} sampled")
+        if d and a:
+            q = d['us_per_step'] / a['us_per_step']
+            print(f"  n={n:<6} sampled dict path / array path step time = {q:.2f}")
+    for n in args.filter_sizes:
+        loop = by[f"OSQP loop n={n} per robot"]
+        for mode in ("sampled", "continuous"):
+            f = by[f"SafetyFilter n={n} {mode}"]
+            print(f"  n={n:<6} SafetyFilter {mode:<10} / per-robot OSQP loop robot-solves/s = "
+                  f"{f['agent_steps_per_s'] / loop['agent_steps_per_s']:,.0f}x")
+    mpe10 = by.get(f"mpe2 {spread_name} N=10")
+    for name in ("swarm_comm_v0 n=10 raw", "swarm_comm_v0 n=10 sampled"):
+        if mpe10 and name in by:
+            print(f"  {name} / MPE2 N=10 agent-steps/s = "
+                  f"{by[name]['agent_steps_per_s'] / mpe10['agent_steps_per_s']:.1f}x")
+    if args.ppo:
+        E = args.ppo_envs
+        ceil, off, on = (by[f"PPO rollout E={E} n=8 {s}"] for s in ("zero-cost", "off", "sampled"))
+        print(f"  PPO (E={E} x 8 = {8 * E} slots, n_steps={ppo_info['n_steps']}, "
+              f"batch={ppo_info['batch_size']}, "
+              f"epochs={ppo_info['n_epochs']}, torch threads={ppo_info['torch_threads']}, "
+              f"{on['iterations']} timed iteration(s) each):")
+        for r in (ceil, off, on):
+            print(f"    {r['shield']:<10} rollout {r['rollout_s']:.3f} s + train {r['train_s']:.3f} s = "
+                  f"{r['iteration_s']:.3f} s/iteration; per vec step {r['us_per_step']:,.0f} µs = env "
+                  f"{r['env_us_per_step']:,.0f} + SB3 {r['sb3_us_per_step']:,.0f}")
+        print(f"    rollout slot-steps/s vs the zero-cost ceiling (median of per-round ratios): "
+              f"off {off['vs_ceiling']:.2f}, sampled {on['vs_ceiling']:.2f}")
+        print(f"    shield (ShieldCore calls) {on['shield_s']:.3f} s per iteration; median share "
+              f"of the sampled iteration {100 * on['shield_share']:.1f} %; iteration time sampled/off = "
+              f"{on['iteration_s'] / off['iteration_s']:.3f}")
+
+    checks = targets(rows, args, spread_name)
+    print("\ntargets (performance issue, one run):")
+    for t in checks:
+        state = {True: "MET    ", False: "NOT MET", None: "n/a    "}[t["met"]]
+        print(f"  {state}  {t['target']}: {fmt(t['value'], t['unit'])} (threshold {t['op']} "
+              f"{fmt(t['threshold'], t['unit'])})")
+
+    record = {"config": asdict(args), "rows": rows, "targets": checks, "filter_agreement": agreement,
+              "ppo": ppo_info, "notes": notes, "wall_s": wall, "numpy": np.__version__}
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"config": asdict(args), "rows": rows}, indent=2))
-    return rows
+        print(f"\nwrote {_common.save_json(Path(args.json), record)}")
+    if args.plot:
+        plot(rows, Path(args.plot), spread_name)
+        print(f"wrote {args.plot}")
+    return record
 
 
 if __name__ == "__main__":

@@ -1,8 +1,10 @@
-"""Smoke test of ``scripts/bench_speed.py`` on a tiny budget: every row is measured and written."""
+"""Smoke test of ``scripts/bench_speed.py`` on a tiny budget: every row is measured and written, with the
+target checks, the skipped modes and the scaling plot."""
 
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -10,14 +12,46 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_bench_speed_writes_every_row(tmp_path):
-    out = tmp_path / "speed.json"
-    subprocess.run([sys.executable, "scripts/bench_speed.py", "--sizes", "4", "--modes", "raw", "sampled",
-                    "--batch", "2", "--mpe", "3", "--seconds", "0.2", "--json", str(out)],
-                   cwd=ROOT, check=True, capture_output=True, timeout=300)
-    rows = json.loads(out.read_text())["rows"]
+def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
+    out, fig = tmp_path / "speed.json", tmp_path / "speed.png"
+    proc = subprocess.run(
+        [sys.executable, "scripts/bench_speed.py", "--sizes", "8", "10", "1000",
+         "--modes", "raw", "sampled", "continuous-osqp", "--large", "1000", "--large-modes", "raw", "sampled",
+         "--array-sizes", "8", "1000", "--batch", "1", "1024", "--filter-sizes", "8", "--mpe", "10",
+         "--ppo-envs", "2", "--ppo-steps", "16", "--ppo-epochs", "1", "--ppo-rounds", "1",
+         "--seconds", "0.05", "--json", str(out), "--plot", str(fig)],
+        cwd=ROOT, check=True, capture_output=True, text=True, timeout=300)
+    record = json.loads(out.read_text())
+    rows = record["rows"]
     names = [r["name"] for r in rows]
-    assert names == ["swarm_comm_v0 n=4 raw", "swarm_comm_v0 n=4 sampled", "SwarmVecEnv E=2 n=8 off",
-                     "SwarmVecEnv E=2 n=8 sampled", "mpe2 simple_spread_v3 N=3"]
+    assert names == [
+        "swarm_comm_v0 n=8 raw", "swarm_comm_v0 n=8 sampled", "swarm_comm_v0 n=8 continuous-osqp",
+        "swarm_comm_v0 n=10 raw", "swarm_comm_v0 n=10 sampled", "swarm_comm_v0 n=10 continuous-osqp",
+        "swarm_comm_v0 n=1000 raw", "swarm_comm_v0 n=1000 sampled",
+        "SwarmVecEnv E=1 n=8 sampled", "SwarmVecEnv E=1 n=1000 sampled", "SwarmVecEnv E=1 n=8 off",
+        "SwarmVecEnv E=1024 n=8 off", "SwarmVecEnv E=1024 n=8 sampled",
+        "mpe2 simple_spread_v3 N=10",
+        "SafetyFilter n=8 sampled", "SafetyFilter n=8 continuous", "OSQP loop n=8 per robot",
+        "PPO rollout E=2 n=8 zero-cost", "PPO rollout E=2 n=8 off", "PPO rollout E=2 n=8 sampled",
+    ]
     for r in rows:
-        assert r["env_steps_per_s"] > 0 and r["agent_steps_per_s"] == r["env_steps_per_s"] * r["agents"]
+        assert r["env_steps_per_s"] > 0
+        assert math.isclose(r["agent_steps_per_s"], r["env_steps_per_s"] * r["agents"])
+        assert r["agents"] == r["envs"] * r["robots"]
+    ppo = {r["shield"]: r for r in rows if r["kind"] == "ppo"}
+    assert all(r["agents"] == 16 and r["iterations"] == 1 for r in ppo.values())
+    assert ppo["zero-cost"]["shield_calls"] == 0 and ppo["sampled"]["shield_calls"] > 0
+    assert 0 < ppo["sampled"]["shield_share"] < 1 and ppo["sampled"]["vs_ceiling"] > 0
+    assert record["ppo"]["torch_threads"] == 1
+    # continuous-osqp skipped at n >= --large, and said so
+    assert any("n=1000" in note and "continuous-osqp" in note for note in record["notes"])
+    assert "skipped" in proc.stdout
+
+    targets = record["targets"]
+    assert len(targets) == 6
+    for t in targets:
+        assert isinstance(t["met"], bool), t
+        assert isinstance(t["value"], float) and t["threshold"] > 0 and t["op"] in (">=", "<=")
+        assert t["met"] == (t["value"] >= t["threshold"] if t["op"] == ">=" else t["value"] <= t["threshold"])
+    assert "targets (performance issue" in proc.stdout and proc.stdout.count("MET") >= 6
+    assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
