@@ -17,6 +17,12 @@ member                   meaning
 ``neighbours``           k, the number of neighbour slots (known before ``reset``)
 ======================== ============================================================================
 
+Optional, for speed (the shield uses them only when it wraps the env directly, with no wrapper between):
+``step_array(u)`` — ``step`` with the actions as one ``(n, c)`` array and the observations returned as one
+``(n, D)`` array (the rest of the tuple as ``step``'s); ``observation_array`` — the last observations as
+that array, whose rows are the observation dict's values. ``tests/shield/test_fast_paths.py`` holds the
+shield's results with them to its results without them.
+
 Who can talk is physics, so the graph is the env's; the shield only reads it. The message a robot
 sends its neighbours is its consensus value ``y_j`` and its degree ``deg_j`` (for the mixing weights).
 """

@@ -102,6 +102,8 @@ class CCBFShield(BaseParallelWrapper):
         self._k = int(base.neighbours)
         extra = self._K * (1 + self._k) + 1
         self._extra = extra
+        # step the env through its array twin when this wrapper sits right on it (see step())
+        self._array_step = env is base and callable(getattr(base, "step_array", None))
         self._obs_spaces = {}
         for a in self._agents:
             inner = env.observation_space(a)
@@ -115,13 +117,18 @@ class CCBFShield(BaseParallelWrapper):
         return self._obs_spaces[agent]
 
     # -- observations and infos ----------------------------------------------------------------------
-    def _observe(self, obs: dict[str, np.ndarray], est=None) -> dict[str, np.ndarray]:
+    def _observe(self, obs: dict[str, np.ndarray] | np.ndarray, est=None) -> dict[str, np.ndarray]:
+        """The policies' observations: ``obs`` (the env's dict, or its ``(n, D)`` array from
+        ``step_array``) with the shield's fields appended."""
         base = self.env.unwrapped
         mask = base.neighbour_mask
         if not self.core.live.all():  # a failed neighbour sends no message
             mask = mask & self.core.live[base.neighbour_slots]
-        names = list(obs)
-        arr = getattr(base, "observation_array", None) if self.env is base else None
+        if isinstance(obs, np.ndarray):
+            names, arr = self._agents, obs
+        else:
+            names = list(obs)
+            arr = getattr(base, "observation_array", None) if self.env is base else None
         if arr is not None and names == self._agents and arr.shape[0] == len(names):
             # the env's own (n, D) array of these rows (protocol attribute): one copy into the wide
             # buffer, the shield's fields written next to it, then row views (no per-agent call)
@@ -208,11 +215,16 @@ class CCBFShield(BaseParallelWrapper):
             res.intervened[dead] = False
         live = self.env.agents
         row = self._row
-        if live == self._agents:
-            filtered = dict(zip(live, res.u, strict=True))
+        if self._array_step and live == self._agents:
+            # the env's array twin of step() (protocol: optional step_array): no per-agent dicts of
+            # actions in, one observation array out (same values as step())
+            obs, rewards, terms, truncs, infos = base.step_array(res.u)
         else:
-            filtered = {a: res.u[row[a]] for a in live}
-        obs, rewards, terms, truncs, infos = self.env.step(filtered)
+            if live == self._agents:
+                filtered = dict(zip(live, res.u, strict=True))
+            else:
+                filtered = {a: res.u[row[a]] for a in live}
+            obs, rewards, terms, truncs, infos = self.env.step(filtered)
         self.core.observe(base.poses)
         self._t += 1
         if self._can_fail:

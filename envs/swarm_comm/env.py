@@ -368,13 +368,16 @@ class SwarmCommEnv(ParallelEnv):
             self._met = requirement_met(self._in_range[live], self._link[live], cfg)
         self._cost = 0.0 if self._met else 1.0
 
-    def _observations(self) -> dict[str, np.ndarray]:
+    def _observation_array(self) -> np.ndarray:
         o = obs_mod.observe_all(self._poses, self._cos_sin, self.goal, self.base_station, self._link,
                                 self._nb, self.config.obs_clip)
         if self.config.failure_model:
             o = np.concatenate([o, self.faults.failed[:, None].astype(np.float32)], axis=1)
         self.observation_array = o
-        return dict(zip(self.agents, o, strict=True))
+        return o
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        return dict(zip(self.agents, self._observation_array(), strict=True))
 
     def _infos(self, clipped: list[bool]) -> dict[str, dict[str, Any]]:
         cost = self._cost
@@ -436,11 +439,37 @@ class SwarmCommEnv(ParallelEnv):
 
     def step(self, actions: dict[str, Any]):
         """Advance all robots one period ``dt``; returns the PettingZoo 5-tuple of dicts."""
+        self._check_running()
+        agents = self.agents
+        obs, rewards, terms, truncs, infos = self._step(self._parse_actions(actions))
+        return dict(zip(agents, obs, strict=True)), rewards, terms, truncs, infos
+
+    def step_array(self, actions: np.ndarray):
+        """:meth:`step` with the actions as one ``(n, 2)`` array (row i = ``possible_agents[i]``) and the
+        observations returned as one ``(n, D)`` float32 array (the same rows as :meth:`step`'s dict).
+
+        The rest of the tuple is :meth:`step`'s. For wrappers that hold every action as an array
+        already (the shield): it skips the per-agent conversions both ways, which at n = 1000 cost more
+        than the physics. Same validation as :meth:`step`: finite, shape ``(n, 2)``, else ValueError.
+        """
+        self._check_running()
+        u = np.asarray(actions, dtype=np.float64)
+        if u.shape != (self.n_robots, 2):
+            raise ValueError(f"{ENV_NAME}: step_array needs actions of shape ({self.n_robots}, 2), got "
+                             f"{u.shape}")
+        if not np.isfinite(u).all():
+            i = int(np.flatnonzero(~np.isfinite(u).all(axis=1))[0])
+            raise ValueError(f"{ENV_NAME}: action of {self.agents[i]} is not finite: {u[i].tolist()}")
+        return self._step(u)
+
+    def _check_running(self) -> None:
         if not self.agents:
             raise RuntimeError(f"{ENV_NAME}: step() called before reset() or after the episode ended "
                                "(all agents truncated); call reset() first")
+
+    def _step(self, u: np.ndarray):
+        """The step on validated ``(n, 2)`` actions; observations as the ``(n, D)`` array."""
         cfg = self.config
-        u = self._parse_actions(actions)
         if cfg.failure_model:
             self.faults.fail(self.num_moves, self.np_random)
         if self._compiled:  # one compiled pass: clip, move, pose terms, rewards (world_kernels)
@@ -464,7 +493,7 @@ class SwarmCommEnv(ParallelEnv):
         self.num_moves += 1
         done = self.num_moves >= self.max_cycles
         agents = self.agents
-        obs = self._observations()
+        obs = self._observation_array()
         rewards = dict(zip(agents, r.tolist(), strict=True))
         terms = dict.fromkeys(agents, False)
         truncs = dict.fromkeys(agents, done)
