@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ccbf_marl.solvers import INVALID_NOMINAL, STATUS_NAMES, is_fallback
+from ccbf_marl.solvers import FALLBACK_STATUSES, INVALID_NOMINAL, STATUS_NAMES
 
 FIELDS = ("episode", "step", "robot", "barrier_true", "barrier_estimate", "status", "intervened", "delta_u",
           "violation")
@@ -40,9 +40,8 @@ class EpisodeStats:
     recovery_steps: int | None = None
 
     def add(self, barrier_true: float, violated: bool, estimate: np.ndarray, status: np.ndarray,
-            intervened: np.ndarray, delta: np.ndarray, clipped: np.ndarray,
-            fallback: np.ndarray | None = None) -> None:
-        """One step's decisions (``fallback``: ``is_fallback(status)`` if the caller has it)."""
+            intervened: np.ndarray, delta: np.ndarray, clipped: np.ndarray) -> None:
+        """One step's decisions, row per robot."""
         self.steps += 1
         self.robot_steps += status.size
         self.violation_steps += int(violated)
@@ -50,8 +49,9 @@ class EpisodeStats:
         self.min_estimate = min(self.min_estimate, float(estimate.min()))
         self.interventions += int(np.count_nonzero(intervened))
         self.delta_u_sum += float(delta.sum())
-        self.fallbacks += int(np.count_nonzero(is_fallback(status) if fallback is None else fallback))
-        self.invalid_nominals += int(np.count_nonzero(status == INVALID_NOMINAL))
+        counts = np.bincount(status, minlength=len(STATUS_NAMES))    # one pass for the status counts
+        self.fallbacks += int(sum(counts[s] for s in FALLBACK_STATUSES))
+        self.invalid_nominals += int(counts[INVALID_NOMINAL])
         self.clipped += int(np.count_nonzero(clipped))
 
     def summary(self) -> dict:

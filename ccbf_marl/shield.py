@@ -246,7 +246,7 @@ class CCBFShield(BaseParallelWrapper):
         violated = any(c > 0.0 for c in costs) if costs else b < 0.0
         fallback = is_fallback(res.status)
         self.stats.add(b, violated, est if live.all() else est[live], res.status, res.intervened, res.delta,
-                       res.clipped, fallback)
+                       res.clipped)
         self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated)
         if self.mode != "off" and fallback.any() and not self._warned:
             self._warned = True  # once per episode; every event is counted in the summary and the log

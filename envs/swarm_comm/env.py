@@ -246,6 +246,7 @@ class SwarmCommEnv(ParallelEnv):
         self._no_clip = np.zeros(cfg.n_robots, dtype=bool)
         # the compiled step of world_kernels (same values as the numpy one, bit for bit); unicycle only
         self._compiled = world_kernels.HAVE_NUMBA and cfg.dynamics == "unicycle"
+        self._any_faults, self._can_fail = cfg.faults, cfg.failure_model   # config is frozen: read once
         if cfg.dynamics == "single_integrator":
             self._effort_scale[:] = cfg.speed
         self.np_random, self.np_random_seed = None, None
@@ -355,15 +356,15 @@ class SwarmCommEnv(ParallelEnv):
                                                                        terms.in_range, terms.link)
         self._nb: Neighbours = k_nearest(p[:, :2], cfg.neighbours, cfg.neighbour_range)
         self._edges = None
-        if cfg.faults:
+        if self._any_faults:
             # links of failed robots leave the graph; the rest may drop this step
             self._edges = self.faults.live_edges(self._graph_edges())
             self.faults.sample_links(len(self._edges), self.np_random)
-        live = ~self.faults.failed
-        if live.all():
+        if not (self._can_fail and self.faults.failed.any()):
             self._b = self.barrier.value(p)
             self._met = requirement_met(self._in_range, self._link, cfg)
         else:  # the requirement counts the live robots only
+            live = ~self.faults.failed
             self._b = self.barrier.value(p[live]) if live.any() else -np.inf
             self._met = requirement_met(self._in_range[live], self._link[live], cfg)
         self._cost = 0.0 if self._met else 1.0
@@ -371,7 +372,7 @@ class SwarmCommEnv(ParallelEnv):
     def _observation_array(self) -> np.ndarray:
         o = obs_mod.observe_all(self._poses, self._cos_sin, self.goal, self.base_station, self._link,
                                 self._nb, self.config.obs_clip)
-        if self.config.failure_model:
+        if self._can_fail:
             o = np.concatenate([o, self.faults.failed[:, None].astype(np.float32)], axis=1)
         self.observation_array = o
         return o
@@ -470,7 +471,7 @@ class SwarmCommEnv(ParallelEnv):
     def _step(self, u: np.ndarray):
         """The step on validated ``(n, 2)`` actions; observations as the ``(n, D)`` array."""
         cfg = self.config
-        if cfg.failure_model:
+        if self._can_fail:
             self.faults.fail(self.num_moves, self.np_random)
         if self._compiled:  # one compiled pass: clip, move, pose terms, rewards (world_kernels)
             terms = world_kernels.advance(self._poses, u, self.faults.failed, cfg, self.goal,
