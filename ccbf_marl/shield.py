@@ -258,15 +258,17 @@ class CCBFShield(BaseParallelWrapper):
         summary = None if self.env.agents else self.stats.summary()
         # per-agent dicts from Python lists (one conversion per array, not one per robot and field);
         # the action rows are views of arrays made fresh this step, so nothing aliases later state
-        est_l, itv_l, dl_l, lost_l = est.tolist(), res.intervened.tolist(), res.delta.tolist(), lost.tolist()
-        fb_l = fallback.tolist()
-        st_l = [STATUS_NAMES[s] for s in res.status.tolist()]
-        for a, info in infos.items():
-            i = row[a]
+        columns = (est.tolist(), res.intervened.tolist(), list(u_nom), list(res.u), res.delta.tolist(),
+                   [STATUS_NAMES[s] for s in res.status.tolist()], fallback.tolist(), lost.tolist())
+        if list(infos) == self._agents:   # every agent, in row order: walk the columns side by side
+            per_agent = zip(infos.values(), *columns, strict=True)
+        else:
+            per_agent = ((info, *(col[row[a]] for col in columns)) for a, info in infos.items())
+        for info, e, itv, un, uf, d, st, fb, lo in per_agent:
             info["shield"] = {
-                "barrier_true": b, "barrier_estimate": est_l[i], "intervened": itv_l[i],
-                "action_nominal": u_nom[i], "action_filtered": res.u[i], "delta_u": dl_l[i],
-                "status": st_l[i], "fallback": fb_l[i], "links_lost": lost_l[i], "message_age": age,
+                "barrier_true": b, "barrier_estimate": e, "intervened": itv, "action_nominal": un,
+                "action_filtered": uf, "delta_u": d, "status": st, "fallback": fb, "links_lost": lo,
+                "message_age": age,
             }
             if summary is not None:
                 info["shield"]["episode"] = summary
