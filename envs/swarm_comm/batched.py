@@ -57,6 +57,7 @@ class BatchedSwarmComm:
         # the compiled step of world_kernels (same values as the numpy one, bit for bit); unicycle only
         self._compiled = world_kernels.HAVE_NUMBA and cfg.dynamics == "unicycle"
         self._frozen = np.zeros(self.rows, dtype=bool)   # no failures in the batch: nobody is frozen
+        self._advance_params = world_kernels.advance_params(cfg, self.goal, self.base_station)
         self.render_mode = None  # SB3 asks; the batch does not render (use the dict env for that)
 
     # -- state ---------------------------------------------------------------------------------------
@@ -168,7 +169,7 @@ class BatchedSwarmComm:
                              f"{bad % self.n_robots}) is not finite: {u[bad].tolist()}")
         cfg = self.config
         if self._compiled:  # one compiled pass: clip, move, pose terms, rewards (world_kernels)
-            terms = world_kernels.advance(self.poses, u, self._frozen, cfg, self.goal, self.base_station,
+            terms = world_kernels.advance(self.poses, u, self._frozen, cfg, self._advance_params,
                                           self._d_goal, self._reached)
             clipped, r = terms.clipped, terms.reward
             self.poses = terms.poses

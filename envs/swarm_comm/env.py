@@ -247,6 +247,7 @@ class SwarmCommEnv(ParallelEnv):
         # the compiled step of world_kernels (same values as the numpy one, bit for bit); unicycle only
         self._compiled = world_kernels.HAVE_NUMBA and cfg.dynamics == "unicycle"
         self._any_faults, self._can_fail = cfg.faults, cfg.failure_model   # config is frozen: read once
+        self._advance_params = world_kernels.advance_params(cfg, self.goal, self.base_station)
         if cfg.dynamics == "single_integrator":
             self._effort_scale[:] = cfg.speed
         self.np_random, self.np_random_seed = None, None
@@ -474,8 +475,8 @@ class SwarmCommEnv(ParallelEnv):
         if self._can_fail:
             self.faults.fail(self.num_moves, self.np_random)
         if self._compiled:  # one compiled pass: clip, move, pose terms, rewards (world_kernels)
-            terms = world_kernels.advance(self._poses, u, self.faults.failed, cfg, self.goal,
-                                          self.base_station, self._d_goal, self._reached)
+            terms = world_kernels.advance(self._poses, u, self.faults.failed, cfg, self._advance_params,
+                                          self._d_goal, self._reached)
             clipped, r = terms.clipped, terms.reward
             self._poses = terms.poses
             self._update(terms)

@@ -36,16 +36,20 @@ except ImportError:  # pragma: no cover - exercised where numba is absent
 HAVE_NUMBA = numba is not None
 
 
-def _advance(poses, u, frozen, dt, vmax, wmax, goal, base, disk, r2, goal_radius,
-             d_prev, reached, progress_coef, bonus, effort_coef, out_poses, out_cos, out_sin, out_d, out_in,
-             out_link, out_reward, out_clipped):
-    """One period for every row (module docstring); ``reached`` is updated in place."""
+def _advance(poses, u, frozen, d_prev, reached, P, out_poses, out_f, out_b):
+    """One period for every row (module docstring); ``reached`` is updated in place.
+
+    ``P`` = :func:`advance_params`; ``out_f`` rows: cos θ⁺, sin θ⁺, distance to the goal, link (disk)
+    or q² (probability), reward; ``out_b`` rows: in range (disk), clipped.
+    """
+    dt, vmax, wmax, disk, r2, goal_radius = P[0], P[1], P[2], P[3] != 0.0, P[4], P[5]
+    progress_coef, bonus, effort_coef, gx, gy, bx, by = P[6], P[7], P[8], P[9], P[10], P[11], P[12]
     two_pi = 2.0 * math.pi
     for i in prange(poses.shape[0]):
         v_raw, w_raw = u[i, 0], u[i, 1]
         v = min(max(v_raw, 0.0), vmax)
         w = min(max(w_raw, -wmax), wmax)
-        out_clipped[i] = v != v_raw or w != w_raw
+        out_b[1, i] = v != v_raw or w != w_raw
         if frozen[i]:                       # a failed robot stops (after the clip is counted)
             v, w = 0.0, 0.0
         half = 0.5 * w * dt
@@ -55,21 +59,21 @@ def _advance(poses, u, frozen, dt, vmax, wmax, goal, base, disk, r2, goal_radius
         y = poses[i, 1] + v * (s * math.sin(th + half))
         th = (th + w * dt + math.pi) % two_pi - math.pi
         out_poses[i, 0], out_poses[i, 1], out_poses[i, 2] = x, y, th
-        out_cos[i], out_sin[i] = math.cos(th), math.sin(th)
-        d = np.hypot(x - goal[0], y - goal[1])   # np.hypot: libm, compiled or not (math.hypot is not)
-        out_d[i] = d
-        rx, ry = x - base[0], y - base[1]
+        out_f[0, i], out_f[1, i] = math.cos(th), math.sin(th)
+        d = np.hypot(x - gx, y - gy)   # np.hypot: libm, compiled or not (math.hypot is not)
+        out_f[2, i] = d
+        rx, ry = x - bx, y - by
         q2 = rx * rx + ry * ry
         if disk:
             inside = q2 <= r2
-            out_in[i], out_link[i] = inside, 1.0 if inside else 0.0
+            out_b[0, i], out_f[3, i] = inside, 1.0 if inside else 0.0
         else:  # the caller turns q² into p = p_max·exp(−q²/R²) with numpy's exp (see advance)
-            out_link[i] = q2
+            out_f[3, i] = q2
         first = d <= goal_radius and not reached[i]
         reached[i] = reached[i] or first
         zv, zw = v / vmax, w / wmax
-        out_reward[i] = (progress_coef * (d_prev[i] - d) + (bonus if first else 0.0)
-                         + (-effort_coef) * (zv * zv + zw * zw))
+        out_f[4, i] = (progress_coef * (d_prev[i] - d) + (bonus if first else 0.0)
+                       + (-effort_coef) * (zv * zv + zw * zw))
 
 
 def _observe(poses, cos, sin, goal, base, link, rel, mask, clip, out):
@@ -119,25 +123,30 @@ class StepTerms:
         self.in_range, self.link, self.reward, self.clipped = in_range, link, reward, clipped
 
 
-def advance(poses, u, frozen, cfg, goal, base, d_prev, reached, backend: str = "auto") -> StepTerms:
+def advance_params(cfg, goal, base) -> np.ndarray:
+    """The constants :func:`advance` needs, packed once per env (fewer arguments to dispatch)."""
+    return np.array([cfg.dt, cfg.v_max, cfg.w_max, float(cfg.comm_model == "disk"),
+                     float(cfg.comm_radius) ** 2, cfg.goal_radius, cfg.progress_coef, cfg.arrival_bonus,
+                     cfg.effort_coef, goal[0], goal[1], base[0], base[1]], dtype=np.float64)
+
+
+def advance(poses, u, frozen, cfg, params, d_prev, reached, backend: str = "auto") -> StepTerms:
     """Clip, move and score every row in one pass (unicycle; module docstring).
 
     Args:
         poses: ``(N, 3)`` poses; u: ``(N, 2)`` finite actions (clipped here); frozen: ``(N,)`` bool, rows
             that stand still whatever their action (failed robots).
-        cfg: the env's :class:`~envs.swarm_comm.config.SwarmCommConfig`.
-        goal, base: ``(2,)`` goal centre and base station. d_prev: ``(N,)`` distances to the goal before
-            the move. reached: ``(N,)`` bool, robots already paid the arrival bonus; updated in place.
+        cfg: the env's :class:`~envs.swarm_comm.config.SwarmCommConfig`; params: its
+            :func:`advance_params`.
+        d_prev: ``(N,)`` distances to the goal before the move. reached: ``(N,)`` bool, robots already
+            paid the arrival bonus; updated in place.
         backend: ``"auto"`` (numba) or ``"python"`` (the same loop uncompiled, for tests).
     """
     N = poses.shape[0]
-    out = StepTerms(np.empty((N, 3)), (np.empty(N), np.empty(N)), np.empty(N), np.empty(N, dtype=np.bool_),
-                    np.empty(N), np.empty(N), np.empty(N, dtype=np.bool_))
+    out_poses, out_f, out_b = np.empty((N, 3)), np.empty((5, N)), np.empty((2, N), dtype=np.bool_)
     run = _pick(_ADVANCE, _advance, N, backend)
-    run(poses, u, frozen, float(cfg.dt), float(cfg.v_max), float(cfg.w_max), goal, base,
-        cfg.comm_model == "disk", float(cfg.comm_radius) ** 2, float(cfg.goal_radius), d_prev, reached,
-        float(cfg.progress_coef), float(cfg.arrival_bonus), float(cfg.effort_coef), out.poses, out.cos_sin[0],
-        out.cos_sin[1], out.d_goal, out.in_range, out.link, out.reward, out.clipped)
+    run(poses, u, frozen, d_prev, reached, params, out_poses, out_f, out_b)
+    out = StepTerms(out_poses, (out_f[0], out_f[1]), out_f[2], out_b[0], out_f[3], out_f[4], out_b[1])
     if cfg.comm_model != "disk":
         # numpy's vectorised exp may differ from libm's by an ulp; taking numpy's here keeps the link
         # bit-identical to the numpy path (world.link_status), which the requirement and the cost read

@@ -45,7 +45,8 @@ def test_advance_equals_the_numpy_step(backend, comm_model):
     p[300:400, :2] = goal + rng.uniform(-0.1, 0.1, (100, 2))  # some arrive now
     want = _numpy_step(p, u, frozen, cfg, goal, base, d_prev, reached)
     got_reached = reached.copy()
-    t = wk.advance(p, u, frozen, cfg, goal, base, d_prev, got_reached, backend=backend)
+    params = wk.advance_params(cfg, goal, base)
+    t = wk.advance(p, u, frozen, cfg, params, d_prev, got_reached, backend=backend)
     got = (t.poses, t.cos_sin, t.d_goal, t.in_range, t.link, t.reward, t.clipped, got_reached)
     for name, a, b in zip(("poses", "cos_sin", "d_goal", "in_range", "link", "reward", "clipped", "reached"),
                           got, want, strict=True):
