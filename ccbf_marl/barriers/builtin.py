@@ -70,7 +70,11 @@ class OrBarrier(ConsensusBarrier):
 
     def value(self, x: States) -> float:
         dx, dy = x[:, 0] - self.center[0], x[:, 1] - self.center[1]
-        return float(np.maximum(self.radius**2 - (dx * dx + dy * dy), 0.0).sum()) - self.margin
+        return self.value_from_sq(dx * dx + dy * dy)
+
+    def value_from_sq(self, q2: FloatArray) -> float:
+        """B from the robots' squared distances ``q2`` ``(n,)`` to the centre (for an env that has them)."""
+        return float(np.maximum(self.radius**2 - q2, 0.0).sum()) - self.margin
 
     def sampled_sq_radius(self, x: States, w: Locals, rho: float, n: int):
         wi = w[:, 0, 0]
@@ -98,6 +102,11 @@ class RadialProbabilityBarrier(ConsensusBarrier):
 
     def value(self, x: States) -> float:
         return float(-np.expm1(self.phi(x).sum())) - self.q - self.margin
+
+    def value_from_sq(self, q2: FloatArray) -> float:
+        """B from the robots' squared distances ``q2`` ``(n,)`` to the centre (for an env that has them)."""
+        p = self.link.p_max * np.exp(-q2 / self.link.radius**2)
+        return float(-np.expm1(np.log1p(-p).sum())) - self.q - self.margin
 
     def sampled_sq_radius(self, x: States, w: Locals, rho: float, n: int):
         wi = w[:, 0, 0]

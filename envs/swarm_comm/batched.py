@@ -93,11 +93,11 @@ class BatchedSwarmComm:
     def _update(self, terms: world_kernels.StepTerms | None = None) -> None:
         p, cfg = self.poses, self.config
         if terms is None:
-            self._cos_sin, self._d_goal, self._in_range, self._link = pose_terms(p, self.goal,
-                                                                                 self.base_station, cfg)
+            self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = pose_terms(
+                p, self.goal, self.base_station, cfg)
         else:
-            self._cos_sin, self._d_goal, self._in_range, self._link = (terms.cos_sin, terms.d_goal,
-                                                                       terms.in_range, terms.link)
+            self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = (
+                terms.cos_sin, terms.d_goal, terms.in_range, terms.link, terms.sq_base)
         self._nb = k_nearest_batched(p[:, :2].reshape(self.n_envs, self.n_robots, 2), cfg.neighbours,
                                      cfg.neighbour_range)
         self._edges = None

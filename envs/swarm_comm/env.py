@@ -350,11 +350,11 @@ class SwarmCommEnv(ParallelEnv):
         pose terms when the compiled step already computed them."""
         p, cfg = self._poses, self.config
         if terms is None:
-            self._cos_sin, self._d_goal, self._in_range, self._link = pose_terms(p, self.goal,
-                                                                                 self.base_station, cfg)
+            self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = pose_terms(
+                p, self.goal, self.base_station, cfg)
         else:
-            self._cos_sin, self._d_goal, self._in_range, self._link = (terms.cos_sin, terms.d_goal,
-                                                                       terms.in_range, terms.link)
+            self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = (
+                terms.cos_sin, terms.d_goal, terms.in_range, terms.link, terms.sq_base)
         self._nb: Neighbours = k_nearest(p[:, :2], cfg.neighbours, cfg.neighbour_range)
         self._edges = None
         if self._any_faults:
@@ -362,7 +362,7 @@ class SwarmCommEnv(ParallelEnv):
             self._edges = self.faults.live_edges(self._graph_edges())
             self.faults.sample_links(len(self._edges), self.np_random)
         if not (self._can_fail and self.faults.failed.any()):
-            self._b = self.barrier.value(p)
+            self._b = self.barrier.value_from_sq(self._sq_base)   # = barrier.value(p), from terms at hand
             self._met = requirement_met(self._in_range, self._link, cfg)
         else:  # the requirement counts the live robots only
             live = ~self.faults.failed

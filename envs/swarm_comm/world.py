@@ -74,9 +74,11 @@ def requirement_met(in_range: BoolArray, link: FloatArray, cfg: SwarmCommConfig)
 
 def pose_terms(poses: States, goal: FloatArray, base: FloatArray, cfg: SwarmCommConfig):
     """What the env and its batched twin derive from the poses before the graph: ``(cos θ, sin θ)``,
-    the distance to the goal, and the base-station link (:func:`link_status`), all ``(n,)``."""
+    the distance to the goal, the base-station link (:func:`link_status`) and the squared distance to
+    the base station, all ``(n,)``."""
     cos_sin = (np.cos(poses[:, 2]), np.sin(poses[:, 2]))
     d_goal = np.hypot(poses[:, 0] - goal[0], poses[:, 1] - goal[1])
     rb = poses[:, :2] - base
-    in_range, link = link_status(np.einsum("ij,ij->i", rb, rb), cfg)
-    return cos_sin, d_goal, in_range, link
+    sq_base = np.einsum("ij,ij->i", rb, rb)
+    in_range, link = link_status(sq_base, cfg)
+    return cos_sin, d_goal, in_range, link, sq_base

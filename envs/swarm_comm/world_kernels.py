@@ -39,8 +39,9 @@ HAVE_NUMBA = numba is not None
 def _advance(poses, u, frozen, d_prev, reached, P, out_poses, out_f, out_b):
     """One period for every row (module docstring); ``reached`` is updated in place.
 
-    ``P`` = :func:`advance_params`; ``out_f`` rows: cos θ⁺, sin θ⁺, distance to the goal, link (disk)
-    or q² (probability), reward; ``out_b`` rows: in range (disk), clipped.
+    ``P`` = :func:`advance_params`; ``out_f`` rows: cos θ⁺, sin θ⁺, distance to the goal, link (disk;
+    probability: filled by the caller), reward, q² (squared distance to the base station); ``out_b`` rows:
+    in range (disk), clipped.
     """
     dt, vmax, wmax, disk, r2, goal_radius = P[0], P[1], P[2], P[3] != 0.0, P[4], P[5]
     progress_coef, bonus, effort_coef, gx, gy, bx, by = P[6], P[7], P[8], P[9], P[10], P[11], P[12]
@@ -64,11 +65,10 @@ def _advance(poses, u, frozen, d_prev, reached, P, out_poses, out_f, out_b):
         out_f[2, i] = d
         rx, ry = x - bx, y - by
         q2 = rx * rx + ry * ry
-        if disk:
+        out_f[5, i] = q2
+        if disk:   # (probability: the caller turns q² into p = p_max·exp(−q²/R²) with numpy's exp)
             inside = q2 <= r2
             out_b[0, i], out_f[3, i] = inside, 1.0 if inside else 0.0
-        else:  # the caller turns q² into p = p_max·exp(−q²/R²) with numpy's exp (see advance)
-            out_f[3, i] = q2
         first = d <= goal_radius and not reached[i]
         reached[i] = reached[i] or first
         zv, zw = v / vmax, w / wmax
@@ -116,11 +116,12 @@ def _pick(builds, python, rows: int, backend: str):
 class StepTerms:
     """What :func:`advance` computes for all rows (arrays, ``(N,)`` unless noted)."""
 
-    __slots__ = ("clipped", "cos_sin", "d_goal", "in_range", "link", "poses", "reward")
+    __slots__ = ("clipped", "cos_sin", "d_goal", "in_range", "link", "poses", "reward", "sq_base")
 
-    def __init__(self, poses, cos_sin, d_goal, in_range, link, reward, clipped) -> None:
+    def __init__(self, poses, cos_sin, d_goal, in_range, link, reward, clipped, sq_base) -> None:
         self.poses, self.cos_sin, self.d_goal = poses, cos_sin, d_goal
         self.in_range, self.link, self.reward, self.clipped = in_range, link, reward, clipped
+        self.sq_base = sq_base
 
 
 def advance_params(cfg, goal, base) -> np.ndarray:
@@ -143,14 +144,15 @@ def advance(poses, u, frozen, cfg, params, d_prev, reached, backend: str = "auto
         backend: ``"auto"`` (numba) or ``"python"`` (the same loop uncompiled, for tests).
     """
     N = poses.shape[0]
-    out_poses, out_f, out_b = np.empty((N, 3)), np.empty((5, N)), np.empty((2, N), dtype=np.bool_)
+    out_poses, out_f, out_b = np.empty((N, 3)), np.empty((6, N)), np.empty((2, N), dtype=np.bool_)
     run = _pick(_ADVANCE, _advance, N, backend)
     run(poses, u, frozen, d_prev, reached, params, out_poses, out_f, out_b)
-    out = StepTerms(out_poses, (out_f[0], out_f[1]), out_f[2], out_b[0], out_f[3], out_f[4], out_b[1])
+    out = StepTerms(out_poses, (out_f[0], out_f[1]), out_f[2], out_b[0], out_f[3], out_f[4], out_b[1],
+                    out_f[5])
     if cfg.comm_model != "disk":
         # numpy's vectorised exp may differ from libm's by an ulp; taking numpy's here keeps the link
         # bit-identical to the numpy path (world.link_status), which the requirement and the cost read
-        out.in_range, out.link = link_status(out.link, cfg)
+        out.in_range, out.link = link_status(out.sq_base, cfg)
     return out
 
 

@@ -21,11 +21,11 @@ def _numpy_step(p, u, frozen, cfg, goal, base, d_prev, reached):
     u, clipped = dyn.clip(u)
     u = np.where(frozen[:, None], 0.0, u)
     p = dyn.step(p, u, cfg.dt)
-    cos_sin, d, in_range, link = pose_terms(p, goal, base, cfg)
+    cos_sin, d, in_range, link, sq_base = pose_terms(p, goal, base, cfg)
     bonus, reached = rew_mod.arrival(d, cfg.goal_radius, reached, cfg.arrival_bonus)
     r = (rew_mod.progress(d_prev, d, cfg.progress_coef) + bonus
          + rew_mod.effort(u, dyn.control_high, cfg.effort_coef))
-    return p, cos_sin, d, in_range, link, r, clipped, reached
+    return p, cos_sin, d, in_range, link, r, clipped, reached, sq_base
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -47,9 +47,9 @@ def test_advance_equals_the_numpy_step(backend, comm_model):
     got_reached = reached.copy()
     params = wk.advance_params(cfg, goal, base)
     t = wk.advance(p, u, frozen, cfg, params, d_prev, got_reached, backend=backend)
-    got = (t.poses, t.cos_sin, t.d_goal, t.in_range, t.link, t.reward, t.clipped, got_reached)
-    for name, a, b in zip(("poses", "cos_sin", "d_goal", "in_range", "link", "reward", "clipped", "reached"),
-                          got, want, strict=True):
+    got = (t.poses, t.cos_sin, t.d_goal, t.in_range, t.link, t.reward, t.clipped, got_reached, t.sq_base)
+    names = ("poses", "cos_sin", "d_goal", "in_range", "link", "reward", "clipped", "reached", "sq_base")
+    for name, a, b in zip(names, got, want, strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
     assert t.clipped.any() and not t.clipped.all() and (got_reached & ~reached).any()
 
@@ -96,3 +96,14 @@ def test_compiled_env_runs_the_numpy_env_trajectory(comm_model, monkeypatch):
     assert fast_clips == slow_clips > 0
     for a, b in zip(fast, slow, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("comm_model", ["disk", "probability"])
+def test_env_barrier_value_is_the_barriers_own(comm_model):
+    """The env takes B from the squared distances it already has: exactly ``barrier.value(poses)``."""
+    env = swarm_comm_v0.parallel_env(n_robots=12, comm_model=comm_model, max_cycles=60)
+    env.reset(seed=4)
+    rng = np.random.default_rng(4)
+    while env.agents:
+        env.step({a: rng.uniform([0.0, -1.0], [0.1, 1.0]) for a in env.agents})
+        assert env.barrier_value() == env.barrier.value(env.poses)
