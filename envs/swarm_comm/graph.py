@@ -5,11 +5,12 @@ feed the observation. The communication graph is the union of both directions: `
 j is among i's k nearest or i among j's (and, with ``neighbour_range``, ``‖p_i − p_j‖ ≤ range``). Without
 a range cut every robot has degree ≥ ``min(k, n − 1)``.
 
-Two search paths give the same answer: brute-force squared distances for ``n ≤ BRUTE_MAX`` (faster
-there) and :class:`scipy.spatial.cKDTree` above, which scales to thousands of robots. Both select the
-candidates, then recompute the squared distances of the selected pairs with one formula and sort them by
-``(distance, index)``, so the two paths agree exactly unless two candidates tie at the k-th place to
-within rounding.
+Search paths: brute-force squared distances for ``n ≤ BRUTE_MAX`` (faster there), and above it an
+exact cell-grid search (numba, :mod:`envs.swarm_comm.graph_kernels`; ~6× faster than the KD-tree at
+n = 1000) or, without numba, :class:`scipy.spatial.cKDTree`. The compiled paths equal the numpy brute
+force bit for bit, ties included. The tree path selects the candidates, then recomputes the squared
+distances of the selected pairs with the same formula and sorts them by ``(distance, index)``, so it
+agrees exactly unless two candidates tie at the k-th place to within rounding.
 """
 
 from __future__ import annotations
@@ -78,7 +79,8 @@ def k_nearest(positions: Positions, k: int, neighbour_range: float | None = None
         positions: ``(n, 2)`` robot positions.
         k: slots per robot; with ``n − 1 < k`` the extra slots are masked.
         neighbour_range: if given, neighbours farther than this are masked.
-        method: ``"auto"`` (brute force for ``n ≤ BRUTE_MAX``, else KD-tree), ``"brute"`` or ``"kdtree"``.
+        method: ``"auto"`` (with numba the compiled brute force for ``n ≤ BRUTE_MAX``, else the cell
+            grid; without numba brute force, else KD-tree), ``"brute"``, ``"kdtree"`` or ``"grid"``.
     """
     p = np.asarray(positions, dtype=np.float64)
     n = p.shape[0]
@@ -87,16 +89,22 @@ def k_nearest(positions: Positions, k: int, neighbour_range: float | None = None
     if k_eff <= 0:
         return Neighbours(np.repeat(own, k, axis=1), np.zeros((n, k), dtype=bool), np.zeros((n, k, 2)))
     if method == "auto":
-        if n <= BRUTE_MAX and graph_kernels.HAVE_NUMBA:  # the compiled twin of "brute", bit-identical
-            slots, mask, rel = graph_kernels.knn_small(p[None], k, neighbour_range)
-            return Neighbours(slots[0].astype(np.intp, copy=False), mask[0], rel[0])
-        method = "brute" if n <= BRUTE_MAX else "kdtree"
+        if graph_kernels.HAVE_NUMBA:  # the compiled twins of "brute", bit-identical
+            if n <= BRUTE_MAX:
+                slots, mask, rel = graph_kernels.knn_small(p[None], k, neighbour_range)
+                return Neighbours(slots[0].astype(np.intp, copy=False), mask[0], rel[0])
+            method = "grid"
+        else:
+            method = "brute" if n <= BRUTE_MAX else "kdtree"
+    if method == "grid":
+        slots, mask, rel = graph_kernels.knn_grid(p, k, neighbour_range)
+        return Neighbours(slots.astype(np.intp, copy=False), mask, rel)
     if method == "brute":
         cand, d2, rel = _brute(p, k_eff)
     elif method == "kdtree":
         cand, d2, rel = _tree(p, k_eff)
     else:
-        raise ValueError(f"method must be 'auto', 'brute' or 'kdtree', got {method!r}")
+        raise ValueError(f"method must be 'auto', 'brute', 'kdtree' or 'grid', got {method!r}")
     if neighbour_range is None:
         ok = np.ones((n, k_eff), dtype=bool)
     else:
@@ -116,6 +124,8 @@ def edges_from_slots(slots: IntArray, mask: BoolArray) -> Edges:
     n = slots.shape[0]
     if n <= BRUTE_MAX and graph_kernels.HAVE_NUMBA:
         return graph_kernels.edges_small(slots[None], mask[None])
+    if graph_kernels.HAVE_NUMBA:    # bucketed by the lower end: the np.unique result below, in O(n·k)
+        return graph_kernels.edges_large(slots, mask)
     if n <= BRUTE_MAX:  # small swarms: a symmetric adjacency matrix beats sorting the pair codes
         adj = np.zeros((n, n), dtype=bool)
         adj[np.arange(n)[:, None], slots] = mask

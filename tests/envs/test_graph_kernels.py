@@ -37,3 +37,47 @@ def test_knn_kernel_equals_the_numpy_brute_force(backend):
             np.testing.assert_array_equal(rel[e], ref.rel)
             got = graph_kernels.edges_small(slots[e][None], mask[e][None], backend=backend)
             np.testing.assert_array_equal(got, _numpy_edges(ref.slots, ref.mask))
+
+
+def _large_swarm(rng, n, kind):
+    if kind == "uniform":
+        return rng.uniform(-3.0, 3.0, (n, 2))
+    if kind == "ties":                                      # integer grid: many exactly equal distances
+        return np.round(rng.uniform(-3.0, 3.0, (n, 2)) * 2.0) / 2.0
+    if kind == "line":                                      # a zero-area bounding box
+        return np.column_stack([rng.uniform(-3.0, 3.0, n), np.full(n, 0.5)])
+    p = rng.normal(0.0, 0.01, (n, 2))                       # clustered, a third coincident
+    p[: n // 3] = p[0]
+    p[-3:] += 50.0                                          # and a far outlier group (a sparse grid)
+    return p
+
+
+@pytest.mark.parametrize("kind", ["uniform", "ties", "line", "clustered"])
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_grid_knn_and_large_edges_equal_the_numpy_paths(kind, backend):
+    rng = np.random.default_rng(1)
+    sizes = (65, 300, 2000) if backend == "auto" else (65, 120)
+    for n in sizes:
+        for k in (1, 3, 10):
+            for cut in (None, 0.4):
+                p = _large_swarm(rng, n, kind)
+                ref = k_nearest(p, k, cut, method="brute")
+                slots, mask, rel = graph_kernels.knn_grid(p, k, cut, backend=backend)
+                np.testing.assert_array_equal(slots, ref.slots, err_msg=f"{kind} n={n} k={k} cut={cut}")
+                np.testing.assert_array_equal(mask, ref.mask)
+                np.testing.assert_array_equal(rel, ref.rel)
+                got = graph_kernels.edges_large(ref.slots, ref.mask, backend=backend)
+                np.testing.assert_array_equal(got, _numpy_edges(ref.slots, ref.mask))
+
+
+@pytest.mark.skipif(not graph_kernels.HAVE_NUMBA, reason="no numba")
+def test_auto_dispatch_takes_the_grid_above_brute_max_with_the_same_graph():
+    from envs.swarm_comm.graph import BRUTE_MAX, edges_from_slots
+    rng = np.random.default_rng(2)
+    p = rng.uniform(-4.0, 4.0, (BRUTE_MAX + 200, 2))
+    auto, tree = k_nearest(p, 6, None), k_nearest(p, 6, None, method="kdtree")
+    np.testing.assert_array_equal(auto.slots, tree.slots)    # no ties in random reals: the tree agrees
+    want = _numpy_edges(auto.slots, auto.mask)
+    np.testing.assert_array_equal(edges_from_slots(auto.slots, auto.mask), want)
+    with pytest.raises(ValueError, match="'grid'"):
+        k_nearest(p, 6, None, method="octree")
