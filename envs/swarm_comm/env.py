@@ -82,6 +82,18 @@ neighbours, nearest first, padding = own index) and ``neighbour_mask`` ``(n, k)`
 this step), ``deliver(messages)`` → ``(values (E, 2, K), ok (E, 2), age)`` (the message channel: drops,
 delay, noise), ``can_fail`` and ``imperfect_channel`` (whether the shield must track flows or use
 ``deliver``). Failed robots' links are not in ``communication_edges()``.
+Array twins (optional protocol members, for wrappers that hold all actions as one array):
+``step_array(u)`` is ``step`` with ``u`` ``(n, 2)`` and the observations returned as one ``(n, D)``
+float32 array (rewards, terminations, truncations and infos as dicts, as ``step``); ``observation_array``
+is the last observations as that array (its rows are the observation dict's values; read-only use).
+
+## Speed
+With numba installed (``pip install -e ".[fast]"``, part of ``[all]``) the unicycle step (clip, arc, pose
+terms, rewards, observations) and the k-NN graph run as compiled loops
+(``envs/swarm_comm/world_kernels.py``, ``graph_kernels.py``; a cell grid above 64 robots). They return the
+numpy path's values bit for bit, so results do not depend on whether numba is installed
+(``tests/envs/test_world_kernels.py``, ``test_graph_kernels.py``). ``envs.swarm_comm.batched`` steps E copies
+as arrays for training.
 
 ## Faults (``envs/swarm_comm/faults.py``; all off by default, all from the seeded generator)
 Link drops (``link_drop`` per link per step, ``link_drop_mode``), message delay and noise act on the
