@@ -88,6 +88,7 @@ class CCBFShield(BaseParallelWrapper):
         self.barrier = base.barrier if barrier is None else barrier
         self._agents = list(env.possible_agents)
         self._row = {a: i for i, a in enumerate(self._agents)}
+        self._agent_set = frozenset(self._agents)
         n = len(self._agents)
         self._channel = bool(getattr(base, "imperfect_channel", False)) and hasattr(base, "deliver")
         self._can_fail = bool(getattr(base, "can_fail", False)) and hasattr(base, "failed")
@@ -148,13 +149,16 @@ class CCBFShield(BaseParallelWrapper):
         if not live:
             raise RuntimeError("CCBFShield.step called before reset() or after the episode ended; "
                                "call reset() first")
-        unknown = [a for a in actions if a not in self._row]
-        if unknown:
-            raise ValueError(f"CCBFShield: actions for unknown agent(s) {unknown}; agents are "
-                             f"{self._agents[0]} … {self._agents[-1]}")
-        missing = [a for a in live if a not in actions]
-        if missing:
-            raise ValueError(f"CCBFShield: no action for live agent(s) {missing}; every live agent must act")
+        # the usual case, every agent acting, is one set comparison; else name what is wrong
+        if not (live == self._agents and actions.keys() == self._agent_set):
+            unknown = [a for a in actions if a not in self._row]
+            if unknown:
+                raise ValueError(f"CCBFShield: actions for unknown agent(s) {unknown}; agents are "
+                                 f"{self._agents[0]} … {self._agents[-1]}")
+            missing = [a for a in live if a not in actions]
+            if missing:
+                raise ValueError(f"CCBFShield: no action for live agent(s) {missing}; every live agent must "
+                                 "act")
         c = self.core.filter.dynamics.control_dim
         u = np.zeros((len(self._agents), c))
         try:  # fast path: every action converts at once; the loop below names the one that does not
@@ -241,9 +245,13 @@ class CCBFShield(BaseParallelWrapper):
         if self._last_failure is not None and self._recovered_at is None and est[live].min() >= 0.0:
             self._recovered_at = self._t
             self.stats.recovery_steps = self._t - self._last_failure
-        # the env's cost judges the requirement itself; an env without one is judged by B < 0
-        costs = [info["cost"] for info in infos.values() if "cost" in info]
-        violated = any(c > 0.0 for c in costs) if costs else b < 0.0
+        # the env's cost judges the requirement itself (its requirement_met() is the same verdict, in
+        # O(1)); an env without either is judged by B < 0
+        if callable(getattr(base, "requirement_met", None)):
+            violated = not base.requirement_met()
+        else:
+            costs = [info["cost"] for info in infos.values() if "cost" in info]
+            violated = any(c > 0.0 for c in costs) if costs else b < 0.0
         fallback = is_fallback(res.status)
         self.stats.add(b, violated, est if live.all() else est[live], res.status, res.intervened, res.delta,
                        res.clipped)
