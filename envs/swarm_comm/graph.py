@@ -6,11 +6,12 @@ j is among i's k nearest or i among j's (and, with ``neighbour_range``, ``‖p_i
 a range cut every robot has degree ≥ ``min(k, n − 1)``.
 
 Search paths: brute-force squared distances for ``n ≤ BRUTE_MAX`` (faster there), and above it an
-exact cell-grid search (numba, :mod:`envs.swarm_comm.graph_kernels`; ~6× faster than the KD-tree at
-n = 1000) or, without numba, :class:`scipy.spatial.cKDTree`. The compiled paths equal the numpy brute
-force bit for bit, ties included. The tree path selects the candidates, then recomputes the squared
-distances of the selected pairs with the same formula and sorts them by ``(distance, index)``, so it
-agrees exactly unless two candidates tie at the k-th place to within rounding.
+exact cell-grid search (numba, :mod:`envs.swarm_comm.graph_kernels`; ~9× faster than the KD-tree at
+n = 1000–10000, ~3× for a swarm gathered in a clump) or, without numba, :class:`scipy.spatial.cKDTree`.
+The compiled paths equal the numpy brute force bit for bit, ties included. The tree path selects the
+candidates, then recomputes the squared distances of the selected pairs with the same formula and sorts
+them by ``(distance, index)``, so it agrees exactly unless two candidates tie at the k-th place to
+within rounding.
 """
 
 from __future__ import annotations

@@ -81,3 +81,108 @@ def test_auto_dispatch_takes_the_grid_above_brute_max_with_the_same_graph():
     np.testing.assert_array_equal(edges_from_slots(auto.slots, auto.mask), want)
     with pytest.raises(ValueError, match="'grid'"):
         k_nearest(p, 6, None, method="octree")
+
+
+def _swarm(rng, n, kind):
+    """Positions of the kinds the grid must get exactly right (and that pick each of its paths)."""
+    if kind == "disc":                                      # the env's spread: uniform in a disc
+        r, t = 3.0 * np.sqrt(rng.uniform(size=n)), rng.uniform(0.0, 2.0 * np.pi, n)
+        return np.column_stack([r * np.cos(t), r * np.sin(t)])
+    if kind == "gathered":                                  # most at the goal, stragglers far out
+        p = rng.normal(0.0, 0.05, (n, 2)) + 3.0
+        p[: n // 10] = rng.uniform(-5.0, 5.0, (n // 10, 2))
+        return p
+    if kind == "duplicates":                                # every position held by ~3 robots
+        return rng.uniform(-2.0, 2.0, (n // 3 + 1, 2))[rng.integers(0, n // 3 + 1, n)]
+    if kind == "lattice":                                   # integer grid: exact distance ties everywhere
+        return rng.integers(0, int(np.sqrt(n)) + 2, (n, 2)).astype(float)
+    if kind == "diagonal":                                  # a line no grid can balance: the tree fallback
+        t = rng.uniform(0.0, 4.0, n)
+        return np.column_stack([t, 0.5 * t - 1.0])
+    if kind == "stacked":                                   # all on four points: ties beyond any margin
+        return rng.uniform(-1.0, 1.0, (4, 2))[rng.integers(0, 4, n)]
+    if kind == "offset":                                    # far from the origin, tiny spacing: rounding
+        return 1.0e6 + rng.uniform(0.0, 1.0e-3, (n, 2))
+    raise ValueError(kind)
+
+
+def _assert_brute(p, k, cut, **kw):
+    ref = k_nearest(p, k, cut, method="brute")
+    slots, mask, rel = graph_kernels.knn_grid(p, k, cut, **kw)
+    msg = f"n={len(p)} k={k} cut={cut} {kw}"
+    np.testing.assert_array_equal(slots, ref.slots, err_msg=msg)
+    np.testing.assert_array_equal(mask, ref.mask, err_msg=msg)
+    np.testing.assert_array_equal(rel, ref.rel, err_msg=msg)
+    return ref
+
+
+KINDS = ["disc", "gathered", "duplicates", "lattice", "diagonal", "offset"]
+
+
+@pytest.mark.skipif(not graph_kernels.HAVE_NUMBA, reason="no numba")
+@pytest.mark.parametrize("kind", KINDS)
+def test_grid_equals_the_brute_force_on_many_swarms(kind):
+    rng = np.random.default_rng(3)
+    scale = 1e-4 if kind == "offset" else 1.0
+    for n, ks, seeds in ((65, (1, 6, 10), 4), (100, (1, 6, 10), 3), (500, (1, 6, 10), 2), (2000, (6,), 1)):
+        for _ in range(seeds):
+            p = _swarm(rng, n, kind)
+            for k in ks:
+                for cut in (None, 0.35 * scale):
+                    ref = _assert_brute(p, k, cut)
+                    got = graph_kernels.edges_large(ref.slots, ref.mask)
+                    np.testing.assert_array_equal(got, _numpy_edges(ref.slots, ref.mask))
+
+
+@pytest.mark.skipif(not graph_kernels.HAVE_NUMBA, reason="no numba")
+@pytest.mark.parametrize("lines", ["uniform", "quantile", "tree"])
+def test_every_grid_path_is_exact_when_forced(lines):
+    rng = np.random.default_rng(4)
+    for kind in [*KINDS, "stacked"]:
+        for n, k in ((70, 6), (300, 1), (300, 10), (66, 70)):   # the last: n − 1 < k, padded slots
+            p = _swarm(rng, n, kind)
+            for cut in (None, 0.5):
+                _assert_brute(p, k, cut, lines=lines)
+    with pytest.raises(ValueError, match="'quantile'"):
+        graph_kernels.knn_grid(p, 3, None, lines="octree")
+    p[5, 1] = np.nan                                        # like the KD-tree: finite positions only
+    with pytest.raises(ValueError, match="finite"):
+        graph_kernels.knn_grid(p, 3, None)
+
+
+@pytest.mark.skipif(not graph_kernels.HAVE_NUMBA, reason="no numba")
+def test_the_grid_rebuilds_for_clusters_and_gives_up_on_long_lines():
+    """``auto`` keeps the uniform lines for an even spread, takes quantile lines for a gathered swarm and
+    the tree for a long diagonal line: the kernel reports a grid's load (vs uniform spread) when it
+    exceeds the given balance, and searches otherwise (returns −1)."""
+    rng = np.random.default_rng(5)
+    k, ppc = 6, graph_kernels.GRID_PPC[0] + graph_kernels.GRID_PPC[1] * 6
+
+    def load(p, mode):
+        out = (np.empty((len(p), k), np.int64), np.empty((len(p), k), bool), np.empty((len(p), k, 2)))
+        return graph_kernels._knn_grid_jit(p, k, -1.0, ppc, mode, 0.0, *out)
+
+    disc, gathered = _swarm(rng, 1000, "disc"), _swarm(rng, 1000, "gathered")
+    assert load(disc, 0) < graph_kernels.GRID_REBUILD
+    assert load(gathered, 0) > graph_kernels.GRID_GIVE_UP > graph_kernels.GRID_REBUILD > load(gathered, 1)
+    line = _swarm(rng, 60000, "diagonal")                 # load grows like √n along a line
+    assert min(load(line, 0), load(line, 1)) > graph_kernels.GRID_GIVE_UP
+
+
+@pytest.mark.skipif(not graph_kernels.HAVE_NUMBA, reason="no numba")
+def test_large_edges_equal_np_unique_for_any_slots():
+    from envs.swarm_comm.graph import BRUTE_MAX, edges_from_slots, edges_from_slots_batched, k_nearest_batched
+    rng = np.random.default_rng(6)
+    for _ in range(100):                                    # arbitrary slots: self-loops, repeats, masks
+        n, k = int(rng.integers(1, 400)), int(rng.integers(0, 9))
+        slots, mask = rng.integers(0, n, (n, k)), rng.uniform(size=(n, k)) < 0.7
+        got = graph_kernels.edges_large(slots, mask)
+        assert got.dtype == np.intp
+        np.testing.assert_array_equal(got, _numpy_edges(slots, mask))
+    n = BRUTE_MAX + 36                                      # stacked swarms above BRUTE_MAX
+    nb = k_nearest_batched(rng.uniform(-3.0, 3.0, (3, n, 2)), 6, 1.0)
+    want = _numpy_edges(nb.slots, nb.mask)
+    np.testing.assert_array_equal(edges_from_slots_batched(nb.slots, nb.mask, n), want)
+    np.testing.assert_array_equal(edges_from_slots(nb.slots, nb.mask), want)
+    with pytest.raises(ValueError, match="slots must lie"):
+        graph_kernels.edges_large(np.full((80, 2), 80), np.ones((80, 2), dtype=bool))
