@@ -92,12 +92,8 @@ class BatchedSwarmComm:
 
     def _update(self, terms: world_kernels.StepTerms | None = None) -> None:
         p, cfg = self.poses, self.config
-        if terms is None:
-            self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = pose_terms(
-                p, self.goal, self.base_station, cfg)
-        else:
-            self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = (
-                terms.cos_sin, terms.d_goal, terms.in_range, terms.link, terms.sq_base)
+        t = pose_terms(p, self.goal, self.base_station, cfg) if terms is None else terms.pose_terms
+        self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = t
         self._nb = k_nearest_batched(p[:, :2].reshape(self.n_envs, self.n_robots, 2), cfg.neighbours,
                                      cfg.neighbour_range)
         self._edges = None

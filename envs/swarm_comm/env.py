@@ -361,12 +361,8 @@ class SwarmCommEnv(ParallelEnv):
         """Recompute everything that depends on the poses (once per reset/step); ``terms`` carries the
         pose terms when the compiled step already computed them."""
         p, cfg = self._poses, self.config
-        if terms is None:
-            self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = pose_terms(
-                p, self.goal, self.base_station, cfg)
-        else:
-            self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = (
-                terms.cos_sin, terms.d_goal, terms.in_range, terms.link, terms.sq_base)
+        t = pose_terms(p, self.goal, self.base_station, cfg) if terms is None else terms.pose_terms
+        self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = t
         self._nb: Neighbours = k_nearest(p[:, :2], cfg.neighbours, cfg.neighbour_range)
         self._edges = None
         if self._any_faults:
@@ -424,9 +420,7 @@ class SwarmCommEnv(ParallelEnv):
                 if r.shape != (2,):
                     raise ValueError(f"{ENV_NAME}: action of {a} must have shape (2,), got shape {r.shape}")
             raise ValueError(f"{ENV_NAME}: actions must be numeric arrays of shape (2,)")
-        if not np.isfinite(u).all():
-            i = int(np.flatnonzero(~np.isfinite(u).all(axis=1))[0])
-            raise ValueError(f"{ENV_NAME}: action of {self.agents[i]} is not finite: {u[i].tolist()}")
+        self._require_finite(u)
         return u
 
     def _clip(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -471,10 +465,13 @@ class SwarmCommEnv(ParallelEnv):
         if u.shape != (self.n_robots, 2):
             raise ValueError(f"{ENV_NAME}: step_array needs actions of shape ({self.n_robots}, 2), got "
                              f"{u.shape}")
+        self._require_finite(u)
+        return self._step(u)
+
+    def _require_finite(self, u: np.ndarray) -> None:
         if not np.isfinite(u).all():
             i = int(np.flatnonzero(~np.isfinite(u).all(axis=1))[0])
             raise ValueError(f"{ENV_NAME}: action of {self.agents[i]} is not finite: {u[i].tolist()}")
-        return self._step(u)
 
     def _check_running(self) -> None:
         if not self.agents:

@@ -8,10 +8,9 @@ a range cut every robot has degree ≥ ``min(k, n − 1)``.
 Search paths: brute-force squared distances for ``n ≤ BRUTE_MAX`` (faster there), and above it an
 exact cell-grid search (numba, :mod:`envs.swarm_comm.graph_kernels`; ~9× faster than the KD-tree at
 n = 1000–10000, ~3× for a swarm gathered in a clump) or, without numba, :class:`scipy.spatial.cKDTree`.
-The compiled paths equal the numpy brute force bit for bit, ties included. The tree path selects the
-candidates, then recomputes the squared distances of the selected pairs with the same formula and sorts
-them by ``(distance, index)``, so it agrees exactly unless two candidates tie at the k-th place to
-within rounding.
+All paths equal the numpy brute force bit for bit, ties included: the tree path queries a few spare
+neighbours, selects among them by ``(distance, index)`` with the brute force's distance formula, and
+redoes by brute force any row it cannot certify (:func:`envs.swarm_comm.graph_kernels.tree_exact`).
 """
 
 from __future__ import annotations
@@ -56,22 +55,6 @@ def _brute(p: Positions, k_eff: int) -> tuple[IntArray, FloatArray, FloatArray]:
     return cand, d2[rows, cand], rel[rows, cand]
 
 
-def _tree(p: Positions, k_eff: int) -> tuple[IntArray, FloatArray, FloatArray]:
-    n = p.shape[0]
-    _, idx = cKDTree(p).query(p, k=k_eff + 1)
-    idx = idx.astype(np.intp, copy=False)
-    rows = np.arange(n)[:, None]
-    # Drop the robot itself; with coincident robots it may be missing from its own list, then drop the last.
-    is_self = idx == rows
-    is_self[~is_self.any(axis=1), -1] = True
-    keep = np.argsort(is_self, axis=1, kind="stable")[:, :k_eff]
-    cand = idx[rows, keep]
-    rel = p[cand] - p[:, None, :]
-    d2 = _sq(rel)
-    order = np.lexsort((cand, d2), axis=1)
-    return cand[rows, order], d2[rows, order], rel[rows, order]
-
-
 def k_nearest(positions: Positions, k: int, neighbour_range: float | None = None,
               method: str = "auto") -> Neighbours:
     """Each robot's k nearest other robots.
@@ -100,10 +83,13 @@ def k_nearest(positions: Positions, k: int, neighbour_range: float | None = None
     if method == "grid":
         slots, mask, rel = graph_kernels.knn_grid(p, k, neighbour_range)
         return Neighbours(slots.astype(np.intp, copy=False), mask, rel)
+    if method == "kdtree":
+        slots, mask, rel = np.empty((n, k), dtype=np.int64), np.empty((n, k), dtype=bool), np.empty((n, k, 2))
+        r2 = -1.0 if neighbour_range is None else float(neighbour_range) ** 2
+        graph_kernels.tree_exact(p, k, r2, slots, mask, rel)
+        return Neighbours(slots.astype(np.intp, copy=False), mask, rel)
     if method == "brute":
         cand, d2, rel = _brute(p, k_eff)
-    elif method == "kdtree":
-        cand, d2, rel = _tree(p, k_eff)
     else:
         raise ValueError(f"method must be 'auto', 'brute', 'kdtree' or 'grid', got {method!r}")
     if neighbour_range is None:

@@ -512,8 +512,9 @@ def knn_small(p: np.ndarray, k: int, neighbour_range: float | None, backend: str
     return slots, mask, rel
 
 
-def _tree_exact(p: np.ndarray, k: int, r2: float, slots, mask, rel) -> None:
-    """The grid's fallback for very unbalanced swarms: a KD-tree query with a few spare neighbours, then
+def tree_exact(p: np.ndarray, k: int, r2: float, slots, mask, rel) -> None:
+    """The exact KD-tree selection (``k_nearest(method="kdtree")``, and the grid's fallback for very
+    unbalanced swarms): a KD-tree query with a few spare neighbours, then
     the exact ``(d, j)`` selection among them with the brute path's distance formula. A row is exact if
     its k-th distance is clearly below the farthest returned one (everything not returned is at least
     that far, up to the tree's rounding); rows that cannot be certified so (exact ties across the
@@ -578,14 +579,14 @@ def knn_grid(p: np.ndarray, k: int, neighbour_range: float | None, backend: str 
             load_quantile = run(*args, 1, min(GRID_REBUILD, load_uniform), slots, mask, rel)
             if load_quantile >= 0.0:
                 if min(load_uniform, load_quantile) > GRID_GIVE_UP:
-                    _tree_exact(p, int(k), r2, slots, mask, rel)
+                    tree_exact(p, int(k), r2, slots, mask, rel)
                 else:                               # neither balanced: the better one after all
                     mode = 0 if load_uniform <= load_quantile else 1
                     run(*args, mode, np.inf, slots, mask, rel)
     elif lines in ("uniform", "quantile"):
         run(*args, 0 if lines == "uniform" else 1, np.inf, slots, mask, rel)
     elif lines == "tree":
-        _tree_exact(p, int(k), r2, slots, mask, rel)
+        tree_exact(p, int(k), r2, slots, mask, rel)
     else:
         raise ValueError(f"lines must be 'auto', 'uniform', 'quantile' or 'tree', got {lines!r}")
     return slots, mask, rel

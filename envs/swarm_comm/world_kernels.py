@@ -123,6 +123,11 @@ class StepTerms:
         self.in_range, self.link, self.reward, self.clipped = in_range, link, reward, clipped
         self.sq_base = sq_base
 
+    @property
+    def pose_terms(self) -> tuple:
+        """The terms in the order of :func:`envs.swarm_comm.world.pose_terms`."""
+        return self.cos_sin, self.d_goal, self.in_range, self.link, self.sq_base
+
 
 def advance_params(cfg, goal, base) -> np.ndarray:
     """The constants :func:`advance` needs, packed once per env (fewer arguments to dispatch)."""
