@@ -31,9 +31,12 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
+from agents import vec_kernels as vk
+from ccbf_marl.safety_filter import _KERNEL_MODES, FilterResult
 from ccbf_marl.shield_core import OBS_CLIP, ShieldCore
 from ccbf_marl.solvers import is_fallback
 from envs.swarm_comm.batched import BatchedSwarmComm
+from envs.swarm_comm.graph import BRUTE_MAX, Neighbours
 
 
 class _SharedInfo(dict):
@@ -61,11 +64,14 @@ class SwarmVecEnv(VecEnv):
         gamma, k_L: the shield's γ and consensus gain.
         intervention_penalty: λ ≥ 0 of the reward term ``−λ·‖Δu‖``.
         seed: seeds the copies' shared generator at the first reset.
+        fused: step through the one compiled pass of :mod:`agents.vec_kernels` where it applies (the
+            same values bit for bit); ``False`` forces the composed step.
         **env_config: keywords of ``swarm_comm_v0`` (``n_robots``, ``comm_model``, …).
     """
 
     def __init__(self, n_envs: int = 8, shield: str = "sampled", gamma: float = 5.0, k_L: float = 5.0,
-                 intervention_penalty: float = 0.0, seed: int | None = None, **env_config: Any) -> None:
+                 intervention_penalty: float = 0.0, seed: int | None = None, fused: bool = True,
+                 **env_config: Any) -> None:
         if not intervention_penalty >= 0.0:
             raise ValueError(f"intervention_penalty must be >= 0, got {intervention_penalty!r}")
         self.world = BatchedSwarmComm(n_envs, **env_config)
@@ -84,6 +90,14 @@ class SwarmVecEnv(VecEnv):
         self._actions: np.ndarray | None = None
         self.last = None  # the last step's FilterResult, for callbacks and tests
         self.shield_totals = dict.fromkeys(("slot_steps", "intervened", "cost", "fallback", "delta_u"), 0.0)
+        self.fused = bool(fused) and self._fused_applies()
+        if self.fused:
+            f, c, cfg = self.core.filter, self.core.consensus, w.config
+            self._scalars = vk.pack_scalars(
+                swarm=f.n, rho=f.rho, gamma=f.gamma, dt=f.dt, v_max=f.dynamics.v_max, w_max=f.dynamics.w_max,
+                kdt=c.k_L * c.dt, mode=_KERNEL_MODES[shield], penalty=self.penalty, feat_clip=OBS_CLIP,
+                obs_clip=cfg.obs_clip, neighbour_range=cfg.neighbour_range)
+            self._width = self._inner_dim + extra
 
     # -- SB3 API -----------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
@@ -98,25 +112,36 @@ class SwarmVecEnv(VecEnv):
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
 
+    def _fused_applies(self) -> bool:
+        """Where :mod:`agents.vec_kernels` computes exactly the composed step (its module docstring)."""
+        w, cfg = self.world, self.world.config
+        return (vk.HAVE_NUMBA and w._compiled and cfg.comm_model == "disk" and cfg.graph == "knn"
+                and 2 <= w.n_robots <= BRUTE_MAX and self.core.filter._fused
+                and hasattr(w.barrier, "radial_params") and w.barrier.radial_params[0] == 0.0)
+
     def step_wait(self):
-        w = self.world
-        res = self.core.decide(w.poses, w.communication_edges(), self._actions)
-        _, reward, cost, truncated, _ = w.step(res.u, observe=False)
-        self.core.observe(w.poses)
+        if self.fused:
+            res, reward, cost, truncated, full, n_intervened, n_fallback = self._step_fused()
+        else:
+            w = self.world
+            res = self.core.decide(w.poses, w.communication_edges(), self._actions)
+            _, reward, cost, truncated, _ = w.step(res.u, observe=False)
+            self.core.observe(w.poses)
+            if self.penalty:
+                reward = reward - self.penalty * res.delta
+            full = self._full()
+            n_intervened = int(np.count_nonzero(res.intervened))
+            n_fallback = int(np.count_nonzero(is_fallback(res.status)))
         self.last = res
-        if self.penalty:
-            reward = reward - self.penalty * res.delta
-        full = self._full()
         n = self.n_robots
         dones = np.repeat(truncated, n)
         cost_rows = np.repeat(cost, n)
-        fallback = is_fallback(res.status)
         # running totals as arrays: a callback reads them in O(1) instead of summing E·n info dicts
         t = self.shield_totals
         t["slot_steps"] += self.num_envs
-        t["intervened"] += int(np.count_nonzero(res.intervened))
+        t["intervened"] += n_intervened
         t["cost"] += float(cost.sum()) * n
-        t["fallback"] += int(np.count_nonzero(fallback))
+        t["fallback"] += n_fallback
         t["delta_u"] += float(res.delta.sum())
         # One dict per slot is SB3's contract. Building E·n fresh dicts cost more than the whole physics
         # at 1024 × 8, so a slot gets one of two shared read-only dicts, {"cost": 0.0} or {"cost": 1.0}
@@ -128,10 +153,36 @@ class SwarmVecEnv(VecEnv):
             for r in rows:
                 infos[r] = {"cost": float(cost_rows[r]), "terminal_observation": full[r].copy(),
                             "TimeLimit.truncated": True}
-            w.reset_envs(truncated)
-            self.core.reset_rows(w.poses, rows)
+            self.world.reset_envs(truncated)
+            self.core.reset_rows(self.world.poses, rows)
             full[rows] = self._full()[rows]
         return full, reward.astype(np.float32), dones, infos
+
+    def _step_fused(self):
+        """The composed step's ``(FilterResult, reward, cost, truncated, observations)`` and the counts of
+        robots the filter intervened on and of robots in fallback, from one
+        compiled pass (:mod:`agents.vec_kernels`); the world's and the consensus' state move with it."""
+        w, core = self.world, self.core
+        cons = core.consensus
+        u = self._actions
+        if u.shape != (w.rows, 2):
+            raise ValueError(f"actions must have shape ({w.rows}, 2), got {u.shape}")
+        out = vk.step(w.n_robots, w.poses, cons.y.reshape(-1), cons.phi.reshape(-1), w._d_goal,
+                               w._reached, w._nb.slots, w._nb.mask, np.ascontiguousarray(u),
+                               w.barrier.radial_params, w._advance_params, w.goal, w.base_station,
+                               self._scalars, w.n_envs, self._width)
+        f, b = out.f, out.b
+        n_intervened, n_fallback, n_bad = out.count.tolist()
+        if n_bad:  # cannot happen by construction; a bug must not pass silently
+            bad = core.filter.dynamics.clip(out.u)[1]      # out of bounds or NaN (NaN != its clip)
+            raise RuntimeError(f"safety filter produced invalid actions in rows {np.flatnonzero(bad)[:10]}: "
+                               f"{out.u[bad][:10].tolist()}")
+        terms = (f[vk.F_COS], f[vk.F_SIN]), f[vk.F_DGOAL], b[vk.B_INSIDE], f[vk.F_LINK], f[vk.F_SQ]
+        w.moved(out.poses, terms, Neighbours(out.slots, out.mask, out.rel))
+        cons.set_state(out.y.reshape(-1, 1, 1), out.phi.reshape(-1, 1, 1))
+        res = FilterResult(out.u, out.status, b[vk.B_INTERVENED], b[vk.B_CLIPPED], f[vk.F_DELTA], f[vk.F_EST])
+        cost = 1.0 - out.met.astype(np.float64)
+        return res, f[vk.F_REWARD], cost, w.t >= w.max_cycles, out.obs, n_intervened, n_fallback
 
     def set_poses(self, poses: np.ndarray) -> np.ndarray:
         """Place every robot (``(E·n, 3)`` rows ``[x, y, θ]``, copy-major) as if an episode started there:

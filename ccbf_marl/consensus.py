@@ -224,6 +224,11 @@ class ConsensusFilter:
         self.w = None
         return self.y
 
+    def set_state(self, y: Locals, phi: Locals) -> None:
+        """Take ``y`` and ``φ(x)`` after a step computed elsewhere (a fused kernel that did :meth:`mix` and
+        :meth:`update` in one pass, e.g. ``agents.vec_kernels``)."""
+        self.y, self._phi, self.w = y, phi, None
+
     @property
     def phi(self) -> Locals:
         """``φ(x)`` at the current state (cached from the last reset/update)."""

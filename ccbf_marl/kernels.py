@@ -36,8 +36,10 @@ OFF, SAMPLED, CONTINUOUS = 0, 1, 2
 
 def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mode):
     """One robot (plain Python floats; compiled by numba when available). Returns (v, ω, status, est,
-    |Δv|, clipped). ``mode``: OFF (sanitise and clip only), SAMPLED (``w`` is the mixed value) or
-    CONTINUOUS (eq. 16; ``w`` is the robot's y)."""
+    |Δv|, clipped, dx, dy). ``mode``: OFF (sanitise and clip only), SAMPLED (``w`` is the mixed value) or
+    CONTINUOUS (eq. 16; ``w`` is the robot's y). ``(dx, dy)`` is the unit-speed arc ``d(θ, ω)`` the
+    sampled mode predicted with (``agents.vec_kernels`` moves the robot along it), NaN where none was
+    computed."""
     kind, ox, oy, s2, eps = P[0], P[1], P[2], P[3], P[4]
     # estimate Σ_m Φ_m(n·w) and the fallback's verdict (it keeps φ: Φ(nw) ≥ ρΦ(nw) ⟺ Φ(nw) ≥ 0)
     if kind == 0.0:
@@ -49,14 +51,16 @@ def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mo
     om_ok = math.isfinite(om_raw)
     om = min(max(om_raw if om_ok else 0.0, -wmax), wmax)
     if not (om_ok and math.isfinite(v_raw)):
-        return 0.0, om, INVALID_NOMINAL, est, 0.0, False
+        return 0.0, om, INVALID_NOMINAL, est, 0.0, False, math.nan, math.nan
     v_nom = min(max(v_raw, 0.0), vmax)
     clipped = v_nom != v_raw or om != om_raw
     status = CLIPPED if clipped else OK
     if mode == OFF:
-        return v_nom, om, status, est, 0.0, clipped
+        return v_nom, om, status, est, 0.0, clipped, math.nan, math.nan
     if mode == CONTINUOUS:
-        return _continuous(x, y, th, w, v_nom, om, n, gamma, vmax, P, est, status, clipped)
+        v, om, status, est, dv, clipped = _continuous(x, y, th, w, v_nom, om, n, gamma, vmax, P, est, status,
+                                                      clipped)
+        return v, om, status, est, dv, clipped, math.nan, math.nan
     half = 0.5 * om * dt
     sinc = math.sin(half) / half if half != 0.0 else 1.0
     s = dt * sinc
@@ -109,7 +113,7 @@ def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mo
     if v != v_nom and _holds(x, y, v_nom, dx, dy, w, phi, n, rhs, P):
         v = v_nom  # a nominal that meets the condition is kept (the closed form may round a boundary case)
         status = CLIPPED if clipped else OK
-    return v, om, status, est, abs(v - v_nom), clipped
+    return v, om, status, est, abs(v - v_nom), clipped, dx, dy
 
 
 def _continuous(x, y, th, yi, v_nom, om, n, gamma, vmax, P, est, status, clipped):
@@ -159,8 +163,8 @@ def _loop(robot, prange=range):
     def run(x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status, out_est, out_delta,
             out_flags):
         for i in prange(x.shape[0]):
-            v, om, st, est, dv, cl = robot(x[i, 0], x[i, 1], x[i, 2], w[i], phi[i], u[i, 0], u[i, 1], n, rho,
-                                           gamma, dt, vmax, wmax, P, mode)
+            v, om, st, est, dv, cl, _, _ = robot(x[i, 0], x[i, 1], x[i, 2], w[i], phi[i], u[i, 0], u[i, 1], n,
+                                                 rho, gamma, dt, vmax, wmax, P, mode)
             out_u[i, 0] = v
             out_u[i, 1] = om
             out_status[i] = st

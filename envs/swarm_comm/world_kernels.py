@@ -36,6 +36,19 @@ except ImportError:  # pragma: no cover - exercised where numba is absent
 HAVE_NUMBA = numba is not None
 
 
+def wrap_angle(th):
+    """``(th + π) % 2π − π``, the angle wrap of :meth:`ccbf_marl.dynamics.Unicycle.step` (Python's and
+    numpy's float modulo). In the usual case ``0 ≤ th + π < 2π`` the modulo returns its argument exactly,
+    so that case skips the libm ``fmod`` call (~10 ns, the slowest operation of the move after sin/cos)."""
+    a = th + math.pi
+    if 0.0 <= a < TWO_PI:
+        return a - math.pi
+    return a % TWO_PI - math.pi
+
+
+TWO_PI = 2.0 * math.pi
+
+
 def _advance(poses, u, frozen, d_prev, reached, P, out_poses, out_f, out_b):
     """One period for every row (module docstring); ``reached`` is updated in place.
 
@@ -45,7 +58,6 @@ def _advance(poses, u, frozen, d_prev, reached, P, out_poses, out_f, out_b):
     """
     dt, vmax, wmax, disk, r2, goal_radius = P[0], P[1], P[2], P[3] != 0.0, P[4], P[5]
     progress_coef, bonus, effort_coef, gx, gy, bx, by = P[6], P[7], P[8], P[9], P[10], P[11], P[12]
-    two_pi = 2.0 * math.pi
     for i in prange(poses.shape[0]):
         v_raw, w_raw = u[i, 0], u[i, 1]
         v = min(max(v_raw, 0.0), vmax)
@@ -58,7 +70,7 @@ def _advance(poses, u, frozen, d_prev, reached, P, out_poses, out_f, out_b):
         th = poses[i, 2]
         x = poses[i, 0] + v * (s * math.cos(th + half))
         y = poses[i, 1] + v * (s * math.sin(th + half))
-        th = (th + w * dt + math.pi) % two_pi - math.pi
+        th = wrap_angle(th + w * dt)
         out_poses[i, 0], out_poses[i, 1], out_poses[i, 2] = x, y, th
         out_f[0, i], out_f[1, i] = math.cos(th), math.sin(th)
         d = np.hypot(x - gx, y - gy)   # np.hypot: libm, compiled or not (math.hypot is not)
@@ -98,6 +110,7 @@ def _observe(poses, cos, sin, goal, base, link, rel, mask, clip, out):
 
 
 if HAVE_NUMBA:
+    wrap_angle = numba.njit(cache=True)(wrap_angle)   # the uncompiled loops call it compiled too
     # (serial, threaded) builds; rows are independent, so both give the same bits
     _ADVANCE = (numba.njit(cache=True)(_advance), numba.njit(cache=True, parallel=True)(_advance))
     _OBSERVE = (numba.njit(cache=True)(_observe), numba.njit(cache=True, parallel=True)(_observe))

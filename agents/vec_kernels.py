@@ -1,0 +1,278 @@
+"""One compiled pass per shielded step of :class:`agents.vec_env.SwarmVecEnv` (numba, optional).
+
+The composed step runs ten compiled loops and some thirty numpy calls, each pass over all ``E·n`` rows:
+mix, filter, move, pose terms, innovation, k-NN, edges, observations, fields. At 1024 × 8 the calls
+cost little each, but every pass re-reads and re-writes arrays of ``E·n`` rows, and the filter and the
+move each evaluate the same ``sin(ω dt/2)``, ``cos(θ + ω dt/2)`` and ``sin(θ + ω dt/2)``. This kernel
+does the whole step swarm by swarm, with one swarm's rows in cache:
+
+1. **mix** over the current k-NN union graph (the edges read off an adjacency matrix of the slots,
+   in the lexicographic order of :func:`envs.swarm_comm.graph.edges_from_slots_batched`; flows
+   accumulated as :func:`ccbf_marl.consensus_kernels.mix` does);
+2. **filter** every robot (:func:`ccbf_marl.kernels._robot`, the fused filter itself);
+3. **move** and score it (the arithmetic of :func:`envs.swarm_comm.world_kernels._advance`, reusing
+   the filter's arc, which is the same floating-point expression of the same values);
+4. **innovate** ``y ← w + φ(x⁺) − φ(x)``;
+5. the new **k-NN** slots (the selection of :func:`envs.swarm_comm.graph_kernels._knn`);
+6. the **observations** and the shield's **fields** (:func:`world_kernels._observe`,
+   :func:`ccbf_marl.consensus_kernels._features`) into the caller's float32 buffer.
+
+Same operations on the same values in the same order, so the result equals the composed step bit for
+bit (``tests/agents/test_vec_kernels.py`` steps both, compiled and uncompiled, side by side and compares
+every array). Where it applies: the disk comm model (the OR barrier), unicycle, ``graph="knn"``,
+2 ≤ n ≤ 64 robots per copy; :meth:`SwarmVecEnv._fused_ok` says so, and otherwise the composed step
+runs. The probability model is left to the composed step because its link uses numpy's ``exp``, which
+may differ from libm's by an ulp.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ccbf_marl import kernels as filter_kernels
+from ccbf_marl.solvers import INFEASIBLE, SOLVER_FAILED
+from envs.swarm_comm.world_kernels import wrap_angle
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - exercised where numba is absent
+    numba = None
+
+HAVE_NUMBA = numba is not None
+
+# S: the scalars, packed (fewer arguments to dispatch)
+S_N, S_RHO, S_GAMMA, S_DT, S_VMAX, S_WMAX, S_KDT, S_MODE, S_PENALTY, S_FEAT_CLIP, S_OBS_CLIP, S_RANGE2 = \
+    range(12)
+# F: per-row float outputs; B: per-row bool outputs
+F_COS, F_SIN, F_DGOAL, F_LINK, F_SQ, F_REWARD, F_EST, F_DELTA, F_EST_AFTER = range(9)
+B_INSIDE, B_CLIPPED, B_INTERVENED = range(3)
+
+
+def _make_step(robot):
+    """The step loop around ``robot`` (the compiled filter row, or the plain one for tests)."""
+
+    def step(n, poses, y, phi, d_prev, reached, slots, mask, u_nom, P, W, goal, base, S,
+             o_poses, o_y, o_phi, o_slots, o_mask, o_rel, o_u, o_status, o_f, o_b, o_obs, o_met, o_count):
+        rows, k = slots.shape
+        E = rows // n
+        swarm, rho, gamma, dt = S[S_N], S[S_RHO], S[S_GAMMA], S[S_DT]
+        vmax, wmax, kdt, mode = S[S_VMAX], S[S_WMAX], S[S_KDT], int(S[S_MODE])
+        penalty, feat_clip, obs_clip, range2 = S[S_PENALTY], S[S_FEAT_CLIP], S[S_OBS_CLIP], S[S_RANGE2]
+        # world constants (world_kernels.advance_params)
+        r2, goal_radius = W[4], W[5]
+        progress_coef, bonus, effort_coef, gx, gy, bx, by = W[6], W[7], W[8], W[9], W[10], W[11], W[12]
+        ox, oy, s2, eps_b = P[1], P[2], P[3], P[4]
+        k_eff = min(k, n - 1)
+        adj = np.zeros((n, n), dtype=np.bool_)
+        deg = np.empty(n)
+        into_lo = np.empty(n)
+        into_hi = np.empty(n)
+        w = np.empty(n)
+        xs, ys = np.empty(n), np.empty(n)
+        best_d = np.empty(max(k_eff, 1))
+        best_j = np.empty(max(k_eff, 1), dtype=np.int64)
+        D = 7 + 3 * k                                  # the env's observation columns; then the fields
+        n_intervened, n_fallback, n_bad = 0, 0, 0
+        for e in range(E):
+            o = e * n
+            # 1. mix over the union of the k-NN slots (edges i < j in lexicographic order)
+            adj[:, :] = False
+            for i in range(n):
+                for s in range(k):
+                    if mask[o + i, s]:
+                        j = slots[o + i, s] - o
+                        adj[i, j] = True
+                        adj[j, i] = True
+            for i in range(n):
+                c = 0.0
+                for j in range(n):
+                    if adj[i, j] and j != i:
+                        c += 1.0
+                deg[i] = c
+                into_lo[i] = 0.0
+                into_hi[i] = 0.0
+            for i in range(n):
+                for j in range(i + 1, n):
+                    if adj[i, j]:
+                        eps = min(kdt, 1.0 / (1.0 + max(deg[i], deg[j])))
+                        f = eps * (y[o + j] - y[o + i])
+                        into_lo[i] += f
+                        into_hi[j] += -f
+            met = False
+            for i in range(n):
+                r = o + i
+                w[i] = y[r] + (into_lo[i] + into_hi[i])
+                # 2. the filter (sampled and off: the mixed value; continuous: the robot's own y)
+                z = y[r] if mode == filter_kernels.CONTINUOUS else w[i]
+                x0, y0, th = poses[r, 0], poses[r, 1], poses[r, 2]
+                v, om, st, est, dv, cl, dx, dy = robot(x0, y0, th, z, phi[r], u_nom[r, 0], u_nom[r, 1], swarm,
+                                                       rho, gamma, dt, vmax, wmax, P, mode)
+                o_u[r, 0] = v
+                o_u[r, 1] = om
+                o_status[r] = st
+                o_f[F_EST, r] = est
+                o_f[F_DELTA, r] = dv
+                o_b[B_CLIPPED, r] = cl
+                itv = dv > 0.0 and st != filter_kernels.INVALID_NOMINAL
+                o_b[B_INTERVENED, r] = itv
+                n_intervened += itv
+                n_fallback += st == INFEASIBLE or st == SOLVER_FAILED
+                # 3. move (the env clips again: the filtered action is inside, so nothing changes) and score
+                if not (0.0 <= v <= vmax and -wmax <= om <= wmax):   # (NaN fails too) cannot happen by
+                    n_bad += 1                                        # construction; the caller raises
+                vv = min(max(v, 0.0), vmax)
+                ww = min(max(om, -wmax), wmax)
+                if not (dx == dx) or ww != om:        # no arc from the filter (or not this ω): compute it
+                    half = 0.5 * ww * dt
+                    sa = dt * (math.sin(half) / half if half != 0.0 else 1.0)
+                    dx, dy = sa * math.cos(th + half), sa * math.sin(th + half)
+                else:
+                    half = 0.5 * ww * dt
+                x1 = x0 + vv * dx
+                y1 = y0 + vv * dy
+                th1 = wrap_angle(th + ww * dt)
+                o_poses[r, 0], o_poses[r, 1], o_poses[r, 2] = x1, y1, th1
+                o_f[F_COS, r], o_f[F_SIN, r] = math.cos(th1), math.sin(th1)
+                d = np.hypot(x1 - gx, y1 - gy)
+                o_f[F_DGOAL, r] = d
+                rx, ry = x1 - bx, y1 - by
+                q2 = rx * rx + ry * ry
+                o_f[F_SQ, r] = q2
+                inside = q2 <= r2
+                met = met or inside
+                o_b[B_INSIDE, r] = inside
+                o_f[F_LINK, r] = 1.0 if inside else 0.0
+                first = d <= goal_radius and not reached[r]
+                reached[r] = reached[r] or first
+                zv, zw = vv / vmax, ww / wmax
+                rew = (progress_coef * (d_prev[r] - d) + (bonus if first else 0.0)
+                       + (-effort_coef) * (zv * zv + zw * zw))
+                o_f[F_REWARD, r] = rew - penalty * dv if penalty != 0.0 else rew
+                # 4. innovate with φ at the new pose (OrBarrier.phi)
+                px, py = x1 - ox, y1 - oy
+                phi1 = max(s2 - (px * px + py * py), 0.0)
+                o_y[r] = w[i] + (phi1 - phi[r])
+                o_phi[r] = phi1
+                o_f[F_EST_AFTER, r] = swarm * o_y[r] - eps_b
+            o_met[e] = met
+            # 5. the k nearest at the new poses, by (squared distance, index)
+            for i in range(n):
+                xs[i], ys[i] = o_poses[o + i, 0], o_poses[o + i, 1]
+            for i in range(n):
+                r = o + i
+                xi, yi = xs[i], ys[i]
+                cnt = 0
+                worst = math.inf
+                for j in range(n):
+                    if j == i:
+                        continue
+                    ddx = xs[j] - xi
+                    ddy = ys[j] - yi
+                    dd = ddx * ddx + ddy * ddy
+                    if cnt < k_eff:
+                        pos = cnt
+                        cnt += 1
+                    elif dd < worst:               # strictly nearer: an equal distance keeps the lower index
+                        pos = k_eff - 1
+                    else:
+                        continue
+                    while pos > 0 and best_d[pos - 1] > dd:
+                        best_d[pos] = best_d[pos - 1]
+                        best_j[pos] = best_j[pos - 1]
+                        pos -= 1
+                    best_d[pos] = dd
+                    best_j[pos] = j
+                    if cnt == k_eff:
+                        worst = best_d[k_eff - 1]
+                for s in range(k):
+                    if s < k_eff and (range2 < 0.0 or best_d[s] <= range2):
+                        j = best_j[s]
+                        o_slots[r, s] = o + j
+                        o_mask[r, s] = True
+                        o_rel[r, s, 0] = xs[j] - xi
+                        o_rel[r, s, 1] = ys[j] - yi
+                    else:
+                        o_slots[r, s] = r
+                        o_mask[r, s] = False
+                        o_rel[r, s, 0] = 0.0
+                        o_rel[r, s, 1] = 0.0
+            # 6. observations (robot frame, as the numpy path's complex product) and the shield's fields
+            for i in range(n):
+                r = o + i
+                c, sn = o_f[F_COS, r], o_f[F_SIN, r]
+                o_obs[r, 0], o_obs[r, 1] = c, sn
+                ddx, ddy = goal[0] - o_poses[r, 0], goal[1] - o_poses[r, 1]
+                o_obs[r, 2] = max(min(ddx * c - ddy * -sn, obs_clip), -obs_clip)
+                o_obs[r, 3] = max(min(ddx * -sn + ddy * c, obs_clip), -obs_clip)
+                ddx, ddy = base[0] - o_poses[r, 0], base[1] - o_poses[r, 1]
+                o_obs[r, 4] = max(min(ddx * c - ddy * -sn, obs_clip), -obs_clip)
+                o_obs[r, 5] = max(min(ddx * -sn + ddy * c, obs_clip), -obs_clip)
+                o_obs[r, 6] = o_f[F_LINK, r]
+                for s in range(k):
+                    ddx, ddy = o_rel[r, s, 0], o_rel[r, s, 1]
+                    o_obs[r, 7 + 2 * s] = max(min(ddx * c - ddy * -sn, obs_clip), -obs_clip)
+                    o_obs[r, 8 + 2 * s] = max(min(ddx * -sn + ddy * c, obs_clip), -obs_clip)
+                    o_obs[r, 7 + 2 * k + s] = 1.0 if o_mask[r, s] else 0.0
+                o_obs[r, D] = min(max(o_y[r], -feat_clip), feat_clip)
+                o_obs[r, D + 1] = min(max(o_f[F_EST_AFTER, r], -feat_clip), feat_clip)
+                for s in range(k):
+                    on = 1.0 if o_mask[r, s] else 0.0
+                    o_obs[r, D + 2 + s] = min(max(o_y[o_slots[r, s]] * on, -feat_clip), feat_clip)
+        o_count[0], o_count[1], o_count[2] = n_intervened, n_fallback, n_bad
+
+    return step
+
+
+if HAVE_NUMBA:
+    _STEP_JIT = numba.njit(cache=True)(_make_step(filter_kernels._robot_jit))
+else:  # pragma: no cover
+    _STEP_JIT = None
+_STEP_PY = _make_step(filter_kernels._robot)
+
+
+def pack_scalars(swarm, rho, gamma, dt, v_max, w_max, kdt, mode, penalty, feat_clip, obs_clip,
+                 neighbour_range) -> np.ndarray:
+    """The step's scalars in the ``S_*`` order: the filter's n, ρ, γ, dt, bounds; the consensus' k_L·dt;
+    the filter mode; the intervention penalty λ; the fields' and the observations' clip; the neighbour
+    range (``None``: no range cut)."""
+    range2 = -1.0 if neighbour_range is None else float(neighbour_range) ** 2
+    return np.array([swarm, rho, gamma, dt, v_max, w_max, kdt, mode, penalty, feat_clip, obs_clip, range2],
+                    dtype=np.float64)
+
+
+class FusedStep:
+    """What one fused step returns (arrays over the ``E·n`` rows; see :func:`step`)."""
+
+    __slots__ = ("b", "count", "f", "mask", "met", "obs", "phi", "poses", "rel", "slots", "status", "u", "y")
+
+    def __init__(self, rows: int, k: int, width: int, n_envs: int) -> None:
+        self.poses, self.y, self.phi = np.empty((rows, 3)), np.empty(rows), np.empty(rows)
+        self.slots, self.mask = np.empty((rows, k), dtype=np.intp), np.empty((rows, k), dtype=np.bool_)
+        self.rel, self.u = np.empty((rows, k, 2)), np.empty((rows, 2))
+        self.status = np.empty(rows, dtype=np.int8)
+        self.f, self.b = np.empty((9, rows)), np.empty((3, rows), dtype=np.bool_)
+        self.obs = np.empty((rows, width), dtype=np.float32)
+        self.met = np.empty(n_envs, dtype=np.bool_)
+        # robots the filter intervened on, robots in fallback, filtered actions not finite and in bounds
+        self.count = np.empty(3, dtype=np.int64)
+
+
+def step(n, poses, y, phi, d_prev, reached, slots, mask, u_nom, radial_params, world_params, goal, base,
+         scalars, n_envs: int, width: int, backend: str = "auto") -> FusedStep:
+    """One shielded step of ``n_envs`` stacked swarms of ``n`` robots (module docstring).
+
+    ``y``/``phi`` ``(E·n,)`` the consensus values and ``φ`` at ``poses``; ``slots``/``mask`` the current
+    k-NN graph (stacked-row indices); ``reached`` is updated in place; ``scalars`` packed as ``S_*``.
+    ``width`` = the env's ``7 + 3k`` columns + the shield's ``k + 2``. ``backend="python"`` runs the same
+    loop uncompiled (tests)."""
+    rows, k = slots.shape
+    out = FusedStep(rows, k, width, n_envs)
+    if backend == "numba" and _STEP_JIT is None:
+        raise ImportError("backend='numba' needs numba: pip install 'ccbf-marl[fast]'")
+    run = _STEP_JIT if (backend in ("auto", "numba") and _STEP_JIT is not None) else _STEP_PY
+    run(int(n), poses, y, phi, d_prev, reached, slots, mask, u_nom, radial_params, world_params, goal, base,
+        scalars, out.poses, out.y, out.phi, out.slots, out.mask, out.rel, out.u, out.status, out.f, out.b,
+        out.obs, out.met, out.count)
+    return out

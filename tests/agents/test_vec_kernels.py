@@ -1,0 +1,130 @@
+"""The fused shielded step of ``SwarmVecEnv`` (``agents/vec_kernels.py``) against the composed step.
+
+Both paths run side by side from the same seed with the same actions (NaN nominals and out-of-box
+actions included, across episode ends), and every output and every piece of state must be equal bit for
+bit. The uncompiled loop (``backend="python"``) must give the compiled loop's bits too.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents import SwarmVecEnv
+from agents import vec_kernels as vk
+
+pytestmark = pytest.mark.skipif(not vk.HAVE_NUMBA, reason="the fused step needs numba (the fast extra)")
+
+FIELDS = ("u", "status", "intervened", "clipped", "delta", "estimate")
+
+
+def pair(n_envs=3, n_robots=8, **kw):
+    fused = SwarmVecEnv(n_envs=n_envs, n_robots=n_robots, seed=0, fused=True, **kw)
+    composed = SwarmVecEnv(n_envs=n_envs, n_robots=n_robots, seed=0, fused=False, **kw)
+    assert fused.fused and not composed.fused
+    return fused, composed
+
+
+def away(venv):
+    """Every robot turns away from the base station and drives at full speed (the filter must act)."""
+    p, o = venv.world.poses, venv.world.base_station
+    err = (np.arctan2(p[:, 1] - o[1], p[:, 0] - o[0]) - p[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    return np.stack([np.full(len(p), venv.world.dynamics.v_max), np.clip(3.0 * err, -1.0, 1.0)], axis=1)
+
+
+def actions(venv, rng, t):
+    """Driving away from the base, with noise that leaves the box, and a NaN nominal now and then (the
+    filter's invalid_nominal)."""
+    u = away(venv) + rng.normal(0.0, 0.5, size=(venv.num_envs, 2)) * [venv.world.dynamics.v_max, 1.0]
+    if t % 7 == 3:
+        u[t % venv.num_envs, t % 2] = np.nan
+    return u
+
+
+def plain(infos):
+    return [{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in i.items()} for i in infos]
+
+
+@pytest.mark.parametrize("kw", [
+    dict(shield="sampled"),
+    dict(shield="off"),
+    dict(shield="continuous", dt=0.02, max_cycles=300),
+    dict(shield="sampled", intervention_penalty=0.5),
+    dict(shield="sampled", neighbour_range=0.4, neighbours=5),
+    dict(shield="sampled", n_robots=2),
+    dict(shield="sampled", n_robots=64, n_envs=2),
+], ids=lambda kw: ",".join(f"{k}={v}" for k, v in kw.items()))
+def test_fused_step_is_the_composed_step_bit_for_bit(kw):
+    kw = dict(kw)
+    kw.setdefault("max_cycles", 120)
+    a, b = pair(**kw)
+    assert np.array_equal(a.reset(), b.reset())
+    rng = np.random.default_rng(3)
+    for t in range(2 * kw["max_cycles"] + 10):             # two episode ends (automatic resets)
+        u = actions(a, rng, t)
+        got, want = a.step(u), b.step(u)
+        for x, y in zip(got[:3], want[:3], strict=True):     # observations, rewards, dones
+            assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True), t
+        assert plain(got[3]) == plain(want[3])
+        for f in FIELDS:
+            assert np.array_equal(getattr(a.last, f), getattr(b.last, f)), (t, f)
+        assert np.array_equal(a.world.poses, b.world.poses)
+        assert np.array_equal(a.core.y, b.core.y)
+        assert np.array_equal(a.core.consensus.phi, b.core.consensus.phi)
+        assert np.array_equal(a.world.communication_edges(), b.world.communication_edges())
+        assert np.array_equal(a.world.requirement_met(), b.world.requirement_met())
+    assert a.shield_totals == b.shield_totals
+    assert a.shield_totals["intervened"] > 0 or kw["shield"] == "off"
+
+
+def test_python_backend_gives_the_compiled_bits():
+    venv = SwarmVecEnv(n_envs=4, n_robots=6, seed=1)
+    venv.reset()
+    rng = np.random.default_rng(0)
+    for t in range(5):
+        venv.step(actions(venv, rng, t))
+    w, c = venv.world, venv.core.consensus
+    u = actions(venv, rng, 3)
+    outs = []
+    for backend in ("numba", "python"):
+        reached = w._reached.copy()
+        outs.append((vk.step(w.n_robots, w.poses, c.y.reshape(-1), c.phi.reshape(-1), w._d_goal, reached,
+                             w._nb.slots, w._nb.mask, u, w.barrier.radial_params, w._advance_params, w.goal,
+                             w.base_station, venv._scalars, w.n_envs, venv._width, backend=backend), reached))
+    (fast, r_fast), (slow, r_slow) = outs
+    for name in vk.FusedStep.__slots__:
+        assert np.array_equal(getattr(fast, name), getattr(slow, name), equal_nan=True), name
+    assert np.array_equal(r_fast, r_slow)
+
+
+@pytest.mark.parametrize("kw", [
+    dict(comm_model="probability"),
+    dict(dynamics="single_integrator"),
+    dict(graph="knn_connected"),
+    dict(n_robots=65, n_envs=1),
+    dict(n_robots=1),
+], ids=lambda kw: ",".join(f"{k}={v}" for k, v in kw.items()))
+def test_cases_outside_the_kernel_take_the_composed_step(kw):
+    venv = SwarmVecEnv(**{"n_envs": 2, "seed": 0, **kw})
+    assert not venv.fused
+    venv.reset()
+    obs, *_ = venv.step(np.zeros((venv.num_envs, 2)))
+    assert np.isfinite(obs).all()
+
+
+def test_fused_shield_keeps_the_requirement_where_no_shield_breaks_it():
+    """Every robot drives straight away from the base station at full speed; the fused shield keeps
+    B ≥ 0 in every copy at every step, the unshielded copies lose the link (the test has teeth)."""
+    costs = {}
+    for shield in ("sampled", "off"):
+        venv = SwarmVecEnv(n_envs=8, n_robots=8, shield=shield, seed=2, max_cycles=400)
+        assert venv.fused
+        venv.reset()
+        total = 0.0
+        for _ in range(300):
+            _, _, _, infos = venv.step(away(venv))
+            total += sum(i["cost"] for i in infos)
+            if shield == "sampled":
+                assert (venv.world.barrier_values() >= 0.0).all()
+        costs[shield] = total
+    assert costs["sampled"] == 0.0 and costs["off"] > 0.0
