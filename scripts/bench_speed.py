@@ -301,14 +301,18 @@ def ppo_rows(args: Args) -> tuple[list[dict], dict]:
         def _on_step(self) -> bool:
             return True
 
-    real = {s: SwarmVecEnv(n_envs=args.ppo_envs, n_robots=8, shield=s, seed=args.seed)
-            for s in ("off", "sampled")}
+    # "sampled-composed" is the composed step (fused=False), where the shield's work is in separate
+    # ShieldCore calls that a stopwatch can time; the fused step does the same work in one compiled pass
+    # with the env, which no stopwatch can split, so its shield share is measured on the composed one
+    real = {s: SwarmVecEnv(n_envs=args.ppo_envs, n_robots=8, shield=s.split("-")[0], seed=args.seed,
+                           fused=s != "sampled-composed")
+            for s in ("off", "sampled", "sampled-composed")}
     envs = {"zero-cost": zero_cost_vec_env(real["off"], int(real["off"].world.max_cycles)), **real}
     runs = {}
     for name, venv in envs.items():
         env_watch, shield_watch = Stopwatch(), Stopwatch()
         env_watch.wrap(venv, "step_wait")
-        if name != "zero-cost":
+        if name == "sampled-composed":
             for method in ("decide", "observe", "features", "reset_rows"):
                 shield_watch.wrap(venv.core, method)
         rollout = args.ppo_steps * venv.num_envs
@@ -380,8 +384,8 @@ def targets(rows: list[dict], args: Args, spread_name: str) -> list[dict]:
               array_1000, TARGET_STEP_US, "<=", "µs"),
         check("n=1000, dict path / array path step time (sampled)",
               ratio(dict_1000, array_1000), TARGET_DICT_VS_ARRAY, "<=", "x"),
-        check(f"shield time / PPO iteration time (E={E} x 8, sampled)",
-              val(f"PPO rollout E={E} n=8 sampled", "shield_share"), TARGET_SHIELD_SHARE, "<=", ""),
+        check(f"shield time / PPO iteration time (E={E} x 8, sampled; timed on the composed step)",
+              val(f"PPO rollout E={E} n=8 sampled-composed", "shield_share"), TARGET_SHIELD_SHARE, "<=", ""),
         check(f"PPO rollout slot-steps/s, shielded / zero-cost ceiling (E={E} x 8)",
               val(f"PPO rollout E={E} n=8 sampled", "vs_ceiling"), TARGET_CEILING, ">=", ""),
     ]
@@ -540,20 +544,23 @@ def main(argv=None) -> dict:
                   f"{by[name]['agent_steps_per_s'] / mpe10['agent_steps_per_s']:.1f}x")
     if args.ppo:
         E = args.ppo_envs
-        ceil, off, on = (by[f"PPO rollout E={E} n=8 {s}"] for s in ("zero-cost", "off", "sampled"))
+        ceil, off, on, comp = (by[f"PPO rollout E={E} n=8 {s}"]
+                               for s in ("zero-cost", "off", "sampled", "sampled-composed"))
         print(f"  PPO (E={E} x 8 = {8 * E} slots, n_steps={ppo_info['n_steps']}, "
               f"batch={ppo_info['batch_size']}, "
               f"epochs={ppo_info['n_epochs']}, torch threads={ppo_info['torch_threads']}, "
               f"{on['iterations']} timed iteration(s) each):")
-        for r in (ceil, off, on):
-            print(f"    {r['shield']:<10} rollout {r['rollout_s']:.3f} s + train {r['train_s']:.3f} s = "
+        for r in (ceil, off, on, comp):
+            print(f"    {r['shield']:<16} rollout {r['rollout_s']:.3f} s + train {r['train_s']:.3f} s = "
                   f"{r['iteration_s']:.3f} s/iteration; per vec step {r['us_per_step']:,.0f} µs = env "
                   f"{r['env_us_per_step']:,.0f} + SB3 {r['sb3_us_per_step']:,.0f}")
         print(f"    rollout slot-steps/s vs the zero-cost ceiling (median of per-round ratios): "
-              f"off {off['vs_ceiling']:.2f}, sampled {on['vs_ceiling']:.2f}")
-        print(f"    shield (ShieldCore calls) {on['shield_s']:.3f} s per iteration; median share "
-              f"of the sampled iteration {100 * on['shield_share']:.1f} %; iteration time sampled/off = "
-              f"{on['iteration_s'] / off['iteration_s']:.3f}")
+              f"off {off['vs_ceiling']:.2f}, sampled {on['vs_ceiling']:.2f}, sampled-composed "
+              f"{comp['vs_ceiling']:.2f}")
+        print(f"    shield (ShieldCore calls of the composed step) {comp['shield_s']:.3f} s per iteration; "
+              f"median share of its iteration {100 * comp['shield_share']:.1f} %; iteration time "
+              f"sampled/off = {on['iteration_s'] / off['iteration_s']:.3f} (fused), "
+              f"{comp['iteration_s'] / off['iteration_s']:.3f} (composed)")
 
     checks = targets(rows, args, spread_name)
     print("\ntargets (performance issue, one run):")

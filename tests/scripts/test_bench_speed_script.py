@@ -33,6 +33,7 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
         "mpe2 simple_spread_v3 N=10",
         "SafetyFilter n=8 sampled", "SafetyFilter n=8 continuous", "OSQP loop n=8 per robot",
         "PPO rollout E=2 n=8 zero-cost", "PPO rollout E=2 n=8 off", "PPO rollout E=2 n=8 sampled",
+        "PPO rollout E=2 n=8 sampled-composed",
     ]
     for r in rows:
         assert r["env_steps_per_s"] > 0
@@ -40,8 +41,8 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
         assert r["agents"] == r["envs"] * r["robots"]
     ppo = {r["shield"]: r for r in rows if r["kind"] == "ppo"}
     assert all(r["agents"] == 16 and r["iterations"] == 1 for r in ppo.values())
-    assert ppo["zero-cost"]["shield_calls"] == 0 and ppo["sampled"]["shield_calls"] > 0
-    assert 0 < ppo["sampled"]["shield_share"] < 1 and ppo["sampled"]["vs_ceiling"] > 0
+    assert ppo["zero-cost"]["shield_calls"] == 0 and ppo["sampled-composed"]["shield_calls"] > 0
+    assert 0 < ppo["sampled-composed"]["shield_share"] < 1 and ppo["sampled"]["vs_ceiling"] > 0
     assert record["ppo"]["torch_threads"] == 1
     # continuous-osqp skipped at n >= --large, and said so
     assert any("n=1000" in note and "continuous-osqp" in note for note in record["notes"])
