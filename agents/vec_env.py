@@ -147,7 +147,10 @@ class SwarmVecEnv(VecEnv):
         # at 1024 × 8, so a slot gets one of two shared read-only dicts, {"cost": 0.0} or {"cost": 1.0}
         # (SB3 and its wrappers only write to the infos of finished slots, or copy first); a finished
         # slot gets its own plain dict.
-        infos = _COST_INFOS[(cost_rows > 0.0).view(np.int8)].tolist()
+        if cost.any():
+            infos = _COST_INFOS[(cost_rows > 0.0).view(np.int8)].tolist()
+        else:                                   # the usual step: one list repetition, no fancy indexing
+            infos = [_COST_INFOS[0]] * self.num_envs
         if truncated.any():
             rows = np.flatnonzero(dones)
             for r in rows:

@@ -71,8 +71,9 @@ def _make_step(robot):
         into_hi = np.empty(n)
         w = np.empty(n)
         xs, ys = np.empty(n), np.empty(n)
-        best_d = np.empty(max(k_eff, 1))
-        best_j = np.empty(max(k_eff, 1), dtype=np.int64)
+        best_d = np.empty(k_eff + 1)                   # slot k_eff: where ranks ≥ k_eff are dropped
+        best_j = np.empty(k_eff + 1, dtype=np.int64)
+        dist = np.empty(n)
         D = 7 + 3 * k                                  # the env's observation columns; then the fields
         n_intervened, n_fallback, n_bad = 0, 0, 0
         for e in range(E):
@@ -157,35 +158,27 @@ def _make_step(robot):
                 o_phi[r] = phi1
                 o_f[F_EST_AFTER, r] = swarm * o_y[r] - eps_b
             o_met[e] = met
-            # 5. the k nearest at the new poses, by (squared distance, index)
+            # 5. the k nearest at the new poses, by (squared distance, index): robot j's rank among i's
+            # candidates counted without branches, then slot rank ← j (a rank ≥ k goes to a spare slot)
             for i in range(n):
                 xs[i], ys[i] = o_poses[o + i, 0], o_poses[o + i, 1]
             for i in range(n):
-                r = o + i
                 xi, yi = xs[i], ys[i]
-                cnt = 0
-                worst = math.inf
                 for j in range(n):
-                    if j == i:
-                        continue
                     ddx = xs[j] - xi
                     ddy = ys[j] - yi
-                    dd = ddx * ddx + ddy * ddy
-                    if cnt < k_eff:
-                        pos = cnt
-                        cnt += 1
-                    elif dd < worst:               # strictly nearer: an equal distance keeps the lower index
-                        pos = k_eff - 1
-                    else:
-                        continue
-                    while pos > 0 and best_d[pos - 1] > dd:
-                        best_d[pos] = best_d[pos - 1]
-                        best_j[pos] = best_j[pos - 1]
-                        pos -= 1
-                    best_d[pos] = dd
-                    best_j[pos] = j
-                    if cnt == k_eff:
-                        worst = best_d[k_eff - 1]
+                    dist[j] = ddx * ddx + ddy * ddy
+                dist[i] = math.inf                     # never a candidate (ranks after every real one)
+                for j in range(n):
+                    dj = dist[j]
+                    rank = 0
+                    for m in range(n):
+                        dm = dist[m]
+                        rank += (dm < dj) | ((dm == dj) & (m < j))
+                    rank = min(rank, k_eff)
+                    best_j[rank] = j
+                    best_d[rank] = dj
+                r = o + i
                 for s in range(k):
                     if s < k_eff and (range2 < 0.0 or best_d[s] <= range2):
                         j = best_j[s]
