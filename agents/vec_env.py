@@ -31,10 +31,10 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
-from agents import vec_kernels as vk
-from ccbf_marl.safety_filter import _KERNEL_MODES, FilterResult
+from ccbf_marl.kernels import MODE_CODES
 from ccbf_marl.shield_core import OBS_CLIP, ShieldCore
 from ccbf_marl.solvers import is_fallback
+from envs.swarm_comm import shielded_kernels as vk
 from envs.swarm_comm.batched import BatchedSwarmComm
 from envs.swarm_comm.graph import BRUTE_MAX, Neighbours
 
@@ -64,8 +64,8 @@ class SwarmVecEnv(VecEnv):
         gamma, k_L: the shield's γ and consensus gain.
         intervention_penalty: λ ≥ 0 of the reward term ``−λ·‖Δu‖``.
         seed: seeds the copies' shared generator at the first reset.
-        fused: step through the one compiled pass of :mod:`agents.vec_kernels` where it applies (the
-            same values bit for bit); ``False`` forces the composed step.
+        fused: step through the one compiled pass of :mod:`envs.swarm_comm.shielded_kernels` where it
+            applies (the same values bit for bit); ``False`` forces the composed step.
         **env_config: keywords of ``swarm_comm_v0`` (``n_robots``, ``comm_model``, …).
     """
 
@@ -95,7 +95,7 @@ class SwarmVecEnv(VecEnv):
             f, c, cfg = self.core.filter, self.core.consensus, w.config
             self._scalars = vk.pack_scalars(
                 swarm=f.n, rho=f.rho, gamma=f.gamma, dt=f.dt, v_max=f.dynamics.v_max, w_max=f.dynamics.w_max,
-                kdt=c.k_L * c.dt, mode=_KERNEL_MODES[shield], penalty=self.penalty, feat_clip=OBS_CLIP,
+                kdt=c.k_L * c.dt, mode=MODE_CODES[shield], penalty=self.penalty, feat_clip=OBS_CLIP,
                 obs_clip=cfg.obs_clip, neighbour_range=cfg.neighbour_range)
             self._width = self._inner_dim + extra
 
@@ -113,7 +113,8 @@ class SwarmVecEnv(VecEnv):
         self._actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
 
     def _fused_applies(self) -> bool:
-        """Where :mod:`agents.vec_kernels` computes exactly the composed step (its module docstring)."""
+        """Where :mod:`envs.swarm_comm.shielded_kernels` computes exactly the composed step (its module
+        docstring)."""
         w, cfg = self.world, self.world.config
         return (vk.HAVE_NUMBA and w._compiled and cfg.comm_model == "disk" and cfg.graph == "knn"
                 and 2 <= w.n_robots <= BRUTE_MAX and self.core.filter._fused
@@ -163,29 +164,22 @@ class SwarmVecEnv(VecEnv):
 
     def _step_fused(self):
         """The composed step's ``(FilterResult, reward, cost, truncated, observations)`` and the counts of
-        robots the filter intervened on and of robots in fallback, from one
-        compiled pass (:mod:`agents.vec_kernels`); the world's and the consensus' state move with it."""
+        robots the filter intervened on and of robots in fallback, from one compiled pass
+        (:mod:`envs.swarm_comm.shielded_kernels`); the world's and the consensus' state move with it."""
         w, core = self.world, self.core
         cons = core.consensus
         u = self._actions
         if u.shape != (w.rows, 2):
             raise ValueError(f"actions must have shape ({w.rows}, 2), got {u.shape}")
-        out = vk.step(w.n_robots, w.poses, cons.y.reshape(-1), cons.phi.reshape(-1), w._d_goal,
-                               w._reached, w._nb.slots, w._nb.mask, np.ascontiguousarray(u),
-                               w.barrier.radial_params, w._advance_params, w.goal, w.base_station,
-                               self._scalars, w.n_envs, self._width)
-        f, b = out.f, out.b
-        n_intervened, n_fallback, n_bad = out.count.tolist()
-        if n_bad:  # cannot happen by construction; a bug must not pass silently
-            bad = core.filter.dynamics.clip(out.u)[1]      # out of bounds or NaN (NaN != its clip)
-            raise RuntimeError(f"safety filter produced invalid actions in rows {np.flatnonzero(bad)[:10]}: "
-                               f"{out.u[bad][:10].tolist()}")
-        terms = (f[vk.F_COS], f[vk.F_SIN]), f[vk.F_DGOAL], b[vk.B_INSIDE], f[vk.F_LINK], f[vk.F_SQ]
+        out = vk.step(w.n_robots, w.poses, cons.y.reshape(-1), cons.phi.reshape(-1), w._d_goal, w._reached,
+                      w._nb.slots, w._nb.mask, np.ascontiguousarray(u), w.barrier.radial_params,
+                      w._advance_params, w.goal, w.base_station, self._scalars, w.n_envs, self._width)
+        res, terms = vk.results(out, core.filter.dynamics)
         w.moved(out.poses, terms, Neighbours(out.slots, out.mask, out.rel))
         cons.set_state(out.y.reshape(-1, 1, 1), out.phi.reshape(-1, 1, 1))
-        res = FilterResult(out.u, out.status, b[vk.B_INTERVENED], b[vk.B_CLIPPED], f[vk.F_DELTA], f[vk.F_EST])
         cost = 1.0 - out.met.astype(np.float64)
-        return res, f[vk.F_REWARD], cost, w.t >= w.max_cycles, out.obs, n_intervened, n_fallback
+        n_intervened, n_fallback = int(out.count[0]), int(out.count[1])
+        return res, out.f[vk.F_REWARD], cost, w.t >= w.max_cycles, out.obs, n_intervened, n_fallback
 
     def set_poses(self, poses: np.ndarray) -> np.ndarray:
         """Place every robot (``(E·n, 3)`` rows ``[x, y, θ]``, copy-major) as if an episode started there:

@@ -226,7 +226,7 @@ class ConsensusFilter:
 
     def set_state(self, y: Locals, phi: Locals) -> None:
         """Take ``y`` and ``φ(x)`` after a step computed elsewhere (a fused kernel that did :meth:`mix` and
-        :meth:`update` in one pass, e.g. ``agents.vec_kernels``)."""
+        :meth:`update` in one pass, e.g. ``envs.swarm_comm.shielded_kernels``)."""
         self.y, self._phi, self.w = y, phi, None
 
     @property

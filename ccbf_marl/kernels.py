@@ -32,14 +32,15 @@ except ImportError:  # pragma: no cover - exercised where numba is absent
 
 
 OFF, SAMPLED, CONTINUOUS = 0, 1, 2
+MODE_CODES = {"off": OFF, "sampled": SAMPLED, "continuous": CONTINUOUS}   # the filter's mode names → codes
 
 
 def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mode):
     """One robot (plain Python floats; compiled by numba when available). Returns (v, ω, status, est,
     |Δv|, clipped, dx, dy). ``mode``: OFF (sanitise and clip only), SAMPLED (``w`` is the mixed value) or
     CONTINUOUS (eq. 16; ``w`` is the robot's y). ``(dx, dy)`` is the unit-speed arc ``d(θ, ω)`` the
-    sampled mode predicted with (``agents.vec_kernels`` moves the robot along it), NaN where none was
-    computed."""
+    sampled mode predicted with (``envs.swarm_comm.shielded_kernels`` moves the robot along it), NaN where
+    none was computed."""
     kind, ox, oy, s2, eps = P[0], P[1], P[2], P[3], P[4]
     # estimate Σ_m Φ_m(n·w) and the fallback's verdict (it keeps φ: Φ(nw) ≥ ρΦ(nw) ⟺ Φ(nw) ≥ 0)
     if kind == 0.0:

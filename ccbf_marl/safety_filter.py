@@ -53,7 +53,6 @@ MODES = ("sampled", "continuous", "off")
 SOLVERS = ("auto", "closed_form", "osqp")
 BISECTION_STEPS = 60          # 2⁻⁶⁰ of the segment: below float resolution
 VERIFY_RTOL = 1e-12           # rounding slack of the verification, far below the barrier margins
-_KERNEL_MODES = {"off": kernels.OFF, "sampled": kernels.SAMPLED, "continuous": kernels.CONTINUOUS}
 
 
 @dataclass(frozen=True)
@@ -145,7 +144,7 @@ class SafetyFilter:
             phi = self.barrier.phi(x) if phi is None else phi
             u, status, est, delta, clipped, intervened = kernels.sampled_unicycle_radial(
                 x, z[:, 0, 0], phi[:, 0, 0], u_nom, self.n, self.rho, self.dt, self.dynamics.v_max,
-                self.dynamics.w_max, self.barrier.radial_params, mode=_KERNEL_MODES[self.mode],
+                self.dynamics.w_max, self.barrier.radial_params, mode=kernels.MODE_CODES[self.mode],
                 gamma=self.gamma)
             return FilterResult(u, status, intervened, clipped, delta, est)
         rows = x.shape[0]

@@ -103,8 +103,12 @@ class CCBFShield(BaseParallelWrapper):
         self._k = int(base.neighbours)
         extra = self._K * (1 + self._k) + 1
         self._extra = extra
-        # step the env through its array twin when this wrapper sits right on it (see step())
+        # step the env through its array twin when this wrapper sits right on it (see step()), or env and
+        # shield together in one pass where the env offers that for this core (protocol: step_shielded)
         self._array_step = env is base and callable(getattr(base, "step_array", None))
+        self._fused = (self._array_step and not self._channel and not self._can_fail
+                       and callable(getattr(base, "step_shielded", None))
+                       and base.shielded_step_applies(self.core))
         self._obs_spaces = {}
         for a in self._agents:
             inner = env.observation_space(a)
@@ -200,6 +204,63 @@ class CCBFShield(BaseParallelWrapper):
     def step(self, actions: dict[str, Any]):
         u_nom = self._parse(actions)
         base = self.env.unwrapped
+        n = len(self._agents)
+        if self._fused:
+            # the env runs its step and this core's in one compiled pass (protocol: step_shielded)
+            res, full, est, rewards, terms, truncs, infos = base.step_shielded(u_nom, self.core)
+            lost, age = np.zeros(n, dtype=np.int64), 0
+            self._t += 1
+        else:
+            res, obs, rewards, terms, truncs, infos, lost, age = self._step_composed(u_nom, base)
+            est, full = self.core.estimates, None
+        # B after the step, computed centrally for logging; the env's own value when it is the same barrier
+        b = float(base.barrier_value() if self.barrier is base.barrier and hasattr(base, "barrier_value")
+                  else self.barrier.value(base.poses))
+        live = self.core.live
+        if self._last_failure is not None and self._recovered_at is None and est[live].min() >= 0.0:
+            self._recovered_at = self._t
+            self.stats.recovery_steps = self._t - self._last_failure
+        # the env's cost judges the requirement itself (its requirement_met() is the same verdict, in
+        # O(1)); an env without either is judged by B < 0
+        if callable(getattr(base, "requirement_met", None)):
+            violated = not base.requirement_met()
+        else:
+            costs = [info["cost"] for info in infos.values() if "cost" in info]
+            violated = any(c > 0.0 for c in costs) if costs else b < 0.0
+        fallback = is_fallback(res.status)
+        self.stats.add(b, violated, est if live.all() else est[live], res.status, res.intervened, res.delta,
+                       res.clipped)
+        self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated)
+        if self.mode != "off" and fallback.any() and not self._warned:
+            self._warned = True  # once per episode; every event is counted in the summary and the log
+            names = [self._agents[i] for i in np.flatnonzero(fallback)[:10]]
+            warnings.warn(f"CCBFShield step {self._t}: no admissible action for {names} "
+                          f"({STATUS_NAMES[int(res.status[fallback][0])]}); they got the fallback. An "
+                          "assumption of the guarantee broke (see the log and the episode summary).",
+                          GuaranteeWarning, stacklevel=2)
+        summary = None if self.env.agents else self.stats.summary()
+        # per-agent dicts from Python lists (one conversion per array, not one per robot and field);
+        # the action rows are views of arrays made fresh this step, so nothing aliases later state
+        columns = (est.tolist(), res.intervened.tolist(), list(u_nom), list(res.u), res.delta.tolist(),
+                   [STATUS_NAMES[s] for s in res.status.tolist()], fallback.tolist(), lost.tolist())
+        if list(infos) == self._agents:   # every agent, in row order: walk the columns side by side
+            per_agent = zip(infos.values(), *columns, strict=True)
+        else:
+            per_agent = ((info, *(col[self._row[a]] for col in columns)) for a, info in infos.items())
+        for info, e, itv, un, uf, d, st, fb, lo in per_agent:
+            info["shield"] = {
+                "barrier_true": b, "barrier_estimate": e, "intervened": itv, "action_nominal": un,
+                "action_filtered": uf, "delta_u": d, "status": st, "fallback": fb, "links_lost": lo,
+                "message_age": age,
+            }
+            if summary is not None:
+                info["shield"]["episode"] = summary
+        if full is not None:      # the fused step's observations already hold the shield's fields
+            return dict(zip(self._agents, full, strict=True)), rewards, terms, truncs, infos
+        return self._observe(obs, est), rewards, terms, truncs, infos
+
+    def _step_composed(self, u_nom: np.ndarray, base):
+        """Decide, step the env, update the consensus (and handle faults): the shield's step in calls."""
         edges = base.communication_edges()
         delivery = base.deliver(self.core.y.reshape(len(self._agents), -1)) if self._channel else None
         res = self.core.decide(base.poses, edges, u_nom, delivery=delivery)
@@ -237,50 +298,7 @@ class CCBFShield(BaseParallelWrapper):
                 self.core.fail(newly)
                 self.stats.failures += int(newly.size)
                 self._last_failure, self._recovered_at = self._t, None
-        # B after the step, computed centrally for logging; the env's own value when it is the same barrier
-        b = float(base.barrier_value() if self.barrier is base.barrier and hasattr(base, "barrier_value")
-                  else self.barrier.value(base.poses))
-        est = self.core.estimates
-        live = self.core.live
-        if self._last_failure is not None and self._recovered_at is None and est[live].min() >= 0.0:
-            self._recovered_at = self._t
-            self.stats.recovery_steps = self._t - self._last_failure
-        # the env's cost judges the requirement itself (its requirement_met() is the same verdict, in
-        # O(1)); an env without either is judged by B < 0
-        if callable(getattr(base, "requirement_met", None)):
-            violated = not base.requirement_met()
-        else:
-            costs = [info["cost"] for info in infos.values() if "cost" in info]
-            violated = any(c > 0.0 for c in costs) if costs else b < 0.0
-        fallback = is_fallback(res.status)
-        self.stats.add(b, violated, est if live.all() else est[live], res.status, res.intervened, res.delta,
-                       res.clipped)
-        self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated)
-        if self.mode != "off" and fallback.any() and not self._warned:
-            self._warned = True  # once per episode; every event is counted in the summary and the log
-            names = [self._agents[i] for i in np.flatnonzero(fallback)[:10]]
-            warnings.warn(f"CCBFShield step {self._t}: no admissible action for {names} "
-                          f"({STATUS_NAMES[int(res.status[fallback][0])]}); they got the fallback. An "
-                          "assumption of the guarantee broke (see the log and the episode summary).",
-                          GuaranteeWarning, stacklevel=2)
-        summary = None if self.env.agents else self.stats.summary()
-        # per-agent dicts from Python lists (one conversion per array, not one per robot and field);
-        # the action rows are views of arrays made fresh this step, so nothing aliases later state
-        columns = (est.tolist(), res.intervened.tolist(), list(u_nom), list(res.u), res.delta.tolist(),
-                   [STATUS_NAMES[s] for s in res.status.tolist()], fallback.tolist(), lost.tolist())
-        if list(infos) == self._agents:   # every agent, in row order: walk the columns side by side
-            per_agent = zip(infos.values(), *columns, strict=True)
-        else:
-            per_agent = ((info, *(col[row[a]] for col in columns)) for a, info in infos.items())
-        for info, e, itv, un, uf, d, st, fb, lo in per_agent:
-            info["shield"] = {
-                "barrier_true": b, "barrier_estimate": e, "intervened": itv, "action_nominal": un,
-                "action_filtered": uf, "delta_u": d, "status": st, "fallback": fb, "links_lost": lo,
-                "message_age": age,
-            }
-            if summary is not None:
-                info["shield"]["episode"] = summary
-        return self._observe(obs, est), rewards, terms, truncs, infos
+        return res, obs, rewards, terms, truncs, infos, lost, age
 
     def __str__(self) -> str:
         return f"CCBFShield<{self.mode}, γ={self.gamma}, k_L={self.k_L}>({self.env})"

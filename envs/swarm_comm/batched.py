@@ -99,9 +99,10 @@ class BatchedSwarmComm:
         self._edges = None
 
     def moved(self, poses: States, terms: tuple, neighbours: Neighbours) -> None:
-        """Take the state after one period computed elsewhere (the fused step of ``agents.vec_kernels``,
-        which does this class's :meth:`step` arithmetic): the new poses, their pose terms in the order of
-        :func:`envs.swarm_comm.world.pose_terms`, and the new k-NN graph. Advances the step counters."""
+        """Take the state after one period computed elsewhere (the fused step of
+        :mod:`envs.swarm_comm.shielded_kernels`, which does this class's :meth:`step` arithmetic): the new
+        poses, their pose terms in the order of :func:`envs.swarm_comm.world.pose_terms`, and the new k-NN
+        graph. Advances the step counters."""
         self.poses = poses
         self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = terms
         self._nb, self._edges = neighbours, None

@@ -195,13 +195,15 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from ccbf_marl.kernels import MODE_CODES
+from ccbf_marl.shield_core import OBS_CLIP
 from ccbf_marl.types import Edges, States
 from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
-from envs.swarm_comm import world_kernels
+from envs.swarm_comm import shielded_kernels, world_kernels
 from envs.swarm_comm.config import ENV_NAME, SwarmCommConfig, make_config
 from envs.swarm_comm.faults import Faults
-from envs.swarm_comm.graph import Neighbours, connect_components, edges_from_slots, k_nearest
+from envs.swarm_comm.graph import BRUTE_MAX, Neighbours, connect_components, edges_from_slots, k_nearest
 from envs.swarm_comm.world import make_barrier, make_dynamics, pose_terms, requirement_met, sample_start
 
 
@@ -467,6 +469,56 @@ class SwarmCommEnv(ParallelEnv):
                              f"{u.shape}")
         self._require_finite(u)
         return self._step(u)
+
+    def shielded_step_applies(self, core) -> bool:
+        """Whether :meth:`step_shielded` can run ``core`` (a :class:`ccbf_marl.shield_core.ShieldCore` of
+        this env's own barrier) exactly: the cases of :mod:`envs.swarm_comm.shielded_kernels`, no faults."""
+        cfg = self.config
+        return (shielded_kernels.HAVE_NUMBA and self._compiled and cfg.comm_model == "disk"
+                and cfg.graph == "knn" and not self._any_faults and 2 <= self.n_robots <= BRUTE_MAX
+                and core.barrier is self.barrier and core.filter._fused and core.n == self.n_robots
+                and core.consensus.flows is None and core.mode in MODE_CODES)
+
+    def step_shielded(self, u_nominal: np.ndarray, core):
+        """One step of the env and of the shield's ``core`` together, in one compiled pass
+        (:mod:`envs.swarm_comm.shielded_kernels`: mix, filter, move, innovate, k-NN, observations), only
+        where :meth:`shielded_step_applies`. The same values as ``core.decide`` → :meth:`step_array` →
+        ``core.observe``, bit for bit, and ``core``'s consensus moves with it.
+
+        ``u_nominal``: ``(n, 2)`` nominal actions (NaN allowed: the filter gives those rows the fallback).
+        Returns ``(FilterResult, observations with the shield's fields (n, D + k + 2; the radial barriers
+        have one consensus entry), estimates after the step, rewards, terminations, truncations, infos)``.
+        """
+        self._check_running()
+        c, f, cfg, n = core.consensus, core.filter, self.config, self.n_robots
+        scalars = shielded_kernels.pack_scalars(
+            swarm=f.n, rho=f.rho, gamma=f.gamma, dt=f.dt, v_max=f.dynamics.v_max, w_max=f.dynamics.w_max,
+            kdt=c.k_L * c.dt, mode=MODE_CODES[core.mode], penalty=0.0, feat_clip=OBS_CLIP,
+            obs_clip=cfg.obs_clip, neighbour_range=cfg.neighbour_range)
+        d = self.layout.dim
+        out = shielded_kernels.step(n, self._poses, c.y.reshape(-1), c.phi.reshape(-1), self._d_goal,
+                                    self._reached, self._nb.slots, self._nb.mask, u_nominal,
+                                    self.barrier.radial_params, self._advance_params, self.goal,
+                                    self.base_station, scalars, 1, d + self.neighbours + 2)
+        res, terms = shielded_kernels.results(out, f.dynamics)
+        self._poses = out.poses
+        self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = terms
+        self._nb, self._edges = Neighbours(out.slots, out.mask, out.rel), None
+        self._b = self.barrier.value_from_sq(self._sq_base)
+        self._met = bool(out.met[0])
+        self._cost = 0.0 if self._met else 1.0
+        c.set_state(out.y.reshape(-1, 1, 1), out.phi.reshape(-1, 1, 1))
+        self.num_moves += 1            # (the filtered actions are inside the box: the env clips none)
+        done = self.num_moves >= self.max_cycles
+        agents = self.agents
+        self.observation_array = out.obs[:, :d]
+        rewards = dict(zip(agents, out.f[shielded_kernels.F_REWARD].tolist(), strict=True))
+        infos = self._infos([False] * n)
+        terminations, truncations = dict.fromkeys(agents, False), dict.fromkeys(agents, done)
+        if done:
+            self.agents = []
+            self._live = set()
+        return res, out.obs, out.f[shielded_kernels.F_EST_AFTER], rewards, terminations, truncations, infos
 
     def _require_finite(self, u: np.ndarray) -> None:
         if not np.isfinite(u).all():

@@ -69,3 +69,51 @@ def test_env_step_array_equals_step_and_checks_its_input():
         b.step_array(np.zeros((4, 2)))
     with pytest.raises(ValueError, match="robot_3 is not finite"):
         b.step_array(np.where(np.arange(5)[:, None] == 3, np.inf, 0.0) + np.zeros((5, 2)))
+
+
+def _away(env):
+    """Each robot's nominal: full speed, turning away from the base station (the filter must act);
+    now and then a NaN (invalid nominal)."""
+    base = env.unwrapped
+    p, o = base.poses, base.base_station
+    err = (np.arctan2(p[:, 1] - o[1], p[:, 0] - o[0]) - p[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    u = np.stack([np.full(len(p), base.dynamics.v_max * 1.2), np.clip(3.0 * err, -1.5, 1.5)], axis=1)
+    if base.num_moves % 9 == 4:
+        u[base.num_moves % len(p), 0] = np.nan
+    return {a: u[i].astype(np.float32) for i, a in enumerate(env.agents)}
+
+
+@pytest.mark.parametrize(("shield", "config"), [
+    ({}, {}),
+    ({"mode": "off"}, {}),
+    ({"mode": "continuous"}, {"dt": 0.02, "max_cycles": 300}),
+    ({"k_L": 2.0, "gamma": 1.0}, {"neighbour_range": 0.4, "neighbours": 5}),
+    ({}, {"n_robots": 2}),
+], ids=["sampled", "off", "continuous", "range", "n=2"])
+def test_fused_shield_step_equals_the_composed_step(shield, config):
+    """Where the env runs env + shield in one pass (step_shielded), every output, the log and the
+    summary equal the composed path's (a pass-through wrapper forces that one), over two episodes."""
+    config = {"n_robots": 8, "max_cycles": 120, **config}
+    fast = CCBFShield(swarm_comm_v0.parallel_env(**config), log_all=True, **shield)
+    slow = CCBFShield(BaseParallelWrapper(swarm_comm_v0.parallel_env(**config)), log_all=True, **shield)
+    assert fast._fused and not slow._fused
+    out = {}
+    for name, env in (("fast", fast), ("slow", slow)):
+        steps = [env.reset(seed=3)]
+        for _ in range(2 * config["max_cycles"] + 5):
+            if not env.agents:
+                steps.append(env.reset())
+            steps.append(env.step(_away(env)))
+        out[name] = steps
+    _assert_same(out["fast"], out["slow"])
+    assert fast.log.records() == slow.log.records()
+    assert fast.stats.summary() == slow.stats.summary()
+    assert shield.get("mode") == "off" or fast.log.records()[-1]["step"] > 0
+    assert any(r["intervened"] for r in fast.log.records()) or shield.get("mode") == "off"
+
+
+def test_fused_shield_step_is_not_taken_where_it_does_not_apply():
+    for config in ({"comm_model": "probability"}, {"link_drop": 0.1}, {"failures": {"robot_1": 5}},
+                   {"graph": "knn_connected"}, {"n_robots": 80}):
+        assert not CCBFShield(swarm_comm_v0.parallel_env(**config))._fused, config
+    assert not CCBFShield(swarm_comm_v0.parallel_env(dt=0.02), solver="osqp", mode="continuous")._fused

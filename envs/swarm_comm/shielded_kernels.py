@@ -32,6 +32,7 @@ import math
 import numpy as np
 
 from ccbf_marl import kernels as filter_kernels
+from ccbf_marl.safety_filter import FilterResult
 from ccbf_marl.solvers import INFEASIBLE, SOLVER_FAILED
 from envs.swarm_comm.world_kernels import wrap_angle
 
@@ -250,6 +251,19 @@ class FusedStep:
         self.met = np.empty(n_envs, dtype=np.bool_)
         # robots the filter intervened on, robots in fallback, filtered actions not finite and in bounds
         self.count = np.empty(3, dtype=np.int64)
+
+
+def results(out: FusedStep, dynamics) -> tuple:
+    """``(FilterResult, pose terms)`` of a fused step, the terms in the order of
+    :func:`envs.swarm_comm.world.pose_terms`. Raises RuntimeError if a filtered action is not finite and
+    inside ``dynamics``' box (it cannot happen by construction; a bug must not pass silently)."""
+    if out.count[2]:
+        bad = dynamics.clip(out.u)[1]                 # out of bounds or NaN (NaN != its clip)
+        raise RuntimeError(f"safety filter produced invalid actions in rows {np.flatnonzero(bad)[:10]}: "
+                           f"{out.u[bad][:10].tolist()}")
+    f, b = out.f, out.b
+    res = FilterResult(out.u, out.status, b[B_INTERVENED], b[B_CLIPPED], f[F_DELTA], f[F_EST])
+    return res, ((f[F_COS], f[F_SIN]), f[F_DGOAL], b[B_INSIDE], f[F_LINK], f[F_SQ])
 
 
 def step(n, poses, y, phi, d_prev, reached, slots, mask, u_nom, radial_params, world_params, goal, base,

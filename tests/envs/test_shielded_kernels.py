@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from agents import SwarmVecEnv
-from agents import vec_kernels as vk
+from envs.swarm_comm import shielded_kernels as vk
 
 pytestmark = pytest.mark.skipif(not vk.HAVE_NUMBA, reason="the fused step needs numba (the fast extra)")
 
