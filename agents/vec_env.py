@@ -117,7 +117,7 @@ class SwarmVecEnv(VecEnv):
         docstring)."""
         w, cfg = self.world, self.world.config
         return (vk.HAVE_NUMBA and w._compiled and cfg.comm_model == "disk" and cfg.graph == "knn"
-                and 2 <= w.n_robots <= BRUTE_MAX and self.core.filter._fused
+                and 2 <= w.n_robots <= BRUTE_MAX and self.core.filter.fused
                 and hasattr(w.barrier, "radial_params") and w.barrier.radial_params[0] == 0.0)
 
     def step_wait(self):

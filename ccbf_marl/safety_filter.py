@@ -123,6 +123,11 @@ class SafetyFilter:
         self._fused = bool(fused and kernels.HAVE_NUMBA and solver != "osqp"
                            and isinstance(dynamics, Unicycle) and hasattr(barrier, "radial_params"))
 
+    @property
+    def fused(self) -> bool:
+        """Whether calls run the compiled kernel of :mod:`ccbf_marl.kernels` (see ``fused`` above)."""
+        return self._fused
+
     def set_swarm_size(self, n: int) -> None:
         """Change n (e.g. to the live robots after a failure): the scaling ``n·y`` and ``ρ = e^{−nγdt}``."""
         if int(n) != n or n < 1:

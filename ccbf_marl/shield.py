@@ -32,6 +32,11 @@ Bad input. A NaN/inf nominal → ``invalid_nominal``, the model's fallback, coun
 on. Out of bounds → clipped, then filtered, counted (``clipped``). Wrong shape, a non-numeric action,
 an unknown agent or a missing live agent → ``ValueError`` naming it. The env never receives a NaN,
 infinite or out-of-bounds action from the shield (``SafetyFilter`` re-checks every row).
+
+Speed. When the wrapper sits right on the env it steps it through the env's optional array twins, and,
+where the env offers it for this shield (``step_shielded``; ``swarm_comm_v0`` with the disk model and
+no faults), env and shield run as one compiled pass. Both give what the separate calls give, bit for bit
+(:mod:`ccbf_marl.protocol`).
 """
 
 from __future__ import annotations

@@ -93,7 +93,11 @@ terms, rewards, observations) and the k-NN graph run as compiled loops
 (``envs/swarm_comm/world_kernels.py``, ``graph_kernels.py``; a cell grid above 64 robots). They return the
 numpy path's values bit for bit, so results do not depend on whether numba is installed
 (``tests/envs/test_world_kernels.py``, ``test_graph_kernels.py``). ``envs.swarm_comm.batched`` steps E copies
-as arrays for training.
+as arrays for training. Under ``CCBFShield`` (wrapping the env directly) with the disk model, the k-NN graph,
+no faults and 2 ≤ n ≤ 64, env and shield step together in one compiled pass
+(``shielded_step_applies``/``step_shielded``, ``envs/swarm_comm/shielded_kernels.py``, which
+``SwarmVecEnv`` uses too), with the same values as the shield's separate calls, bit for bit
+(``tests/shield/test_fast_paths.py``, ``tests/envs/test_shielded_kernels.py``).
 
 ## Faults (``envs/swarm_comm/faults.py``; all off by default, all from the seeded generator)
 Link drops (``link_drop`` per link per step, ``link_drop_mode``), message delay and noise act on the
@@ -476,7 +480,7 @@ class SwarmCommEnv(ParallelEnv):
         cfg = self.config
         return (shielded_kernels.HAVE_NUMBA and self._compiled and cfg.comm_model == "disk"
                 and cfg.graph == "knn" and not self._any_faults and 2 <= self.n_robots <= BRUTE_MAX
-                and core.barrier is self.barrier and core.filter._fused and core.n == self.n_robots
+                and core.barrier is self.barrier and core.filter.fused and core.n == self.n_robots
                 and core.consensus.flows is None and core.mode in MODE_CODES)
 
     def step_shielded(self, u_nominal: np.ndarray, core):

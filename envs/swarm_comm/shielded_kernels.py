@@ -1,10 +1,12 @@
-"""One compiled pass per shielded step of :class:`agents.vec_env.SwarmVecEnv` (numba, optional).
+"""One compiled pass per shielded step: env and CCBF shield together (numba, optional).
 
-The composed step runs ten compiled loops and some thirty numpy calls, each pass over all ``E·n`` rows:
-mix, filter, move, pose terms, innovation, k-NN, edges, observations, fields. At 1024 × 8 the calls
-cost little each, but every pass re-reads and re-writes arrays of ``E·n`` rows, and the filter and the
-move each evaluate the same ``sin(ω dt/2)``, ``cos(θ + ω dt/2)`` and ``sin(θ + ω dt/2)``. This kernel
-does the whole step swarm by swarm, with one swarm's rows in cache:
+Used by :class:`agents.vec_env.SwarmVecEnv` (E copies) and by ``CCBFShield`` around ``swarm_comm_v0``
+(:meth:`envs.swarm_comm.env.SwarmCommEnv.step_shielded`, one copy). The composed step runs ten compiled
+loops and some thirty numpy calls, each a pass over all ``E·n`` rows: mix, filter, move, pose terms,
+innovation, k-NN, edges, observations, fields. Each call costs ~1–5 µs at n = 8, every pass re-reads and
+re-writes the rows, and the filter and the move each evaluate the same ``sin(ω dt/2)``,
+``cos(θ + ω dt/2)`` and ``sin(θ + ω dt/2)``. This kernel does the whole step swarm by swarm, with one
+swarm's rows in cache:
 
 1. **mix** over the current k-NN union graph (the edges read off an adjacency matrix of the slots,
    in the lexicographic order of :func:`envs.swarm_comm.graph.edges_from_slots_batched`; flows
@@ -13,16 +15,18 @@ does the whole step swarm by swarm, with one swarm's rows in cache:
 3. **move** and score it (the arithmetic of :func:`envs.swarm_comm.world_kernels._advance`, reusing
    the filter's arc, which is the same floating-point expression of the same values);
 4. **innovate** ``y ← w + φ(x⁺) − φ(x)``;
-5. the new **k-NN** slots (the selection of :func:`envs.swarm_comm.graph_kernels._knn`);
+5. the new **k-NN** slots (the order of :func:`envs.swarm_comm.graph_kernels._knn`, by branch-free rank
+   counts);
 6. the **observations** and the shield's **fields** (:func:`world_kernels._observe`,
    :func:`ccbf_marl.consensus_kernels._features`) into the caller's float32 buffer.
 
 Same operations on the same values in the same order, so the result equals the composed step bit for
-bit (``tests/agents/test_vec_kernels.py`` steps both, compiled and uncompiled, side by side and compares
-every array). Where it applies: the disk comm model (the OR barrier), unicycle, ``graph="knn"``,
-2 ≤ n ≤ 64 robots per copy; :meth:`SwarmVecEnv._fused_ok` says so, and otherwise the composed step
-runs. The probability model is left to the composed step because its link uses numpy's ``exp``, which
-may differ from libm's by an ulp.
+bit (``tests/envs/test_shielded_kernels.py`` steps both side by side and compares every array, and the
+uncompiled loop, ``backend="python"``, with the compiled one; ``tests/shield/test_fast_paths.py`` does
+the same through ``CCBFShield``). Where it applies: the disk comm model (the OR barrier), unicycle,
+``graph="knn"``, 2 ≤ n ≤ 64 robots per copy, no faults; elsewhere the composed step runs. The
+probability model is left to the composed step because its link uses numpy's ``exp``, which may differ
+from libm's by an ulp.
 """
 
 from __future__ import annotations
