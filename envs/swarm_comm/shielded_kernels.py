@@ -38,7 +38,7 @@ import numpy as np
 from ccbf_marl import kernels as filter_kernels
 from ccbf_marl.safety_filter import FilterResult
 from ccbf_marl.solvers import INFEASIBLE, SOLVER_FAILED
-from envs.swarm_comm.world_kernels import wrap_angle
+from envs.swarm_comm.world_kernels import arc, obs_row, score, wrap_angle
 
 try:
     import numba
@@ -66,8 +66,7 @@ def _make_step(robot):
         vmax, wmax, kdt, mode = S[S_VMAX], S[S_WMAX], S[S_KDT], int(S[S_MODE])
         penalty, feat_clip, obs_clip, range2 = S[S_PENALTY], S[S_FEAT_CLIP], S[S_OBS_CLIP], S[S_RANGE2]
         # world constants (world_kernels.advance_params)
-        r2, goal_radius = W[4], W[5]
-        progress_coef, bonus, effort_coef, gx, gy, bx, by = W[6], W[7], W[8], W[9], W[10], W[11], W[12]
+        r2 = W[4]
         ox, oy, s2, eps_b = P[1], P[2], P[3], P[4]
         k_eff = min(k, n - 1)
         adj = np.zeros((n, n), dtype=np.bool_)
@@ -131,30 +130,18 @@ def _make_step(robot):
                 vv = min(max(v, 0.0), vmax)
                 ww = min(max(om, -wmax), wmax)
                 if not (dx == dx) or ww != om:        # no arc from the filter (or not this ω): compute it
-                    half = 0.5 * ww * dt
-                    sa = dt * (math.sin(half) / half if half != 0.0 else 1.0)
-                    dx, dy = sa * math.cos(th + half), sa * math.sin(th + half)
-                else:
-                    half = 0.5 * ww * dt
-                x1 = x0 + vv * dx
-                y1 = y0 + vv * dy
+                    dx, dy = arc(ww, th, dt)
+                x1, y1 = x0 + vv * dx, y0 + vv * dy
                 th1 = wrap_angle(th + ww * dt)
                 o_poses[r, 0], o_poses[r, 1], o_poses[r, 2] = x1, y1, th1
                 o_f[F_COS, r], o_f[F_SIN, r] = math.cos(th1), math.sin(th1)
-                d = np.hypot(x1 - gx, y1 - gy)
-                o_f[F_DGOAL, r] = d
-                rx, ry = x1 - bx, y1 - by
-                q2 = rx * rx + ry * ry
-                o_f[F_SQ, r] = q2
+                d, q2, first, rew = score(x1, y1, vv, ww, d_prev[r], reached[r], W)
+                o_f[F_DGOAL, r], o_f[F_SQ, r] = d, q2
+                reached[r] = reached[r] or first
                 inside = q2 <= r2
                 met = met or inside
                 o_b[B_INSIDE, r] = inside
                 o_f[F_LINK, r] = 1.0 if inside else 0.0
-                first = d <= goal_radius and not reached[r]
-                reached[r] = reached[r] or first
-                zv, zw = vv / vmax, ww / wmax
-                rew = (progress_coef * (d_prev[r] - d) + (bonus if first else 0.0)
-                       + (-effort_coef) * (zv * zv + zw * zw))
                 o_f[F_REWARD, r] = rew - penalty * dv if penalty != 0.0 else rew
                 # 4. innovate with φ at the new pose (OrBarrier.phi)
                 px, py = x1 - ox, y1 - oy
@@ -199,20 +186,8 @@ def _make_step(robot):
             # 6. observations (robot frame, as the numpy path's complex product) and the shield's fields
             for i in range(n):
                 r = o + i
-                c, sn = o_f[F_COS, r], o_f[F_SIN, r]
-                o_obs[r, 0], o_obs[r, 1] = c, sn
-                ddx, ddy = goal[0] - o_poses[r, 0], goal[1] - o_poses[r, 1]
-                o_obs[r, 2] = max(min(ddx * c - ddy * -sn, obs_clip), -obs_clip)
-                o_obs[r, 3] = max(min(ddx * -sn + ddy * c, obs_clip), -obs_clip)
-                ddx, ddy = base[0] - o_poses[r, 0], base[1] - o_poses[r, 1]
-                o_obs[r, 4] = max(min(ddx * c - ddy * -sn, obs_clip), -obs_clip)
-                o_obs[r, 5] = max(min(ddx * -sn + ddy * c, obs_clip), -obs_clip)
-                o_obs[r, 6] = o_f[F_LINK, r]
-                for s in range(k):
-                    ddx, ddy = o_rel[r, s, 0], o_rel[r, s, 1]
-                    o_obs[r, 7 + 2 * s] = max(min(ddx * c - ddy * -sn, obs_clip), -obs_clip)
-                    o_obs[r, 8 + 2 * s] = max(min(ddx * -sn + ddy * c, obs_clip), -obs_clip)
-                    o_obs[r, 7 + 2 * k + s] = 1.0 if o_mask[r, s] else 0.0
+                obs_row(o_obs, r, o_poses[r, 0], o_poses[r, 1], o_f[F_COS, r], o_f[F_SIN, r], goal, base,
+                        o_f[F_LINK, r], o_rel, o_mask, obs_clip)
                 o_obs[r, D] = min(max(o_y[r], -feat_clip), feat_clip)
                 o_obs[r, D + 1] = min(max(o_f[F_EST_AFTER, r], -feat_clip), feat_clip)
                 for s in range(k):

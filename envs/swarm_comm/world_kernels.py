@@ -49,6 +49,26 @@ def wrap_angle(th):
 TWO_PI = 2.0 * math.pi
 
 
+def arc(w, th, dt):
+    """The unit-speed displacement ``(dx, dy)`` of the exact arc at turn rate ``w`` over ``dt`` from heading
+    ``th`` (:meth:`ccbf_marl.dynamics.Unicycle.step`'s chord; the fused filter predicts with the same)."""
+    half = 0.5 * w * dt
+    s = dt * (math.sin(half) / half if half != 0.0 else 1.0)
+    return s * math.cos(th + half), s * math.sin(th + half)
+
+
+def score(x, y, v, w, d_prev, reached, P):
+    """One robot at its new position ``(x, y)`` after moving with ``(v, w)``: ``(distance to the goal, q²
+    to the base station, first arrival, reward)``; ``P`` = :func:`advance_params`."""
+    vmax, wmax, goal_radius, progress_coef, bonus, effort_coef = P[1], P[2], P[5], P[6], P[7], P[8]
+    d = np.hypot(x - P[9], y - P[10])   # np.hypot: libm, compiled or not (math.hypot is not)
+    rx, ry = x - P[11], y - P[12]
+    first = d <= goal_radius and not reached
+    zv, zw = v / vmax, w / wmax
+    reward = progress_coef * (d_prev - d) + (bonus if first else 0.0) + (-effort_coef) * (zv * zv + zw * zw)
+    return d, rx * rx + ry * ry, first, reward
+
+
 def _advance(poses, u, frozen, d_prev, reached, P, out_poses, out_f, out_b):
     """One period for every row (module docstring); ``reached`` is updated in place.
 
@@ -56,8 +76,7 @@ def _advance(poses, u, frozen, d_prev, reached, P, out_poses, out_f, out_b):
     probability: filled by the caller), reward, q² (squared distance to the base station); ``out_b`` rows:
     in range (disk), clipped.
     """
-    dt, vmax, wmax, disk, r2, goal_radius = P[0], P[1], P[2], P[3] != 0.0, P[4], P[5]
-    progress_coef, bonus, effort_coef, gx, gy, bx, by = P[6], P[7], P[8], P[9], P[10], P[11], P[12]
+    dt, vmax, wmax, disk, r2 = P[0], P[1], P[2], P[3] != 0.0, P[4]
     for i in prange(poses.shape[0]):
         v_raw, w_raw = u[i, 0], u[i, 1]
         v = min(max(v_raw, 0.0), vmax)
@@ -65,52 +84,51 @@ def _advance(poses, u, frozen, d_prev, reached, P, out_poses, out_f, out_b):
         out_b[1, i] = v != v_raw or w != w_raw
         if frozen[i]:                       # a failed robot stops (after the clip is counted)
             v, w = 0.0, 0.0
-        half = 0.5 * w * dt
-        s = dt * (math.sin(half) / half if half != 0.0 else 1.0)
         th = poses[i, 2]
-        x = poses[i, 0] + v * (s * math.cos(th + half))
-        y = poses[i, 1] + v * (s * math.sin(th + half))
+        dx, dy = arc(w, th, dt)
+        x, y = poses[i, 0] + v * dx, poses[i, 1] + v * dy
         th = wrap_angle(th + w * dt)
         out_poses[i, 0], out_poses[i, 1], out_poses[i, 2] = x, y, th
         out_f[0, i], out_f[1, i] = math.cos(th), math.sin(th)
-        d = np.hypot(x - gx, y - gy)   # np.hypot: libm, compiled or not (math.hypot is not)
-        out_f[2, i] = d
-        rx, ry = x - bx, y - by
-        q2 = rx * rx + ry * ry
-        out_f[5, i] = q2
+        d, q2, first, reward = score(x, y, v, w, d_prev[i], reached[i], P)
+        out_f[2, i], out_f[4, i], out_f[5, i] = d, reward, q2
+        reached[i] = reached[i] or first
         if disk:   # (probability: the caller turns q² into p = p_max·exp(−q²/R²) with numpy's exp)
             inside = q2 <= r2
             out_b[0, i], out_f[3, i] = inside, 1.0 if inside else 0.0
-        first = d <= goal_radius and not reached[i]
-        reached[i] = reached[i] or first
-        zv, zw = v / vmax, w / wmax
-        out_f[4, i] = (progress_coef * (d_prev[i] - d) + (bonus if first else 0.0)
-                       + (-effort_coef) * (zv * zv + zw * zw))
+
+
+def obs_row(out, i, x, y, c, s, goal, base, link, rel, mask, clip):
+    """Row ``i`` of the observations into ``out[i, :7 + 3k]`` (layout of :mod:`envs.swarm_comm.observations`):
+    the robot at ``(x, y)`` with heading ``(c, s) = (cos θ, sin θ)``, its neighbours' offsets ``rel[i]``
+    and ``mask[i]``."""
+    k = mask.shape[1]
+    out[i, 0], out[i, 1] = c, s
+    # rotation by −θ as the numpy path's complex product (dx + i·dy)(c − i·s), then the clip
+    dx, dy = goal[0] - x, goal[1] - y
+    out[i, 2] = max(min(dx * c - dy * -s, clip), -clip)
+    out[i, 3] = max(min(dx * -s + dy * c, clip), -clip)
+    dx, dy = base[0] - x, base[1] - y
+    out[i, 4] = max(min(dx * c - dy * -s, clip), -clip)
+    out[i, 5] = max(min(dx * -s + dy * c, clip), -clip)
+    out[i, 6] = link
+    for j in range(k):
+        dx, dy = rel[i, j, 0], rel[i, j, 1]
+        out[i, 7 + 2 * j] = max(min(dx * c - dy * -s, clip), -clip)
+        out[i, 8 + 2 * j] = max(min(dx * -s + dy * c, clip), -clip)
+        out[i, 7 + 2 * k + j] = 1.0 if mask[i, j] else 0.0
 
 
 def _observe(poses, cos, sin, goal, base, link, rel, mask, clip, out):
     """Observation rows into ``out[:, :7 + 3k]`` (layout of :mod:`envs.swarm_comm.observations`)."""
-    n, k = mask.shape
-    for i in prange(n):
-        c, s = cos[i], sin[i]
-        out[i, 0], out[i, 1] = c, s
-        # rotation by −θ as the numpy path's complex product (dx + i·dy)(c − i·s), then the clip
-        dx, dy = goal[0] - poses[i, 0], goal[1] - poses[i, 1]
-        out[i, 2] = max(min(dx * c - dy * -s, clip), -clip)
-        out[i, 3] = max(min(dx * -s + dy * c, clip), -clip)
-        dx, dy = base[0] - poses[i, 0], base[1] - poses[i, 1]
-        out[i, 4] = max(min(dx * c - dy * -s, clip), -clip)
-        out[i, 5] = max(min(dx * -s + dy * c, clip), -clip)
-        out[i, 6] = link[i]
-        for j in range(k):
-            dx, dy = rel[i, j, 0], rel[i, j, 1]
-            out[i, 7 + 2 * j] = max(min(dx * c - dy * -s, clip), -clip)
-            out[i, 8 + 2 * j] = max(min(dx * -s + dy * c, clip), -clip)
-            out[i, 7 + 2 * k + j] = 1.0 if mask[i, j] else 0.0
+    for i in prange(mask.shape[0]):
+        obs_row(out, i, poses[i, 0], poses[i, 1], cos[i], sin[i], goal, base, link[i], rel, mask, clip)
 
 
 if HAVE_NUMBA:
-    wrap_angle = numba.njit(cache=True)(wrap_angle)   # the uncompiled loops call it compiled too
+    # the per-robot pieces, compiled (the uncompiled loops and the fused step call them compiled too)
+    wrap_angle, arc = numba.njit(cache=True)(wrap_angle), numba.njit(cache=True)(arc)
+    score, obs_row = numba.njit(cache=True)(score), numba.njit(cache=True)(obs_row)
     # (serial, threaded) builds; rows are independent, so both give the same bits
     _ADVANCE = (numba.njit(cache=True)(_advance), numba.njit(cache=True, parallel=True)(_advance))
     _OBSERVE = (numba.njit(cache=True)(_observe), numba.njit(cache=True, parallel=True)(_observe))
