@@ -15,11 +15,13 @@ All rates come from one run, so ratios compare like with like on a noisy machine
 * ``filter`` rows: one ``SafetyFilter`` call for all n robots (the shield's fused filter) next to the
   per-robot OSQP loop of ``scripts/bench_filter.py`` on the same inputs (robot-solves/s).
 * ``ppo`` rows: SB3 ``PPO("MlpPolicy")`` on ``VecMonitor(SwarmVecEnv(E copies × 8 robots))`` with the
-  shield ``off`` and ``sampled``, and on a zero-cost VecEnv with the same spaces, slot count and episode
-  ends (preallocated zeros): SB3's own ceiling. Rollout slot-steps/s, the iteration (rollout + train)
-  time, and the time spent in the shield (``ShieldCore.decide/observe/features/reset_rows``, timed
-  in place).
-  The three models run interleaved, one iteration each per round, the first round discarded.
+  shield ``off`` and ``sampled`` (the fused step, the default), and on a zero-cost VecEnv with the same
+  spaces, slot count and episode ends (preallocated zeros): SB3's own ceiling. Rollout slot-steps/s and
+  the iteration (rollout + train) time. The fused step runs env and shield in one compiled pass that no
+  stopwatch can split, so the shield's time is measured on a fourth model, ``sampled-composed``
+  (``fused=False``), where it is in separate ``ShieldCore.decide/observe/features/reset_rows`` calls,
+  timed in place: an upper bound for the fused step, which does the same work faster.
+  The four models run interleaved, one iteration each per round, the first round discarded.
 
     python scripts/bench_speed.py --quick          # ~1.5 minutes
     python scripts/bench_speed.py --json outputs/bench_speed.json --plot   # docs/figures/bench_speed.png
@@ -43,6 +45,8 @@ TARGET_STEP_US = 1000.0        # µs per shielded step at n = 1000, one env (arr
 TARGET_DICT_VS_ARRAY = 2.0     # dict path time / array path time at n = 1000
 TARGET_SHIELD_SHARE = 0.05     # shield time / PPO iteration time
 TARGET_CEILING = 0.90          # shielded rollout slot-steps/s / zero-cost ceiling
+TARGET_FILTER = 10e6           # SafetyFilter robot-solves/s at n >= 1000 (sampled)
+TARGET_EXACT = 1e-9            # max |u_closed_form − u_OSQP| at n >= 1000 (continuous mode)
 
 DEFAULT_PLOT = "docs/figures/bench_speed.png"
 
@@ -362,7 +366,7 @@ def check(target: str, value, threshold: float, op: str, unit: str = "") -> dict
     return {"target": target, "value": value, "threshold": threshold, "op": op, "unit": unit, "met": met}
 
 
-def targets(rows: list[dict], args: Args, spread_name: str) -> list[dict]:
+def targets(rows: list[dict], args: Args, spread_name: str, agreement: list[dict]) -> list[dict]:
     by = {r["name"]: r for r in rows}
 
     def val(name, key):
@@ -372,6 +376,7 @@ def targets(rows: list[dict], args: Args, spread_name: str) -> list[dict]:
         return None if a is None or b is None else a / b
 
     E = args.ppo_envs
+    big = max((n for n in args.filter_sizes if n >= 1000), default=None)   # the filter target's n
     dict_1000, array_1000 = val("swarm_comm_v0 n=1000 sampled", "us_per_step"), \
         val("SwarmVecEnv E=1 n=1000 sampled", "us_per_step")
     return [
@@ -388,6 +393,10 @@ def targets(rows: list[dict], args: Args, spread_name: str) -> list[dict]:
               val(f"PPO rollout E={E} n=8 sampled-composed", "shield_share"), TARGET_SHIELD_SHARE, "<=", ""),
         check(f"PPO rollout slot-steps/s, shielded / zero-cost ceiling (E={E} x 8)",
               val(f"PPO rollout E={E} n=8 sampled", "vs_ceiling"), TARGET_CEILING, ">=", ""),
+        check(f"SafetyFilter n={big} sampled, robot-solves/s", val(f"SafetyFilter n={big} sampled",
+              "agent_steps_per_s") if big else None, TARGET_FILTER, ">=", "/s"),
+        check(f"SafetyFilter n={big} continuous, closed form vs OSQP, max |du|",
+              next((a["max_abs_du"] for a in agreement if a["n"] == big), None), TARGET_EXACT, "<=", "e"),
     ]
 
 
@@ -400,6 +409,8 @@ def fmt(value, unit: str) -> str:
         return f"{value:.2f}x"
     if unit == "µs":
         return f"{value:,.0f} µs"
+    if unit == "e":
+        return f"{value:.1e}"
     return f"{value:.3f}"
 
 
@@ -562,7 +573,7 @@ def main(argv=None) -> dict:
               f"sampled/off = {on['iteration_s'] / off['iteration_s']:.3f} (fused), "
               f"{comp['iteration_s'] / off['iteration_s']:.3f} (composed)")
 
-    checks = targets(rows, args, spread_name)
+    checks = targets(rows, args, spread_name, agreement)
     print("\ntargets (performance issue, one run):")
     for t in checks:
         state = {True: "MET    ", False: "NOT MET", None: "n/a    "}[t["met"]]

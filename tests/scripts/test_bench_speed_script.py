@@ -17,7 +17,7 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
     proc = subprocess.run(
         [sys.executable, "scripts/bench_speed.py", "--sizes", "8", "10", "1000",
          "--modes", "raw", "sampled", "continuous-osqp", "--large", "1000", "--large-modes", "raw", "sampled",
-         "--array-sizes", "8", "1000", "--batch", "1", "1024", "--filter-sizes", "8", "--mpe", "10",
+         "--array-sizes", "8", "1000", "--batch", "1", "1024", "--filter-sizes", "8", "1000", "--mpe", "10",
          "--ppo-envs", "2", "--ppo-steps", "16", "--ppo-epochs", "1", "--ppo-rounds", "1",
          "--seconds", "0.05", "--json", str(out), "--plot", str(fig)],
         cwd=ROOT, check=True, capture_output=True, text=True, timeout=300)
@@ -32,6 +32,7 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
         "SwarmVecEnv E=1024 n=8 off", "SwarmVecEnv E=1024 n=8 sampled",
         "mpe2 simple_spread_v3 N=10",
         "SafetyFilter n=8 sampled", "SafetyFilter n=8 continuous", "OSQP loop n=8 per robot",
+        "SafetyFilter n=1000 sampled", "SafetyFilter n=1000 continuous", "OSQP loop n=1000 per robot",
         "PPO rollout E=2 n=8 zero-cost", "PPO rollout E=2 n=8 off", "PPO rollout E=2 n=8 sampled",
         "PPO rollout E=2 n=8 sampled-composed",
     ]
@@ -49,10 +50,10 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
     assert "skipped" in proc.stdout
 
     targets = record["targets"]
-    assert len(targets) == 6
+    assert len(targets) == 8
     for t in targets:
         assert isinstance(t["met"], bool), t
         assert isinstance(t["value"], float) and t["threshold"] > 0 and t["op"] in (">=", "<=")
         assert t["met"] == (t["value"] >= t["threshold"] if t["op"] == ">=" else t["value"] <= t["threshold"])
-    assert "targets (performance issue" in proc.stdout and proc.stdout.count("MET") >= 6
+    assert "targets (performance issue" in proc.stdout and proc.stdout.count("MET") >= 8
     assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
