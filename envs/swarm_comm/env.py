@@ -495,6 +495,10 @@ class SwarmCommEnv(ParallelEnv):
         """
         self._check_running()
         c, f, cfg, n = core.consensus, core.filter, self.config, self.n_robots
+        u_nominal = np.ascontiguousarray(u_nominal, dtype=np.float64)
+        if u_nominal.shape != (n, 2):
+            raise ValueError(f"{ENV_NAME}: step_shielded needs nominal actions of shape ({n}, 2), got "
+                             f"{u_nominal.shape}")
         scalars = shielded_kernels.pack_scalars(
             swarm=f.n, rho=f.rho, gamma=f.gamma, dt=f.dt, v_max=f.dynamics.v_max, w_max=f.dynamics.w_max,
             kdt=c.k_L * c.dt, mode=MODE_CODES[core.mode], penalty=0.0, feat_clip=OBS_CLIP,

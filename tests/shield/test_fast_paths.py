@@ -117,3 +117,10 @@ def test_fused_shield_step_is_not_taken_where_it_does_not_apply():
                    {"graph": "knn_connected"}, {"n_robots": 80}):
         assert not CCBFShield(swarm_comm_v0.parallel_env(**config))._fused, config
     assert not CCBFShield(swarm_comm_v0.parallel_env(dt=0.02), solver="osqp", mode="continuous")._fused
+
+
+def test_step_shielded_checks_its_input():
+    env = CCBFShield(swarm_comm_v0.parallel_env(n_robots=4))
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"step_shielded needs nominal actions of shape \(4, 2\)"):
+        env.unwrapped.step_shielded(np.zeros((3, 2)), env.core)
