@@ -31,7 +31,6 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
-from ccbf_marl.kernels import MODE_CODES
 from ccbf_marl.shield_core import OBS_CLIP, ShieldCore
 from ccbf_marl.solvers import is_fallback
 from envs.swarm_comm import shielded_kernels as vk
@@ -91,13 +90,7 @@ class SwarmVecEnv(VecEnv):
         self.last = None  # the last step's FilterResult, for callbacks and tests
         self.shield_totals = dict.fromkeys(("slot_steps", "intervened", "cost", "fallback", "delta_u"), 0.0)
         self.fused = bool(fused) and self._fused_applies()
-        if self.fused:
-            f, c, cfg = self.core.filter, self.core.consensus, w.config
-            self._scalars = vk.pack_scalars(
-                swarm=f.n, rho=f.rho, gamma=f.gamma, dt=f.dt, v_max=f.dynamics.v_max, w_max=f.dynamics.w_max,
-                kdt=c.k_L * c.dt, mode=MODE_CODES[shield], penalty=self.penalty, feat_clip=OBS_CLIP,
-                obs_clip=cfg.obs_clip, neighbour_range=cfg.neighbour_range)
-            self._width = self._inner_dim + extra
+        self._width = self._inner_dim + extra
 
     # -- SB3 API -----------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
@@ -173,7 +166,8 @@ class SwarmVecEnv(VecEnv):
             raise ValueError(f"actions must have shape ({w.rows}, 2), got {u.shape}")
         out = vk.step(w.n_robots, w.poses, cons.y.reshape(-1), cons.phi.reshape(-1), w._d_goal, w._reached,
                       w._nb.slots, w._nb.mask, np.ascontiguousarray(u), w.barrier.radial_params,
-                      w._advance_params, w.goal, w.base_station, self._scalars, w.n_envs, self._width)
+                      w._advance_params, w.goal, w.base_station, vk.scalars_of(core, w.config, self.penalty),
+                      w.n_envs, self._width)
         res, terms = vk.results(out, core.filter.dynamics)
         w.moved(out.poses, terms, Neighbours(out.slots, out.mask, out.rel))
         cons.set_state(out.y.reshape(-1, 1, 1), out.phi.reshape(-1, 1, 1))

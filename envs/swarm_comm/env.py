@@ -200,7 +200,6 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from ccbf_marl.kernels import MODE_CODES
-from ccbf_marl.shield_core import OBS_CLIP
 from ccbf_marl.types import Edges, States
 from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
@@ -499,10 +498,7 @@ class SwarmCommEnv(ParallelEnv):
         if u_nominal.shape != (n, 2):
             raise ValueError(f"{ENV_NAME}: step_shielded needs nominal actions of shape ({n}, 2), got "
                              f"{u_nominal.shape}")
-        scalars = shielded_kernels.pack_scalars(
-            swarm=f.n, rho=f.rho, gamma=f.gamma, dt=f.dt, v_max=f.dynamics.v_max, w_max=f.dynamics.w_max,
-            kdt=c.k_L * c.dt, mode=MODE_CODES[core.mode], penalty=0.0, feat_clip=OBS_CLIP,
-            obs_clip=cfg.obs_clip, neighbour_range=cfg.neighbour_range)
+        scalars = shielded_kernels.scalars_of(core, cfg)
         d = self.layout.dim
         out = shielded_kernels.step(n, self._poses, c.y.reshape(-1), c.phi.reshape(-1), self._d_goal,
                                     self._reached, self._nb.slots, self._nb.mask, u_nominal,

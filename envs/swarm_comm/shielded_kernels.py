@@ -36,7 +36,9 @@ import math
 import numpy as np
 
 from ccbf_marl import kernels as filter_kernels
+from ccbf_marl.kernels import MODE_CODES
 from ccbf_marl.safety_filter import FilterResult
+from ccbf_marl.shield_core import OBS_CLIP
 from ccbf_marl.solvers import INFEASIBLE, SOLVER_FAILED
 from envs.swarm_comm.world_kernels import arc, obs_row, score, wrap_angle
 
@@ -213,6 +215,16 @@ def pack_scalars(swarm, rho, gamma, dt, v_max, w_max, kdt, mode, penalty, feat_c
     range2 = -1.0 if neighbour_range is None else float(neighbour_range) ** 2
     return np.array([swarm, rho, gamma, dt, v_max, w_max, kdt, mode, penalty, feat_clip, obs_clip, range2],
                     dtype=np.float64)
+
+
+def scalars_of(core, config, penalty: float = 0.0) -> np.ndarray:
+    """:func:`pack_scalars` of a :class:`~ccbf_marl.shield_core.ShieldCore` and an env config, read at
+    call time (so a change to the core's filter or consensus parameters takes effect on the next step, as
+    in the composed step)."""
+    f, c = core.filter, core.consensus
+    return pack_scalars(swarm=f.n, rho=f.rho, gamma=f.gamma, dt=f.dt, v_max=f.dynamics.v_max,
+                        w_max=f.dynamics.w_max, kdt=c.k_L * c.dt, mode=MODE_CODES[core.mode], penalty=penalty,
+                        feat_clip=OBS_CLIP, obs_clip=config.obs_clip, neighbour_range=config.neighbour_range)
 
 
 class FusedStep:

@@ -90,7 +90,8 @@ def test_python_backend_gives_the_compiled_bits():
         reached = w._reached.copy()
         outs.append((vk.step(w.n_robots, w.poses, c.y.reshape(-1), c.phi.reshape(-1), w._d_goal, reached,
                              w._nb.slots, w._nb.mask, u, w.barrier.radial_params, w._advance_params, w.goal,
-                             w.base_station, venv._scalars, w.n_envs, venv._width, backend=backend), reached))
+                             w.base_station, vk.scalars_of(venv.core, w.config), w.n_envs, venv._width,
+                             backend=backend), reached))
     (fast, r_fast), (slow, r_slow) = outs
     for name in vk.FusedStep.__slots__:
         assert np.array_equal(getattr(fast, name), getattr(slow, name), equal_nan=True), name
@@ -128,3 +129,18 @@ def test_fused_shield_keeps_the_requirement_where_no_shield_breaks_it():
                 assert (venv.world.barrier_values() >= 0.0).all()
         costs[shield] = total
     assert costs["sampled"] == 0.0 and costs["off"] > 0.0
+
+
+def test_parameters_changed_mid_run_take_effect_as_in_the_composed_step():
+    """The fused step reads the core's parameters at every step, as the composed one does."""
+    a, b = pair(shield="continuous", dt=0.02, max_cycles=500)
+    a.reset(), b.reset()
+    rng = np.random.default_rng(4)
+    for t in range(160):
+        if t == 80:
+            for venv in (a, b):
+                venv.core.consensus.k_L, venv.core.filter.gamma = 1.0, 2.0
+        u = actions(a, rng, t)
+        got, want = a.step(u), b.step(u)
+        assert all(np.array_equal(x, y, equal_nan=True) for x, y in zip(got[:3], want[:3], strict=True)), t
+        assert np.array_equal(a.core.y, b.core.y)
