@@ -35,7 +35,7 @@ from ccbf_marl.shield_core import OBS_CLIP, ShieldCore
 from ccbf_marl.solvers import is_fallback
 from envs.swarm_comm import shielded_kernels as vk
 from envs.swarm_comm.batched import BatchedSwarmComm
-from envs.swarm_comm.graph import BRUTE_MAX, Neighbours
+from envs.swarm_comm.graph import Neighbours
 
 
 class _SharedInfo(dict):
@@ -108,10 +108,7 @@ class SwarmVecEnv(VecEnv):
     def _fused_applies(self) -> bool:
         """Where :mod:`envs.swarm_comm.shielded_kernels` computes exactly the composed step (its module
         docstring)."""
-        w, cfg = self.world, self.world.config
-        return (vk.HAVE_NUMBA and w._compiled and cfg.comm_model == "disk" and cfg.graph == "knn"
-                and 2 <= w.n_robots <= BRUTE_MAX and self.core.filter.fused
-                and hasattr(w.barrier, "radial_params") and w.barrier.radial_params[0] == 0.0)
+        return vk.applies(self.world.config, self.core, self.world.barrier)
 
     def step_wait(self):
         if self.fused:

@@ -90,12 +90,14 @@ class BatchedSwarmComm:
         self._reached = self._d_goal <= self.config.goal_radius
         return self._observations()
 
-    def _update(self, terms: world_kernels.StepTerms | None = None) -> None:
+    def _update(self, terms: tuple | None = None, neighbours: Neighbours | None = None) -> None:
+        """Recompute what depends on the poses; ``terms`` (in the order of :func:`pose_terms`) and
+        ``neighbours`` when the compiled step already has them."""
         p, cfg = self.poses, self.config
-        t = pose_terms(p, self.goal, self.base_station, cfg) if terms is None else terms.pose_terms
+        t = pose_terms(p, self.goal, self.base_station, cfg) if terms is None else terms
         self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = t
-        self._nb = k_nearest_batched(p[:, :2].reshape(self.n_envs, self.n_robots, 2), cfg.neighbours,
-                                     cfg.neighbour_range)
+        self._nb = neighbours if neighbours is not None else k_nearest_batched(
+            p[:, :2].reshape(self.n_envs, self.n_robots, 2), cfg.neighbours, cfg.neighbour_range)
         self._edges = None
 
     def moved(self, poses: States, terms: tuple, neighbours: Neighbours) -> None:
@@ -104,8 +106,7 @@ class BatchedSwarmComm:
         poses, their pose terms in the order of :func:`envs.swarm_comm.world.pose_terms`, and the new k-NN
         graph. Advances the step counters."""
         self.poses = poses
-        self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = terms
-        self._nb, self._edges = neighbours, None
+        self._update(terms, neighbours)
         self.t += 1
 
     def _observations(self, out: np.ndarray | None = None) -> np.ndarray:
@@ -179,16 +180,13 @@ class BatchedSwarmComm:
                                           self._d_goal, self._reached)
             clipped, r = terms.clipped, terms.reward
             self.poses = terms.poses
-            self._update(terms)
+            self._update(terms.pose_terms)
         else:
             u, clipped = self.dynamics.clip(u)
             d_prev = self._d_goal
             self.poses = self.dynamics.step(self.poses, u, self.dt)
             self._update()
-            bonus, self._reached = rew_mod.arrival(self._d_goal, cfg.goal_radius, self._reached,
-                                                   cfg.arrival_bonus)
-            r = (rew_mod.progress(d_prev, self._d_goal, cfg.progress_coef) + bonus
-                 + rew_mod.effort(u, self._effort_scale, cfg.effort_coef))
+            r, self._reached = rew_mod.total(d_prev, self._d_goal, self._reached, u, self._effort_scale, cfg)
         self.t += 1
         truncated = self.t >= self.max_cycles
         cost = 1.0 - self.requirement_met().astype(np.float64)

@@ -199,14 +199,13 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from ccbf_marl.kernels import MODE_CODES
 from ccbf_marl.types import Edges, States
 from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm import shielded_kernels, world_kernels
 from envs.swarm_comm.config import ENV_NAME, SwarmCommConfig, make_config
 from envs.swarm_comm.faults import Faults
-from envs.swarm_comm.graph import BRUTE_MAX, Neighbours, connect_components, edges_from_slots, k_nearest
+from envs.swarm_comm.graph import Neighbours, connect_components, edges_from_slots, k_nearest
 from envs.swarm_comm.world import make_barrier, make_dynamics, pose_terms, requirement_met, sample_start
 
 
@@ -362,13 +361,15 @@ class SwarmCommEnv(ParallelEnv):
         return self._nb.mask
 
     # -- internals ---------------------------------------------------------------------------------
-    def _update(self, terms: world_kernels.StepTerms | None = None) -> None:
-        """Recompute everything that depends on the poses (once per reset/step); ``terms`` carries the
-        pose terms when the compiled step already computed them."""
+    def _update(self, terms: tuple | None = None, neighbours: Neighbours | None = None) -> None:
+        """Recompute everything that depends on the poses (once per reset/step); ``terms`` (in the order
+        of :func:`~envs.swarm_comm.world.pose_terms`) and ``neighbours`` when a compiled step already
+        computed them."""
         p, cfg = self._poses, self.config
-        t = pose_terms(p, self.goal, self.base_station, cfg) if terms is None else terms.pose_terms
+        t = pose_terms(p, self.goal, self.base_station, cfg) if terms is None else terms
         self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = t
-        self._nb: Neighbours = k_nearest(p[:, :2], cfg.neighbours, cfg.neighbour_range)
+        self._nb: Neighbours = neighbours if neighbours is not None else k_nearest(
+            p[:, :2], cfg.neighbours, cfg.neighbour_range)
         self._edges = None
         if self._any_faults:
             # links of failed robots leave the graph; the rest may drop this step
@@ -476,11 +477,7 @@ class SwarmCommEnv(ParallelEnv):
     def shielded_step_applies(self, core) -> bool:
         """Whether :meth:`step_shielded` can run ``core`` (a :class:`ccbf_marl.shield_core.ShieldCore` of
         this env's own barrier) exactly: the cases of :mod:`envs.swarm_comm.shielded_kernels`, no faults."""
-        cfg = self.config
-        return (shielded_kernels.HAVE_NUMBA and self._compiled and cfg.comm_model == "disk"
-                and cfg.graph == "knn" and not self._any_faults and 2 <= self.n_robots <= BRUTE_MAX
-                and core.barrier is self.barrier and core.filter.fused and core.n == self.n_robots
-                and core.consensus.flows is None and core.mode in MODE_CODES)
+        return shielded_kernels.applies(self.config, core, self.barrier)
 
     def step_shielded(self, u_nominal: np.ndarray, core):
         """One step of the env and of the shield's ``core`` together, in one compiled pass
@@ -506,23 +503,12 @@ class SwarmCommEnv(ParallelEnv):
                                     self.base_station, scalars, 1, d + self.neighbours + 2)
         res, terms = shielded_kernels.results(out, f.dynamics)
         self._poses = out.poses
-        self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = terms
-        self._nb, self._edges = Neighbours(out.slots, out.mask, out.rel), None
-        self._b = self.barrier.value_from_sq(self._sq_base)
-        self._met = bool(out.met[0])
-        self._cost = 0.0 if self._met else 1.0
+        self._update(terms, Neighbours(out.slots, out.mask, out.rel))
         c.set_state(out.y.reshape(-1, 1, 1), out.phi.reshape(-1, 1, 1))
-        self.num_moves += 1            # (the filtered actions are inside the box: the env clips none)
-        done = self.num_moves >= self.max_cycles
-        agents = self.agents
         self.observation_array = out.obs[:, :d]
-        rewards = dict(zip(agents, out.f[shielded_kernels.F_REWARD].tolist(), strict=True))
-        infos = self._infos([False] * n)
-        terminations, truncations = dict.fromkeys(agents, False), dict.fromkeys(agents, done)
-        if done:
-            self.agents = []
-            self._live = set()
-        return res, out.obs, out.f[shielded_kernels.F_EST_AFTER], rewards, terminations, truncations, infos
+        # (the filtered actions are inside the box: the env clips none)
+        rest = self._finish(out.f[shielded_kernels.F_REWARD], [False] * n)
+        return res, out.obs, out.f[shielded_kernels.F_EST_AFTER], *rest
 
     def _require_finite(self, u: np.ndarray) -> None:
         if not np.isfinite(u).all():
@@ -544,7 +530,7 @@ class SwarmCommEnv(ParallelEnv):
                                           self._d_goal, self._reached)
             clipped, r = terms.clipped, terms.reward
             self._poses = terms.poses
-            self._update(terms)
+            self._update(terms.pose_terms)
         else:
             u, clipped = self._clip(u)
             d_prev = self._d_goal
@@ -552,23 +538,24 @@ class SwarmCommEnv(ParallelEnv):
                 u = np.where(self.faults.failed[:, None], 0.0, u)
             self._poses = self.dynamics.step(self._poses, u, self.dt)
             self._update()
-            bonus, self._reached = rew_mod.arrival(self._d_goal, cfg.goal_radius, self._reached,
-                                                   cfg.arrival_bonus)
-            r = (rew_mod.progress(d_prev, self._d_goal, cfg.progress_coef) + bonus
-                 + rew_mod.effort(u, self._effort_scale, cfg.effort_coef))
+            r, self._reached = rew_mod.total(d_prev, self._d_goal, self._reached, u, self._effort_scale, cfg)
         self.clip_count += int(np.count_nonzero(clipped))
+        return (self._observation_array(), *self._finish(r, clipped.tolist()))
+
+    def _finish(self, r: np.ndarray, clipped: list[bool]):
+        """Count the move and build the rest of the PettingZoo tuple: rewards, terminations, truncations,
+        infos; ends the episode on its last step."""
         self.num_moves += 1
         done = self.num_moves >= self.max_cycles
         agents = self.agents
-        obs = self._observation_array()
         rewards = dict(zip(agents, r.tolist(), strict=True))
         terms = dict.fromkeys(agents, False)
         truncs = dict.fromkeys(agents, done)
-        infos = self._infos(clipped.tolist())
+        infos = self._infos(clipped)
         if done:
             self.agents = []
             self._live = set()
-        return obs, rewards, terms, truncs, infos
+        return rewards, terms, truncs, infos
 
     def state(self) -> np.ndarray:
         """The global state (``state_space``), for centralised critics."""

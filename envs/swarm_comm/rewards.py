@@ -38,3 +38,11 @@ def effort(u: Controls, scale: FloatArray, coef: float) -> FloatArray:
     """``−coef·Σ_c (u_c / scale_c)²``, ``(n,)``."""
     z = u / scale
     return -coef * np.einsum("ij,ij->i", z, z)
+
+
+def total(d_prev: FloatArray, d_now: FloatArray, reached: BoolArray, u: Controls, scale: FloatArray,
+          cfg) -> tuple[FloatArray, BoolArray]:
+    """The reward of the module docstring for every robot (``cfg``: the env's config), and the updated
+    ``reached`` mask: progress + arrival bonus + effort, in that order (the compiled step's too)."""
+    bonus, reached = arrival(d_now, cfg.goal_radius, reached, cfg.arrival_bonus)
+    return progress(d_prev, d_now, cfg.progress_coef) + bonus + effort(u, scale, cfg.effort_coef), reached

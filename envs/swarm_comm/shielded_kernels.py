@@ -40,6 +40,7 @@ from ccbf_marl.kernels import MODE_CODES
 from ccbf_marl.safety_filter import FilterResult
 from ccbf_marl.shield_core import OBS_CLIP
 from ccbf_marl.solvers import INFEASIBLE, SOLVER_FAILED
+from envs.swarm_comm.graph import BRUTE_MAX
 from envs.swarm_comm.world_kernels import arc, obs_row, score, wrap_angle
 
 try:
@@ -75,7 +76,6 @@ def _make_step(robot):
         deg = np.empty(n)
         into_lo = np.empty(n)
         into_hi = np.empty(n)
-        w = np.empty(n)
         xs, ys = np.empty(n), np.empty(n)
         best_d = np.empty(k_eff + 1)                   # slot k_eff: where ranks ≥ k_eff are dropped
         best_j = np.empty(k_eff + 1, dtype=np.int64)
@@ -110,9 +110,9 @@ def _make_step(robot):
             met = False
             for i in range(n):
                 r = o + i
-                w[i] = y[r] + (into_lo[i] + into_hi[i])
+                w_r = y[r] + (into_lo[i] + into_hi[i])
                 # 2. the filter (sampled and off: the mixed value; continuous: the robot's own y)
-                z = y[r] if mode == filter_kernels.CONTINUOUS else w[i]
+                z = y[r] if mode == filter_kernels.CONTINUOUS else w_r
                 x0, y0, th = poses[r, 0], poses[r, 1], poses[r, 2]
                 v, om, st, est, dv, cl, dx, dy = robot(x0, y0, th, z, phi[r], u_nom[r, 0], u_nom[r, 1], swarm,
                                                        rho, gamma, dt, vmax, wmax, P, mode)
@@ -148,7 +148,7 @@ def _make_step(robot):
                 # 4. innovate with φ at the new pose (OrBarrier.phi)
                 px, py = x1 - ox, y1 - oy
                 phi1 = max(s2 - (px * px + py * py), 0.0)
-                o_y[r] = w[i] + (phi1 - phi[r])
+                o_y[r] = w_r + (phi1 - phi[r])
                 o_phi[r] = phi1
                 o_f[F_EST_AFTER, r] = swarm * o_y[r] - eps_b
             o_met[e] = met
@@ -205,6 +205,17 @@ if HAVE_NUMBA:
 else:  # pragma: no cover
     _STEP_JIT = None
 _STEP_PY = _make_step(filter_kernels._robot)
+
+
+def applies(config, core, barrier) -> bool:
+    """Whether this kernel computes exactly the composed step of ``core`` (a
+    :class:`~ccbf_marl.shield_core.ShieldCore`) on an env of ``config`` whose barrier is ``barrier``: the
+    cases of the module docstring (numba, unicycle, disk model, ``graph="knn"``, no faults,
+    2 ≤ n ≤ 64), the env's own barrier, the fused filter, no failure tracking."""
+    return (HAVE_NUMBA and config.dynamics == "unicycle" and config.comm_model == "disk"
+            and config.graph == "knn" and not config.faults and 2 <= config.n_robots <= BRUTE_MAX
+            and core.barrier is barrier and core.filter.fused and core.n == config.n_robots
+            and core.consensus.flows is None and core.mode in MODE_CODES)
 
 
 def pack_scalars(swarm, rho, gamma, dt, v_max, w_max, kdt, mode, penalty, feat_clip, obs_clip,
