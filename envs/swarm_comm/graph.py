@@ -142,6 +142,8 @@ def k_nearest_batched(positions: FloatArray, k: int, neighbour_range: float | No
         return Neighbours((slots + offset).astype(np.intp).reshape(E * n, k), mask.reshape(E * n, k),
                           rel.reshape(E * n, k, 2))
     if k_eff <= 0 or n > BRUTE_MAX:
+        if E == 1:  # one swarm: its local rows are the stacked rows (no stacking copies)
+            return k_nearest(p[0], k, neighbour_range)
         parts = [k_nearest(p[e], k, neighbour_range) for e in range(E)]
         slots = np.stack([q.slots for q in parts]) + offset
         return Neighbours(slots.reshape(E * n, k), np.concatenate([q.mask for q in parts]),

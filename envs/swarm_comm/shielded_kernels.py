@@ -40,7 +40,7 @@ from ccbf_marl.kernels import MODE_CODES
 from ccbf_marl.safety_filter import FilterResult
 from ccbf_marl.shield_core import OBS_CLIP
 from ccbf_marl.solvers import INFEASIBLE, SOLVER_FAILED
-from envs.swarm_comm.graph import BRUTE_MAX
+from envs.swarm_comm import graph_kernels
 from envs.swarm_comm.world_kernels import arc, obs_row, score, wrap_angle
 
 try:
@@ -57,9 +57,14 @@ S_N, S_RHO, S_GAMMA, S_DT, S_VMAX, S_WMAX, S_KDT, S_MODE, S_PENALTY, S_FEAT_CLIP
 F_COS, F_SIN, F_DGOAL, F_LINK, F_SQ, F_REWARD, F_EST, F_DELTA, F_EST_AFTER = range(9)
 B_INSIDE, B_CLIPPED, B_INTERVENED = range(3)
 
+FUSED_MAX = 256   # most robots per copy the fused step takes (above, the composed step is faster)
+ADJ_MAX = 64      # mix on an n × n adjacency matrix up to this many robots, else on an edge list
+RANK_MAX = 16     # k-NN by O(n³) branch-free rank counts up to this many robots, else by insertion
 
-def _make_step(robot):
-    """The step loop around ``robot`` (the compiled filter row, or the plain one for tests)."""
+
+def _make_step(robot, edges_of, knn_of):
+    """The step loop around ``robot`` (the compiled filter row, or the plain one for tests), with
+    ``edges_of``/``knn_of`` graph_kernels' edge counting sort and insertion k-NN (compiled or plain)."""
 
     def step(n, poses, y, phi, d_prev, reached, slots, mask, u_nom, P, W, goal, base, S,
              o_poses, o_y, o_phi, o_slots, o_mask, o_rel, o_u, o_status, o_f, o_b, o_obs, o_met, o_count):
@@ -72,7 +77,14 @@ def _make_step(robot):
         r2 = W[4]
         ox, oy, s2, eps_b = P[1], P[2], P[3], P[4]
         k_eff = min(k, n - 1)
-        adj = np.zeros((n, n), dtype=np.bool_)
+        dense = n <= ADJ_MAX                           # mix on an adjacency matrix, else on an edge list
+        adj = np.zeros((n, n) if dense else (1, 1), dtype=np.bool_)
+        local = np.empty((n, k), dtype=np.int64)       # one swarm's slots as local indices (edge list)
+        e_buf = np.empty((n * k, 2), dtype=np.intp)
+        p_loc = np.empty((1, n, 2))                     # one swarm's positions, slots, mask and offsets
+        l_slots = np.empty((1, n, k), dtype=np.int64)   # (the k-NN by insertion above RANK_MAX)
+        l_mask = np.empty((1, n, k), dtype=np.bool_)
+        l_rel = np.empty((1, n, k, 2))
         deg = np.empty(n)
         into_lo = np.empty(n)
         into_hi = np.empty(n)
@@ -85,28 +97,46 @@ def _make_step(robot):
         for e in range(E):
             o = e * n
             # 1. mix over the union of the k-NN slots (edges i < j in lexicographic order)
-            adj[:, :] = False
-            for i in range(n):
-                for s in range(k):
-                    if mask[o + i, s]:
-                        j = slots[o + i, s] - o
-                        adj[i, j] = True
-                        adj[j, i] = True
-            for i in range(n):
-                c = 0.0
-                for j in range(n):
-                    if adj[i, j] and j != i:
-                        c += 1.0
-                deg[i] = c
-                into_lo[i] = 0.0
-                into_hi[i] = 0.0
-            for i in range(n):
-                for j in range(i + 1, n):
-                    if adj[i, j]:
-                        eps = min(kdt, 1.0 / (1.0 + max(deg[i], deg[j])))
-                        f = eps * (y[o + j] - y[o + i])
-                        into_lo[i] += f
-                        into_hi[j] += -f
+            if dense:
+                adj[:, :] = False
+                for i in range(n):
+                    for s in range(k):
+                        if mask[o + i, s]:
+                            j = slots[o + i, s] - o
+                            adj[i, j] = True
+                            adj[j, i] = True
+                for i in range(n):
+                    c = 0.0
+                    for j in range(n):
+                        if adj[i, j] and j != i:
+                            c += 1.0
+                    deg[i] = c
+                    into_lo[i] = 0.0
+                    into_hi[i] = 0.0
+                for i in range(n):
+                    for j in range(i + 1, n):
+                        if adj[i, j]:
+                            eps = min(kdt, 1.0 / (1.0 + max(deg[i], deg[j])))
+                            f = eps * (y[o + j] - y[o + i])
+                            into_lo[i] += f
+                            into_hi[j] += -f
+            else:   # the same edges in the same order, from graph_kernels' counting sort (n² is too many)
+                for i in range(n):
+                    for s in range(k):
+                        local[i, s] = slots[o + i, s] - o
+                    deg[i] = 0.0
+                    into_lo[i] = 0.0
+                    into_hi[i] = 0.0
+                m_e = edges_of(local, mask[o:o + n], e_buf)
+                for t in range(m_e):
+                    deg[e_buf[t, 0]] += 1.0
+                    deg[e_buf[t, 1]] += 1.0
+                for t in range(m_e):
+                    i, j = e_buf[t, 0], e_buf[t, 1]
+                    eps = min(kdt, 1.0 / (1.0 + max(deg[i], deg[j])))
+                    f = eps * (y[o + j] - y[o + i])
+                    into_lo[i] += f
+                    into_hi[j] += -f
             met = False
             for i in range(n):
                 r = o + i
@@ -156,7 +186,16 @@ def _make_step(robot):
             # candidates counted without branches, then slot rank ← j (a rank ≥ k goes to a spare slot)
             for i in range(n):
                 xs[i], ys[i] = o_poses[o + i, 0], o_poses[o + i, 1]
-            for i in range(n):
+            if n > RANK_MAX:    # O(n³) ranks are too many: graph_kernels' insertion brute force, same order
+                for i in range(n):
+                    p_loc[0, i, 0], p_loc[0, i, 1] = xs[i], ys[i]
+                knn_of(p_loc, k, range2, l_slots, l_mask, l_rel)
+                for i in range(n):
+                    for s in range(k):
+                        o_slots[o + i, s] = o + l_slots[0, i, s]
+                        o_mask[o + i, s] = l_mask[0, i, s]
+                        o_rel[o + i, s, 0], o_rel[o + i, s, 1] = l_rel[0, i, s, 0], l_rel[0, i, s, 1]
+            for i in range(n if n <= RANK_MAX else 0):
                 xi, yi = xs[i], ys[i]
                 for j in range(n):
                     ddx = xs[j] - xi
@@ -201,10 +240,11 @@ def _make_step(robot):
 
 
 if HAVE_NUMBA:
-    _STEP_JIT = numba.njit(cache=True)(_make_step(filter_kernels._robot_jit))
+    _STEP_JIT = numba.njit(cache=True)(_make_step(filter_kernels._robot_jit, graph_kernels._edges_large_jit,
+                                                  graph_kernels._knn_jit))
 else:  # pragma: no cover
     _STEP_JIT = None
-_STEP_PY = _make_step(filter_kernels._robot)
+_STEP_PY = _make_step(filter_kernels._robot, graph_kernels._edges_large, graph_kernels._knn)
 
 
 def applies(config, core, barrier) -> bool:
@@ -213,7 +253,7 @@ def applies(config, core, barrier) -> bool:
     cases of the module docstring (numba, unicycle, disk model, ``graph="knn"``, no faults,
     2 ≤ n ≤ 64), the env's own barrier, the fused filter, no failure tracking."""
     return (HAVE_NUMBA and config.dynamics == "unicycle" and config.comm_model == "disk"
-            and config.graph == "knn" and not config.faults and 2 <= config.n_robots <= BRUTE_MAX
+            and config.graph == "knn" and not config.faults and 2 <= config.n_robots <= FUSED_MAX
             and core.barrier is barrier and core.filter.fused and core.n == config.n_robots
             and core.consensus.flows is None and core.mode in MODE_CODES)
 

@@ -53,6 +53,10 @@ def plain(infos):
     dict(shield="sampled", neighbour_range=0.4, neighbours=5),
     dict(shield="sampled", n_robots=2),
     dict(shield="sampled", n_robots=64, n_envs=2),
+    dict(shield="sampled", n_robots=vk.RANK_MAX + 1, n_envs=3),                   # k-NN by insertion
+    dict(shield="sampled", n_robots=vk.ADJ_MAX + 1, n_envs=2),                    # mix on an edge list
+    dict(shield="sampled", n_robots=150, n_envs=2, neighbour_range=0.3, neighbours=4),
+    dict(shield="sampled", n_robots=vk.FUSED_MAX, n_envs=1),
 ], ids=lambda kw: ",".join(f"{k}={v}" for k, v in kw.items()))
 def test_fused_step_is_the_composed_step_bit_for_bit(kw):
     kw = dict(kw)
@@ -77,8 +81,9 @@ def test_fused_step_is_the_composed_step_bit_for_bit(kw):
     assert a.shield_totals["intervened"] > 0 or kw["shield"] == "off"
 
 
-def test_python_backend_gives_the_compiled_bits():
-    venv = SwarmVecEnv(n_envs=4, n_robots=6, seed=1)
+@pytest.mark.parametrize("n_robots", [6, vk.ADJ_MAX + 6])   # dense mix and rank k-NN; edge list, insertion
+def test_python_backend_gives_the_compiled_bits(n_robots):
+    venv = SwarmVecEnv(n_envs=2, n_robots=n_robots, seed=1)
     venv.reset()
     rng = np.random.default_rng(0)
     for t in range(5):
@@ -102,7 +107,7 @@ def test_python_backend_gives_the_compiled_bits():
     dict(comm_model="probability"),
     dict(dynamics="single_integrator"),
     dict(graph="knn_connected"),
-    dict(n_robots=65, n_envs=1),
+    dict(n_robots=vk.FUSED_MAX + 1, n_envs=1),
     dict(n_robots=1),
 ], ids=lambda kw: ",".join(f"{k}={v}" for k, v in kw.items()))
 def test_cases_outside_the_kernel_take_the_composed_step(kw):

@@ -8,6 +8,7 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from ccbf_marl import CCBFShield
 from envs import swarm_comm_v0
+from envs.swarm_comm import shielded_kernels as vk
 
 
 def _episode(env, actions_for, steps):
@@ -89,7 +90,8 @@ def _away(env):
     ({"mode": "continuous"}, {"dt": 0.02, "max_cycles": 300}),
     ({"k_L": 2.0, "gamma": 1.0}, {"neighbour_range": 0.4, "neighbours": 5}),
     ({}, {"n_robots": 2}),
-], ids=["sampled", "off", "continuous", "range", "n=2"])
+    ({}, {"n_robots": 100}),                          # the edge-list mix and the insertion k-NN
+], ids=["sampled", "off", "continuous", "range", "n=2", "n=100"])
 def test_fused_shield_step_equals_the_composed_step(shield, config):
     """Where the env runs env + shield in one pass (step_shielded), every output, the log and the
     summary equal the composed path's (a pass-through wrapper forces that one), over two episodes."""
@@ -114,7 +116,7 @@ def test_fused_shield_step_equals_the_composed_step(shield, config):
 
 def test_fused_shield_step_is_not_taken_where_it_does_not_apply():
     for config in ({"comm_model": "probability"}, {"link_drop": 0.1}, {"failures": {"robot_1": 5}},
-                   {"graph": "knn_connected"}, {"n_robots": 80}):
+                   {"graph": "knn_connected"}, {"n_robots": vk.FUSED_MAX + 1}):
         assert not CCBFShield(swarm_comm_v0.parallel_env(**config))._fused, config
     assert not CCBFShield(swarm_comm_v0.parallel_env(dt=0.02), solver="osqp", mode="continuous")._fused
 
