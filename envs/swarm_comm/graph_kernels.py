@@ -113,6 +113,26 @@ GRID_REBUILD = 2.0      # try quantile lines if the expected 3×3-block populati
 GRID_GIVE_UP = 24.0     # the KD-tree fallback if both grids exceed this (measured break-even: ~20–30)
 
 
+def _make_grid_auto(grid):
+    """:func:`knn_grid`'s ``lines="auto"`` choice around ``grid`` (:func:`_knn_grid`, compiled or not)."""
+
+    def grid_auto(p, k, r2, ppc, slots, mask, rel):
+        """Uniform lines; if that grid is unbalanced, quantile lines, or whichever of the two is better
+        balanced. Returns False, writing nothing, if both are too unbalanced for a grid (the caller
+        takes an exact selection that needs none)."""
+        load_uniform = grid(p, k, r2, ppc, 0, GRID_REBUILD, slots, mask, rel)
+        if load_uniform >= 0.0:
+            load_quantile = grid(p, k, r2, ppc, 1, min(GRID_REBUILD, load_uniform), slots, mask, rel)
+            if load_quantile >= 0.0:
+                if min(load_uniform, load_quantile) > GRID_GIVE_UP:
+                    return False
+                mode = 0 if load_uniform <= load_quantile else 1   # neither balanced: the better one
+                grid(p, k, r2, ppc, mode, np.inf, slots, mask, rel)
+        return True
+
+    return grid_auto
+
+
 def _line_index(lines, g, v):
     """The last of the grid lines ``lines[0..g−1]`` at or below ``v`` (binary search; 0 if none)."""
     lo = 0
@@ -487,6 +507,7 @@ if HAVE_NUMBA:
     _knn_jit = numba.njit(cache=True)(_knn)
     _edges_jit = numba.njit(cache=True)(_edges)
     _knn_grid_jit = numba.njit(cache=True)(_knn_grid)
+    _grid_auto_jit = numba.njit(cache=True)(_make_grid_auto(_knn_grid_jit))
     _edges_large_jit = numba.njit(cache=True)(_edges_large)
 
 
@@ -574,15 +595,9 @@ def knn_grid(p: np.ndarray, k: int, neighbour_range: float | None, backend: str 
     ppc = GRID_PPC[0] + GRID_PPC[1] * k if points_per_cell is None else float(points_per_cell)
     args = (p, int(k), r2, ppc)
     if lines == "auto":
-        load_uniform = run(*args, 0, GRID_REBUILD, slots, mask, rel)
-        if load_uniform >= 0.0:
-            load_quantile = run(*args, 1, min(GRID_REBUILD, load_uniform), slots, mask, rel)
-            if load_quantile >= 0.0:
-                if min(load_uniform, load_quantile) > GRID_GIVE_UP:
-                    tree_exact(p, int(k), r2, slots, mask, rel)
-                else:                               # neither balanced: the better one after all
-                    mode = 0 if load_uniform <= load_quantile else 1
-                    run(*args, mode, np.inf, slots, mask, rel)
+        auto = _grid_auto_jit if (HAVE_NUMBA and backend == "auto") else _make_grid_auto(_knn_grid)
+        if not auto(*args, slots, mask, rel):
+            tree_exact(p, int(k), r2, slots, mask, rel)
     elif lines in ("uniform", "quantile"):
         run(*args, 0 if lines == "uniform" else 1, np.inf, slots, mask, rel)
     elif lines == "tree":

@@ -8,15 +8,18 @@ re-writes the rows, and the filter and the move each evaluate the same ``sin(ω 
 ``cos(θ + ω dt/2)`` and ``sin(θ + ω dt/2)``. This kernel does the whole step swarm by swarm, with one
 swarm's rows in cache:
 
-1. **mix** over the current k-NN union graph (the edges read off an adjacency matrix of the slots,
-   in the lexicographic order of :func:`envs.swarm_comm.graph.edges_from_slots_batched`; flows
-   accumulated as :func:`ccbf_marl.consensus_kernels.mix` does);
+1. **mix** over the current k-NN union graph (the edges read off an adjacency matrix of the slots up to
+   ``ADJ_MAX`` robots, else built by :mod:`~envs.swarm_comm.graph_kernels`' counting sort; either way in
+   the lexicographic order of :func:`envs.swarm_comm.graph.edges_from_slots_batched`; flows accumulated
+   as :func:`ccbf_marl.consensus_kernels.mix` does);
 2. **filter** every robot (:func:`ccbf_marl.kernels._robot`, the fused filter itself);
 3. **move** and score it (the arithmetic of :func:`envs.swarm_comm.world_kernels._advance`, reusing
    the filter's arc, which is the same floating-point expression of the same values);
 4. **innovate** ``y ← w + φ(x⁺) − φ(x)``;
-5. the new **k-NN** slots (the order of :func:`envs.swarm_comm.graph_kernels._knn`, by branch-free rank
-   counts);
+5. the new **k-NN** slots in the ``(distance, index)`` order of :func:`envs.swarm_comm.graph.k_nearest`:
+   by branch-free rank counts up to ``RANK_MAX`` robots, by graph_kernels' insertion brute force up to
+   ``GRID_MIN``, above it by its exact cell grid (the brute force where a swarm is too unbalanced for a
+   grid, where the composed step takes an exact KD-tree selection: the same slots);
 6. the **observations** and the shield's **fields** (:func:`world_kernels._observe`,
    :func:`ccbf_marl.consensus_kernels._features`) into the caller's float32 buffer.
 
@@ -24,7 +27,7 @@ Same operations on the same values in the same order, so the result equals the c
 bit (``tests/envs/test_shielded_kernels.py`` steps both side by side and compares every array, and the
 uncompiled loop, ``backend="python"``, with the compiled one; ``tests/shield/test_fast_paths.py`` does
 the same through ``CCBFShield``). Where it applies: the disk comm model (the OR barrier), unicycle,
-``graph="knn"``, 2 ≤ n ≤ 64 robots per copy, no faults; elsewhere the composed step runs. The
+``graph="knn"``, 2 ≤ n ≤ ``FUSED_MAX`` robots per copy, no faults; elsewhere the composed step runs. The
 probability model is left to the composed step because its link uses numpy's ``exp``, which may differ
 from libm's by an ulp.
 """
@@ -41,6 +44,7 @@ from ccbf_marl.safety_filter import FilterResult
 from ccbf_marl.shield_core import OBS_CLIP
 from ccbf_marl.solvers import INFEASIBLE, SOLVER_FAILED
 from envs.swarm_comm import graph_kernels
+from envs.swarm_comm.graph import BRUTE_MAX
 from envs.swarm_comm.world_kernels import arc, obs_row, score, wrap_angle
 
 try:
@@ -57,14 +61,18 @@ S_N, S_RHO, S_GAMMA, S_DT, S_VMAX, S_WMAX, S_KDT, S_MODE, S_PENALTY, S_FEAT_CLIP
 F_COS, F_SIN, F_DGOAL, F_LINK, F_SQ, F_REWARD, F_EST, F_DELTA, F_EST_AFTER = range(9)
 B_INSIDE, B_CLIPPED, B_INTERVENED = range(3)
 
-FUSED_MAX = 256   # most robots per copy the fused step takes (above, the composed step is faster)
+FUSED_MAX = 4096  # most robots per copy the fused step takes (measured 1.1× the composed step at 3000,
+                  # 1.0× at 10000 on 2 cores; and the composed step's loops thread from 20000 rows)
 ADJ_MAX = 64      # mix on an n × n adjacency matrix up to this many robots, else on an edge list
 RANK_MAX = 16     # k-NN by O(n³) branch-free rank counts up to this many robots, else by insertion
+GRID_MIN = BRUTE_MAX   # ... and above this many by the cell grid (as graph.k_nearest)
 
 
-def _make_step(robot, edges_of, knn_of):
+def _make_step(robot, edges_of, knn_of, grid_of):
     """The step loop around ``robot`` (the compiled filter row, or the plain one for tests), with
-    ``edges_of``/``knn_of`` graph_kernels' edge counting sort and insertion k-NN (compiled or plain)."""
+    ``edges_of``/``knn_of``/``grid_of`` graph_kernels' edge counting sort, insertion k-NN and cell-grid
+    k-NN (compiled or plain)."""
+    ppc_a, ppc_b = graph_kernels.GRID_PPC
 
     def step(n, poses, y, phi, d_prev, reached, slots, mask, u_nom, P, W, goal, base, S,
              o_poses, o_y, o_phi, o_slots, o_mask, o_rel, o_u, o_status, o_f, o_b, o_obs, o_met, o_count):
@@ -77,6 +85,7 @@ def _make_step(robot, edges_of, knn_of):
         r2 = W[4]
         ox, oy, s2, eps_b = P[1], P[2], P[3], P[4]
         k_eff = min(k, n - 1)
+        ppc = ppc_a + ppc_b * k                        # the grid's robots per cell (knn_grid's default)
         dense = n <= ADJ_MAX                           # mix on an adjacency matrix, else on an edge list
         adj = np.zeros((n, n) if dense else (1, 1), dtype=np.bool_)
         local = np.empty((n, k), dtype=np.int64)       # one swarm's slots as local indices (edge list)
@@ -186,10 +195,13 @@ def _make_step(robot, edges_of, knn_of):
             # candidates counted without branches, then slot rank ← j (a rank ≥ k goes to a spare slot)
             for i in range(n):
                 xs[i], ys[i] = o_poses[o + i, 0], o_poses[o + i, 1]
-            if n > RANK_MAX:    # O(n³) ranks are too many: graph_kernels' insertion brute force, same order
+            if n > RANK_MAX:    # O(n³) ranks are too many: graph_kernels' exact searches, the same order
                 for i in range(n):
                     p_loc[0, i, 0], p_loc[0, i, 1] = xs[i], ys[i]
-                knn_of(p_loc, k, range2, l_slots, l_mask, l_rel)
+                # the cell grid above GRID_MIN (its auto lines); brute force by insertion below, or where
+                # the swarm is too unbalanced for a grid (the composed step takes a KD-tree there)
+                if n <= GRID_MIN or not grid_of(p_loc[0], k, range2, ppc, l_slots[0], l_mask[0], l_rel[0]):
+                    knn_of(p_loc, k, range2, l_slots, l_mask, l_rel)
                 for i in range(n):
                     for s in range(k):
                         o_slots[o + i, s] = o + l_slots[0, i, s]
@@ -241,17 +253,18 @@ def _make_step(robot, edges_of, knn_of):
 
 if HAVE_NUMBA:
     _STEP_JIT = numba.njit(cache=True)(_make_step(filter_kernels._robot_jit, graph_kernels._edges_large_jit,
-                                                  graph_kernels._knn_jit))
+                                                  graph_kernels._knn_jit, graph_kernels._grid_auto_jit))
 else:  # pragma: no cover
     _STEP_JIT = None
-_STEP_PY = _make_step(filter_kernels._robot, graph_kernels._edges_large, graph_kernels._knn)
+_STEP_PY = _make_step(filter_kernels._robot, graph_kernels._edges_large, graph_kernels._knn,
+                      graph_kernels._make_grid_auto(graph_kernels._knn_grid))
 
 
 def applies(config, core, barrier) -> bool:
     """Whether this kernel computes exactly the composed step of ``core`` (a
     :class:`~ccbf_marl.shield_core.ShieldCore`) on an env of ``config`` whose barrier is ``barrier``: the
     cases of the module docstring (numba, unicycle, disk model, ``graph="knn"``, no faults,
-    2 ≤ n ≤ 64), the env's own barrier, the fused filter, no failure tracking."""
+    2 ≤ n ≤ FUSED_MAX), the env's own barrier, the fused filter, no failure tracking."""
     return (HAVE_NUMBA and config.dynamics == "unicycle" and config.comm_model == "disk"
             and config.graph == "knn" and not config.faults and 2 <= config.n_robots <= FUSED_MAX
             and core.barrier is barrier and core.filter.fused and core.n == config.n_robots

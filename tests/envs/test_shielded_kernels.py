@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 
 from agents import SwarmVecEnv
+from ccbf_marl import kernels as filter_kernels
+from envs.swarm_comm import graph_kernels
 from envs.swarm_comm import shielded_kernels as vk
 
 pytestmark = pytest.mark.skipif(not vk.HAVE_NUMBA, reason="the fused step needs numba (the fast extra)")
@@ -56,7 +58,8 @@ def plain(infos):
     dict(shield="sampled", n_robots=vk.RANK_MAX + 1, n_envs=3),                   # k-NN by insertion
     dict(shield="sampled", n_robots=vk.ADJ_MAX + 1, n_envs=2),                    # mix on an edge list
     dict(shield="sampled", n_robots=150, n_envs=2, neighbour_range=0.3, neighbours=4),
-    dict(shield="sampled", n_robots=vk.FUSED_MAX, n_envs=1),
+    dict(shield="sampled", n_robots=vk.GRID_MIN + 1, n_envs=2, neighbours=5),     # k-NN by the cell grid
+    dict(shield="sampled", n_robots=300, n_envs=1, neighbour_range=0.25),
 ], ids=lambda kw: ",".join(f"{k}={v}" for k, v in kw.items()))
 def test_fused_step_is_the_composed_step_bit_for_bit(kw):
     kw = dict(kw)
@@ -81,8 +84,8 @@ def test_fused_step_is_the_composed_step_bit_for_bit(kw):
     assert a.shield_totals["intervened"] > 0 or kw["shield"] == "off"
 
 
-@pytest.mark.parametrize("n_robots", [6, vk.ADJ_MAX + 6])   # dense mix and rank k-NN; edge list, insertion
-def test_python_backend_gives_the_compiled_bits(n_robots):
+def compiled_and_plain(n_robots):
+    """One fused step of a stepped ``SwarmVecEnv`` by the compiled and by the uncompiled loop."""
     venv = SwarmVecEnv(n_envs=2, n_robots=n_robots, seed=1)
     venv.reset()
     rng = np.random.default_rng(0)
@@ -97,10 +100,34 @@ def test_python_backend_gives_the_compiled_bits(n_robots):
                              w._nb.slots, w._nb.mask, u, w.barrier.radial_params, w._advance_params, w.goal,
                              w.base_station, vk.scalars_of(venv.core, w.config), w.n_envs, venv._width,
                              backend=backend), reached))
+    return outs
+
+
+def assert_same(outs):
     (fast, r_fast), (slow, r_slow) = outs
     for name in vk.FusedStep.__slots__:
         assert np.array_equal(getattr(fast, name), getattr(slow, name), equal_nan=True), name
     assert np.array_equal(r_fast, r_slow)
+
+
+# dense mix and rank k-NN; insertion; edge list and the grid
+@pytest.mark.parametrize("n_robots", [6, vk.RANK_MAX + 6, vk.GRID_MIN + 36])
+def test_python_backend_gives_the_compiled_bits(n_robots):
+    assert_same(compiled_and_plain(n_robots))
+
+
+def test_a_swarm_too_unbalanced_for_the_grid_takes_the_brute_force(monkeypatch):
+    """Where both grids are out of balance the kernel falls back to the insertion brute force (the
+    composed step to a KD-tree): forced in the uncompiled loop, which must still give the grid's bits."""
+    calls = []
+    brute = graph_kernels._knn
+    monkeypatch.setattr(graph_kernels, "GRID_REBUILD", -1.0)      # every grid reports its load ...
+    monkeypatch.setattr(graph_kernels, "GRID_GIVE_UP", -1.0)      # ... and every load is too much
+    monkeypatch.setattr(vk, "_STEP_PY", vk._make_step(
+        filter_kernels._robot, graph_kernels._edges_large, lambda *a: calls.append(1) or brute(*a),
+        graph_kernels._make_grid_auto(graph_kernels._knn_grid)))
+    assert_same(compiled_and_plain(vk.GRID_MIN + 36))
+    assert len(calls) == 2                                         # once per copy
 
 
 @pytest.mark.parametrize("kw", [
