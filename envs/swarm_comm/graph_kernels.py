@@ -22,8 +22,12 @@ import numpy as np
 
 try:
     import numba
+    from numba.extending import register_jitable
 except ImportError:  # pragma: no cover - exercised where numba is absent
     numba = None
+
+    def register_jitable(fn):
+        return fn
 
 
 def _knn(p, k, r2, slots, mask, rel):
@@ -113,24 +117,19 @@ GRID_REBUILD = 2.0      # try quantile lines if the expected 3×3-block populati
 GRID_GIVE_UP = 24.0     # the KD-tree fallback if both grids exceed this (measured break-even: ~20–30)
 
 
-def _make_grid_auto(grid):
-    """:func:`knn_grid`'s ``lines="auto"`` choice around ``grid`` (:func:`_knn_grid`, compiled or not)."""
-
-    def grid_auto(p, k, r2, ppc, slots, mask, rel):
-        """Uniform lines; if that grid is unbalanced, quantile lines, or whichever of the two is better
-        balanced. Returns False, writing nothing, if both are too unbalanced for a grid (the caller
-        takes an exact selection that needs none)."""
-        load_uniform = grid(p, k, r2, ppc, 0, GRID_REBUILD, slots, mask, rel)
-        if load_uniform >= 0.0:
-            load_quantile = grid(p, k, r2, ppc, 1, min(GRID_REBUILD, load_uniform), slots, mask, rel)
-            if load_quantile >= 0.0:
-                if min(load_uniform, load_quantile) > GRID_GIVE_UP:
-                    return False
-                mode = 0 if load_uniform <= load_quantile else 1   # neither balanced: the better one
-                grid(p, k, r2, ppc, mode, np.inf, slots, mask, rel)
-        return True
-
-    return grid_auto
+def _grid_auto(p, k, r2, ppc, slots, mask, rel):
+    """:func:`knn_grid`'s ``lines="auto"`` choice: uniform lines; if that grid is unbalanced, quantile
+    lines, or whichever of the two is better balanced. Returns False, writing nothing, if both are too
+    unbalanced for a grid (the caller takes an exact selection that needs none)."""
+    load_uniform = _knn_grid(p, k, r2, ppc, 0, GRID_REBUILD, slots, mask, rel)
+    if load_uniform >= 0.0:
+        load_quantile = _knn_grid(p, k, r2, ppc, 1, min(GRID_REBUILD, load_uniform), slots, mask, rel)
+        if load_quantile >= 0.0:
+            if min(load_uniform, load_quantile) > GRID_GIVE_UP:
+                return False
+            mode = 0 if load_uniform <= load_quantile else 1   # neither balanced: the better one after all
+            _knn_grid(p, k, r2, ppc, mode, np.inf, slots, mask, rel)
+    return True
 
 
 def _line_index(lines, g, v):
@@ -146,6 +145,7 @@ def _line_index(lines, g, v):
     return lo
 
 
+@register_jitable   # plain Python here; compiled into _grid_auto's compiled build
 def _knn_grid(p, k, r2, ppc, mode, balance, slots, mask, rel):
     """Exact k-NN of ``p`` ``(n, 2)`` by a cell grid; fills ``slots``/``mask``/``rel`` ``(n, k[, 2])``
     exactly like the brute force (order by ``(d, index)``; ``r2 < 0``: no range cut; slots past
@@ -507,7 +507,7 @@ if HAVE_NUMBA:
     _knn_jit = numba.njit(cache=True)(_knn)
     _edges_jit = numba.njit(cache=True)(_edges)
     _knn_grid_jit = numba.njit(cache=True)(_knn_grid)
-    _grid_auto_jit = numba.njit(cache=True)(_make_grid_auto(_knn_grid_jit))
+    _grid_auto_jit = numba.njit(cache=True)(_grid_auto)
     _edges_large_jit = numba.njit(cache=True)(_edges_large)
 
 
@@ -595,7 +595,7 @@ def knn_grid(p: np.ndarray, k: int, neighbour_range: float | None, backend: str 
     ppc = GRID_PPC[0] + GRID_PPC[1] * k if points_per_cell is None else float(points_per_cell)
     args = (p, int(k), r2, ppc)
     if lines == "auto":
-        auto = _grid_auto_jit if (HAVE_NUMBA and backend == "auto") else _make_grid_auto(_knn_grid)
+        auto = _grid_auto_jit if (HAVE_NUMBA and backend == "auto") else _grid_auto
         if not auto(*args, slots, mask, rel):
             tree_exact(p, int(k), r2, slots, mask, rel)
     elif lines in ("uniform", "quantile"):

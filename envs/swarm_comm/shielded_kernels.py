@@ -35,6 +35,7 @@ from libm's by an ulp.
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 
@@ -49,8 +50,9 @@ from envs.swarm_comm.world_kernels import arc, obs_row, score, wrap_angle
 
 try:
     import numba
+    from numba import prange  # plain range outside a parallel compile
 except ImportError:  # pragma: no cover - exercised where numba is absent
-    numba = None
+    numba, prange = None, range
 
 HAVE_NUMBA = numba is not None
 
@@ -65,27 +67,35 @@ FUSED_MAX = 4096  # most robots per copy the fused step takes (measured 1.1× th
                   # 1.0× at 10000 on 2 cores; and the composed step's loops thread from 20000 rows)
 ADJ_MAX = 64      # mix on an n × n adjacency matrix up to this many robots, else on an edge list
 RANK_MAX = 16     # k-NN by O(n³) branch-free rank counts up to this many robots, else by insertion
+# the threaded build from this many rows (E·n) and two copies, where numba has more than one thread; on 2
+# cores it took 0.71× the serial time at 8 × 8 rows, 1.09× at 32 × 8, 1.46× at 64 × 8, 1.87× at 1024 × 8
+# (NUMBA_NUM_THREADS=1 or numba.set_num_threads(1) keeps every step serial)
+PARALLEL_MIN_ROWS = 512
 GRID_MIN = BRUTE_MAX   # ... and above this many by the cell grid (as graph.k_nearest)
 
 
-def _make_step(robot, edges_of, knn_of, grid_of):
-    """The step loop around ``robot`` (the compiled filter row, or the plain one for tests), with
-    ``edges_of``/``knn_of``/``grid_of`` graph_kernels' edge counting sort, insertion k-NN and cell-grid
-    k-NN (compiled or plain)."""
-    ppc_a, ppc_b = graph_kernels.GRID_PPC
-
-    def step(n, poses, y, phi, d_prev, reached, slots, mask, u_nom, P, W, goal, base, S,
-             o_poses, o_y, o_phi, o_slots, o_mask, o_rel, o_u, o_status, o_f, o_b, o_obs, o_met, o_count):
-        rows, k = slots.shape
-        E = rows // n
-        swarm, rho, gamma, dt = S[S_N], S[S_RHO], S[S_GAMMA], S[S_DT]
-        vmax, wmax, kdt, mode = S[S_VMAX], S[S_WMAX], S[S_KDT], int(S[S_MODE])
-        penalty, feat_clip, obs_clip, range2 = S[S_PENALTY], S[S_FEAT_CLIP], S[S_OBS_CLIP], S[S_RANGE2]
-        # world constants (world_kernels.advance_params)
-        r2 = W[4]
-        ox, oy, s2, eps_b = P[1], P[2], P[3], P[4]
-        k_eff = min(k, n - 1)
-        ppc = ppc_a + ppc_b * k                        # the grid's robots per cell (knn_grid's default)
+def _step(n, poses, y, phi, d_prev, reached, slots, mask, u_nom, P, W, goal, base, S,
+         o_poses, o_y, o_phi, o_slots, o_mask, o_rel, o_u, o_status, o_f, o_b, o_obs, o_met, o_count,
+         chunks):
+    """The step loop (module docstring): plain Python as it stands (``backend="python"``, calling the
+    compiled per-robot pieces ``_robot``, ``_edges_of``, ``_knn_of``, ``_grid_of``), compiled by the builds
+    below. Module-level, not a closure over those dispatchers: numba keys its on-disk cache by a
+    closure's contents, and a dispatcher's pickle holds a per-process id, so a closure was compiled
+    again (seconds) in every new process."""
+    rows, k = slots.shape
+    E = rows // n
+    swarm, rho, gamma, dt = S[S_N], S[S_RHO], S[S_GAMMA], S[S_DT]
+    vmax, wmax, kdt, mode = S[S_VMAX], S[S_WMAX], S[S_KDT], int(S[S_MODE])
+    penalty, feat_clip, obs_clip, range2 = S[S_PENALTY], S[S_FEAT_CLIP], S[S_OBS_CLIP], S[S_RANGE2]
+    # world constants (world_kernels.advance_params)
+    r2 = W[4]
+    ox, oy, s2, eps_b = P[1], P[2], P[3], P[4]
+    k_eff = min(k, n - 1)
+    ppc = GRID_PPC[0] + GRID_PPC[1] * k            # the grid's robots per cell (knn_grid's default)
+    counts = np.zeros((chunks, 3), dtype=np.int64)
+    # the copies in `chunks` contiguous runs, one per thread in the threaded build (each its own
+    # scratch arrays); the copies are independent, so any split gives the same bits
+    for chunk in prange(chunks):
         dense = n <= ADJ_MAX                           # mix on an adjacency matrix, else on an edge list
         adj = np.zeros((n, n) if dense else (1, 1), dtype=np.bool_)
         local = np.empty((n, k), dtype=np.int64)       # one swarm's slots as local indices (edge list)
@@ -103,7 +113,7 @@ def _make_step(robot, edges_of, knn_of, grid_of):
         dist = np.empty(n)
         D = 7 + 3 * k                                  # the env's observation columns; then the fields
         n_intervened, n_fallback, n_bad = 0, 0, 0
-        for e in range(E):
+        for e in range(chunk * E // chunks, (chunk + 1) * E // chunks):
             o = e * n
             # 1. mix over the union of the k-NN slots (edges i < j in lexicographic order)
             if dense:
@@ -136,7 +146,7 @@ def _make_step(robot, edges_of, knn_of, grid_of):
                     deg[i] = 0.0
                     into_lo[i] = 0.0
                     into_hi[i] = 0.0
-                m_e = edges_of(local, mask[o:o + n], e_buf)
+                m_e = _edges_of(local, mask[o:o + n], e_buf)
                 for t in range(m_e):
                     deg[e_buf[t, 0]] += 1.0
                     deg[e_buf[t, 1]] += 1.0
@@ -153,8 +163,8 @@ def _make_step(robot, edges_of, knn_of, grid_of):
                 # 2. the filter (sampled and off: the mixed value; continuous: the robot's own y)
                 z = y[r] if mode == filter_kernels.CONTINUOUS else w_r
                 x0, y0, th = poses[r, 0], poses[r, 1], poses[r, 2]
-                v, om, st, est, dv, cl, dx, dy = robot(x0, y0, th, z, phi[r], u_nom[r, 0], u_nom[r, 1], swarm,
-                                                       rho, gamma, dt, vmax, wmax, P, mode)
+                v, om, st, est, dv, cl, dx, dy = _robot(x0, y0, th, z, phi[r], u_nom[r, 0], u_nom[r, 1],
+                                                       swarm, rho, gamma, dt, vmax, wmax, P, mode)
                 o_u[r, 0] = v
                 o_u[r, 1] = om
                 o_status[r] = st
@@ -165,7 +175,7 @@ def _make_step(robot, edges_of, knn_of, grid_of):
                 o_b[B_INTERVENED, r] = itv
                 n_intervened += itv
                 n_fallback += st == INFEASIBLE or st == SOLVER_FAILED
-                # 3. move (the env clips again: the filtered action is inside, so nothing changes) and score
+                # 3. move (the env clips again: the filtered action is inside, nothing changes) and score
                 if not (0.0 <= v <= vmax and -wmax <= om <= wmax):   # (NaN fails too) cannot happen by
                     n_bad += 1                                        # construction; the caller raises
                 vv = min(max(v, 0.0), vmax)
@@ -200,8 +210,9 @@ def _make_step(robot, edges_of, knn_of, grid_of):
                     p_loc[0, i, 0], p_loc[0, i, 1] = xs[i], ys[i]
                 # the cell grid above GRID_MIN (its auto lines); brute force by insertion below, or where
                 # the swarm is too unbalanced for a grid (the composed step takes a KD-tree there)
-                if n <= GRID_MIN or not grid_of(p_loc[0], k, range2, ppc, l_slots[0], l_mask[0], l_rel[0]):
-                    knn_of(p_loc, k, range2, l_slots, l_mask, l_rel)
+                if n <= GRID_MIN or not _grid_of(p_loc[0], k, range2, ppc, l_slots[0], l_mask[0],
+                                                l_rel[0]):
+                    _knn_of(p_loc, k, range2, l_slots, l_mask, l_rel)
                 for i in range(n):
                     for s in range(k):
                         o_slots[o + i, s] = o + l_slots[0, i, s]
@@ -246,18 +257,29 @@ def _make_step(robot, edges_of, knn_of, grid_of):
                 for s in range(k):
                     on = 1.0 if o_mask[r, s] else 0.0
                     o_obs[r, D + 2 + s] = min(max(o_y[o_slots[r, s]] * on, -feat_clip), feat_clip)
-        o_count[0], o_count[1], o_count[2] = n_intervened, n_fallback, n_bad
+        counts[chunk, 0], counts[chunk, 1], counts[chunk, 2] = n_intervened, n_fallback, n_bad
+    for c in range(3):
+        o_count[c] = counts[:, c].sum()
 
-    return step
 
 
+# the per-robot pieces: compiled (numba dispatchers, called from the compiled builds as from plain Python)
+_robot, _edges_of, _knn_of, _grid_of = (
+    (filter_kernels._robot_jit, graph_kernels._edges_large_jit, graph_kernels._knn_jit,
+     graph_kernels._grid_auto_jit) if HAVE_NUMBA else
+    (filter_kernels._robot, graph_kernels._edges_large, graph_kernels._knn, graph_kernels._grid_auto))
+GRID_PPC = graph_kernels.GRID_PPC
+_STEP_PY = _step
 if HAVE_NUMBA:
-    _STEP_JIT = numba.njit(cache=True)(_make_step(filter_kernels._robot_jit, graph_kernels._edges_large_jit,
-                                                  graph_kernels._knn_jit, graph_kernels._grid_auto_jit))
+    _STEP_JIT = numba.njit(cache=True)(_step)
+    # the threaded build: the copies split into one run per thread (the same bits as the serial one),
+    # under its own name (numba's on-disk cache is keyed by it: one name for both builds would have each
+    # overwrite the other's cache, and recompile in every new process)
+    _threaded = types.FunctionType(_step.__code__, _step.__globals__, "_step_threaded")
+    _threaded.__qualname__ = "_step_threaded"
+    _STEP_PAR = numba.njit(cache=True, parallel=True)(_threaded)
 else:  # pragma: no cover
-    _STEP_JIT = None
-_STEP_PY = _make_step(filter_kernels._robot, graph_kernels._edges_large, graph_kernels._knn,
-                      graph_kernels._make_grid_auto(graph_kernels._knn_grid))
+    _STEP_JIT = _STEP_PAR = None
 
 
 def applies(config, core, barrier) -> bool:
@@ -322,19 +344,31 @@ def results(out: FusedStep, dynamics) -> tuple:
 
 
 def step(n, poses, y, phi, d_prev, reached, slots, mask, u_nom, radial_params, world_params, goal, base,
-         scalars, n_envs: int, width: int, backend: str = "auto") -> FusedStep:
+         scalars, n_envs: int, width: int, backend: str = "auto", threads: int | None = None) -> FusedStep:
     """One shielded step of ``n_envs`` stacked swarms of ``n`` robots (module docstring).
 
     ``y``/``phi`` ``(E·n,)`` the consensus values and ``φ`` at ``poses``; ``slots``/``mask`` the current
     k-NN graph (stacked-row indices); ``reached`` is updated in place; ``scalars`` packed as ``S_*``.
-    ``width`` = the env's ``7 + 3k`` columns + the shield's ``k + 2``. ``backend="python"`` runs the same
-    loop uncompiled (tests)."""
+    ``width`` = the env's ``7 + 3k`` columns + the shield's ``k + 2``. ``backend``: ``"auto"`` (compiled;
+    threaded from ``PARALLEL_MIN_ROWS`` rows and two copies), ``"numba"`` (compiled, serial),
+    ``"parallel"`` (compiled, threaded) or ``"python"`` (the same loop uncompiled, for tests).
+    ``threads``: how many runs of copies the threaded build splits the batch into (default: numba's
+    thread count)."""
     rows, k = slots.shape
     out = FusedStep(rows, k, width, n_envs)
-    if backend == "numba" and _STEP_JIT is None:
-        raise ImportError("backend='numba' needs numba: pip install 'ccbf-marl[fast]'")
-    run = _STEP_JIT if (backend in ("auto", "numba") and _STEP_JIT is not None) else _STEP_PY
+    if backend in ("numba", "parallel") and _STEP_JIT is None:
+        raise ImportError(f"backend={backend!r} needs numba: pip install 'ccbf-marl[fast]'")
+    if backend not in ("auto", "numba", "parallel", "python"):
+        raise ValueError(f"backend must be 'auto', 'numba', 'parallel' or 'python', got {backend!r}")
+    chunks = 1
+    if backend == "python" or _STEP_JIT is None:
+        run = _STEP_PY
+    elif backend == "parallel" or (backend == "auto" and rows >= PARALLEL_MIN_ROWS and n_envs >= 2
+                                   and (threads or numba.get_num_threads()) > 1):
+        run, chunks = _STEP_PAR, max(1, min(int(n_envs), threads or numba.get_num_threads()))
+    else:
+        run = _STEP_JIT
     run(int(n), poses, y, phi, d_prev, reached, slots, mask, u_nom, radial_params, world_params, goal, base,
         scalars, out.poses, out.y, out.phi, out.slots, out.mask, out.rel, out.u, out.status, out.f, out.b,
-        out.obs, out.met, out.count)
+        out.obs, out.met, out.count, chunks)
     return out

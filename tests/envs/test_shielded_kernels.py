@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from agents import SwarmVecEnv
-from ccbf_marl import kernels as filter_kernels
 from envs.swarm_comm import graph_kernels
 from envs.swarm_comm import shielded_kernels as vk
 
 pytestmark = pytest.mark.skipif(not vk.HAVE_NUMBA, reason="the fused step needs numba (the fast extra)")
+numba = pytest.importorskip("numba")
 
 FIELDS = ("u", "status", "intervened", "clipped", "delta", "estimate")
 
@@ -55,6 +55,7 @@ def plain(infos):
     dict(shield="sampled", neighbour_range=0.4, neighbours=5),
     dict(shield="sampled", n_robots=2),
     dict(shield="sampled", n_robots=64, n_envs=2),
+    dict(shield="sampled", n_envs=vk.PARALLEL_MIN_ROWS // 8),                      # the threaded build
     dict(shield="sampled", n_robots=vk.RANK_MAX + 1, n_envs=3),                   # k-NN by insertion
     dict(shield="sampled", n_robots=vk.ADJ_MAX + 1, n_envs=2),                    # mix on an edge list
     dict(shield="sampled", n_robots=150, n_envs=2, neighbour_range=0.3, neighbours=4),
@@ -116,16 +117,65 @@ def test_python_backend_gives_the_compiled_bits(n_robots):
     assert_same(compiled_and_plain(n_robots))
 
 
+@pytest.mark.parametrize(("n_envs", "n_robots", "threads"), [(5, 8, 2), (5, 8, 3), (3, 100, 2), (4, 8, 9)])
+def test_threaded_build_gives_the_serial_bits(n_envs, n_robots, threads):
+    """The copies split into `threads` runs (uneven splits, more runs than threads, more threads than
+    copies): the same bits as the serial loop."""
+    venv = SwarmVecEnv(n_envs=n_envs, n_robots=n_robots, seed=2)
+    venv.reset()
+    rng = np.random.default_rng(1)
+    w, c = venv.world, venv.core.consensus
+    for t in range(30):
+        u = actions(venv, rng, t)
+        outs = [vk.step(w.n_robots, w.poses, c.y.reshape(-1), c.phi.reshape(-1), w._d_goal, w._reached.copy(),
+                        w._nb.slots, w._nb.mask, u, w.barrier.radial_params, w._advance_params, w.goal,
+                        w.base_station, vk.scalars_of(venv.core, w.config), w.n_envs, venv._width,
+                        backend=b, threads=threads) for b in ("numba", "parallel")]
+        for name in vk.FusedStep.__slots__:
+            assert np.array_equal(getattr(outs[0], name), getattr(outs[1], name), equal_nan=True), (t, name)
+        venv.step(u)
+
+
+def test_batches_from_parallel_min_rows_take_the_threaded_build(monkeypatch):
+    if numba.get_num_threads() < 2:
+        pytest.skip("numba has one thread here")
+    calls = {"_STEP_JIT": 0, "_STEP_PAR": 0}
+
+    def counted(build):
+        fn = getattr(vk, build)
+
+        def run(*a):
+            calls[build] += 1
+            return fn(*a)
+        return run
+
+    for build in calls:
+        monkeypatch.setattr(vk, build, counted(build))
+    for n_envs in (vk.PARALLEL_MIN_ROWS // 8 - 1, vk.PARALLEL_MIN_ROWS // 8):
+        venv = SwarmVecEnv(n_envs=n_envs, n_robots=8, seed=0)
+        venv.reset()
+        venv.step(np.zeros((venv.num_envs, 2)))
+    assert calls == {"_STEP_JIT": 1, "_STEP_PAR": 1}     # one batch below the threshold, one at it
+
+
+def test_step_names_a_bad_backend():
+    venv = SwarmVecEnv(n_envs=2, n_robots=4, seed=0)
+    venv.reset()
+    w, c = venv.world, venv.core.consensus
+    with pytest.raises(ValueError, match="backend must be"):
+        vk.step(w.n_robots, w.poses, c.y.reshape(-1), c.phi.reshape(-1), w._d_goal, w._reached, w._nb.slots,
+                w._nb.mask, np.zeros((8, 2)), w.barrier.radial_params, w._advance_params, w.goal,
+                w.base_station, vk.scalars_of(venv.core, w.config), w.n_envs, venv._width, backend="gpu")
+
+
 def test_a_swarm_too_unbalanced_for_the_grid_takes_the_brute_force(monkeypatch):
-    """Where both grids are out of balance the kernel falls back to the insertion brute force (the
-    composed step to a KD-tree): forced in the uncompiled loop, which must still give the grid's bits."""
+    """Where the grid gives up (both grids out of balance) the kernel falls back to the insertion brute
+    force (the composed step to a KD-tree): forced in the uncompiled loop, which must still give the
+    compiled loop's bits (the grid's slots)."""
     calls = []
     brute = graph_kernels._knn
-    monkeypatch.setattr(graph_kernels, "GRID_REBUILD", -1.0)      # every grid reports its load ...
-    monkeypatch.setattr(graph_kernels, "GRID_GIVE_UP", -1.0)      # ... and every load is too much
-    monkeypatch.setattr(vk, "_STEP_PY", vk._make_step(
-        filter_kernels._robot, graph_kernels._edges_large, lambda *a: calls.append(1) or brute(*a),
-        graph_kernels._make_grid_auto(graph_kernels._knn_grid)))
+    monkeypatch.setattr(vk, "_grid_of", lambda *a: False)
+    monkeypatch.setattr(vk, "_knn_of", lambda *a: calls.append(1) or brute(*a))
     assert_same(compiled_and_plain(vk.GRID_MIN + 36))
     assert len(calls) == 2                                         # once per copy
 
