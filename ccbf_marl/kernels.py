@@ -18,6 +18,7 @@ call; a compiled loop costs ~10 ns per robot.
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 
@@ -160,33 +161,50 @@ def _holds(x, y, v, dx, dy, w, phi, n, rhs, P):
     return lhs >= rhs - VERIFY_RTOL * (1.0 + abs(lhs) + abs(rhs))
 
 
-def _loop(robot, prange=range):
-    def run(x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status, out_est, out_delta,
-            out_flags):
-        for i in prange(x.shape[0]):
-            v, om, st, est, dv, cl, _, _ = robot(x[i, 0], x[i, 1], x[i, 2], w[i], phi[i], u[i, 0], u[i, 1], n,
-                                                 rho, gamma, dt, vmax, wmax, P, mode)
-            out_u[i, 0] = v
-            out_u[i, 1] = om
-            out_status[i] = st
-            out_est[i] = est
-            out_delta[i] = dv
-            out_flags[i, 0] = cl                                   # clipped
-            out_flags[i, 1] = dv > 0.0 and st != INVALID_NOMINAL   # intervened
-    return run
+def _run(x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status, out_est, out_delta,
+         out_flags):
+    """Every row through ``_row`` (the compiled ``_robot`` in the builds below; the plain one in
+    ``_run_py``), over ``prange`` (threaded in the threaded build)."""
+    for i in prange(x.shape[0]):
+        v, om, st, est, dv, cl, _, _ = _row(x[i, 0], x[i, 1], x[i, 2], w[i], phi[i], u[i, 0], u[i, 1], n,
+                                            rho, gamma, dt, vmax, wmax, P, mode)
+        out_u[i, 0] = v
+        out_u[i, 1] = om
+        out_status[i] = st
+        out_est[i] = est
+        out_delta[i] = dv
+        out_flags[i, 0] = cl                                   # clipped
+        out_flags[i, 1] = dv > 0.0 and st != INVALID_NOMINAL   # intervened
 
 
-PARALLEL_MIN_ROWS = 20_000   # below this numba's thread pool costs more than it saves
+def copy_function(fn, name: str, **globals_):
+    """A copy of ``fn`` named ``name``, with ``globals_`` replacing some of its globals.
+
+    Numba keys its on-disk cache by a function's qualified name, so each build of one source (serial,
+    threaded) needs a name of its own, or each overwrites the other's cache and every new process compiles
+    again. And a closure over numba dispatchers cannot be cached at all (a dispatcher's pickle holds a
+    per-process id), hence module-level loops whose pieces are globals, swapped here for the plain build."""
+    g = types.FunctionType(fn.__code__, {**fn.__globals__, **globals_}, name, fn.__defaults__, fn.__closure__)
+    g.__qualname__ = name
+    return g
+
+
+PARALLEL_MIN_ROWS = 20_000   # below this numba's thread pool costs more than it saves (the light loops)
+# the filter's threaded build from this many rows: its rows are heavy enough (sin, sincos, sqrt, division)
+# for two threads to pay on 2 cores: 1.2× the serial speed at 100 rows, 1.6× at 300, 1.8× at 1000
+FILTER_PARALLEL_MIN_ROWS = 256
 
 if numba is not None:
     _holds = numba.njit(cache=True)(_holds)          # _robot (compiled or not) calls the compiled ones
     _continuous = numba.njit(cache=True)(_continuous)
     _robot_jit = numba.njit(cache=True, fastmath=False)(_robot)
-    _run_jit = numba.njit(cache=True, fastmath=False)(_loop(_robot_jit))
+    _row, prange = _robot_jit, numba.prange
+    _run_jit = numba.njit(cache=True, fastmath=False)(_run)
     # rows are independent, so the parallel loop gives bit-identical results
-    _run_par = numba.njit(cache=True, fastmath=False, parallel=True)(_loop(_robot_jit, numba.prange))
+    _run_par = numba.njit(cache=True, fastmath=False, parallel=True)(copy_function(_run, "_run_threaded"))
 else:  # pragma: no cover
     _run_jit = _run_par = None
+_run_py = copy_function(_run, "_run_py", _row=_robot, prange=range)   # the plain loop (tests, no numba)
 
 
 def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backend="auto", mode=SAMPLED,
@@ -214,9 +232,10 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backen
     if backend == "numba" and _run_jit is None:
         raise ImportError("backend='numba' needs numba: pip install 'ccbf-marl[fast]'")
     if backend in ("auto", "numba") and _run_jit is not None:
-        run = _run_par if N >= PARALLEL_MIN_ROWS else _run_jit
+        threaded = N >= FILTER_PARALLEL_MIN_ROWS and numba.get_num_threads() > 1
+        run = _run_par if threaded else _run_jit
     else:
-        run = _loop(_robot)
+        run = _run_py
     run(np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(w, dtype=np.float64),
         np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
         float(n), float(rho), float(gamma), float(dt), float(vmax), float(wmax), params, int(mode), out_u,

@@ -35,7 +35,6 @@ from libm's by an ulp.
 from __future__ import annotations
 
 import math
-import types
 
 import numpy as np
 
@@ -273,11 +272,8 @@ _STEP_PY = _step
 if HAVE_NUMBA:
     _STEP_JIT = numba.njit(cache=True)(_step)
     # the threaded build: the copies split into one run per thread (the same bits as the serial one),
-    # under its own name (numba's on-disk cache is keyed by it: one name for both builds would have each
-    # overwrite the other's cache, and recompile in every new process)
-    _threaded = types.FunctionType(_step.__code__, _step.__globals__, "_step_threaded")
-    _threaded.__qualname__ = "_step_threaded"
-    _STEP_PAR = numba.njit(cache=True, parallel=True)(_threaded)
+    # under its own name for numba's disk cache (copy_function)
+    _STEP_PAR = numba.njit(cache=True, parallel=True)(filter_kernels.copy_function(_step, "_step_threaded"))
 else:  # pragma: no cover
     _STEP_JIT = _STEP_PAR = None
 

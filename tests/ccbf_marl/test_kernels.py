@@ -80,9 +80,13 @@ def test_parallel_kernel_is_bit_identical(monkeypatch):
     n = 30_000
     x, w, u = boundary_case(rng, barrier, n)
     args = (x, w[:, 0, 0], barrier.phi(x)[:, 0, 0], u, n, 0.9, 0.05, 0.1, 1.0, barrier.radial_params)
-    assert n >= kernels.PARALLEL_MIN_ROWS
-    par = sampled_unicycle_radial(*args)                    # the prange loop
-    monkeypatch.setattr(kernels, "PARALLEL_MIN_ROWS", n + 1)
+    assert n >= kernels.FILTER_PARALLEL_MIN_ROWS
+    calls = []
+    threaded = kernels._run_par
+    monkeypatch.setattr(kernels, "_run_par", lambda *a: calls.append(1) or threaded(*a))
+    par = sampled_unicycle_radial(*args)                    # the prange loop (where numba has 2+ threads)
+    assert len(calls) == (kernels.numba.get_num_threads() > 1)
+    monkeypatch.setattr(kernels, "FILTER_PARALLEL_MIN_ROWS", n + 1)
     seq = sampled_unicycle_radial(*args)                    # the serial loop
     for p_, s_ in zip(par, seq, strict=True):
         np.testing.assert_array_equal(p_, s_)
