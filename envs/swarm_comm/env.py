@@ -94,7 +94,7 @@ terms, rewards, observations) and the k-NN graph run as compiled loops
 numpy path's values bit for bit, so results do not depend on whether numba is installed
 (``tests/envs/test_world_kernels.py``, ``test_graph_kernels.py``). ``envs.swarm_comm.batched`` steps E copies
 as arrays for training. Under ``CCBFShield`` (wrapping the env directly) with the disk model, the k-NN graph,
-no faults and 2 ≤ n ≤ 64, env and shield step together in one compiled pass
+no faults and 2 ≤ n ≤ 4096 (``shielded_kernels.FUSED_MAX``), env and shield step together in one compiled pass
 (``shielded_step_applies``/``step_shielded``, ``envs/swarm_comm/shielded_kernels.py``, which
 ``SwarmVecEnv`` uses too), with the same values as the shield's separate calls, bit for bit
 (``tests/shield/test_fast_paths.py``, ``tests/envs/test_shielded_kernels.py``).
