@@ -18,6 +18,7 @@ call; a compiled loop costs ~10 ns per robot.
 from __future__ import annotations
 
 import math
+import time
 import types
 
 import numpy as np
@@ -189,10 +190,63 @@ def copy_function(fn, name: str, **globals_):
     return g
 
 
+class BuildChooser:
+    """Runs the faster of two builds that give the same bits, a serial one (0) and a threaded one (1),
+    by timing them as they run.
+
+    Threads pay only where the other cores are free. On this project's 2-core machine two runs of
+    ``scripts/bench_speed.py`` ten minutes apart timed the threaded fused step at 1024 × 8 at 1376 and
+    5642 µs, and the threaded filter at n = 1000 at 88 and 248 µs, while their serial rows agreed
+    (58 µs at 1 × 8): the host had the second core busy elsewhere, and the loop's end waits for its
+    slowest thread. So each build's first call (compile or cache load) is left untimed, each is timed
+    once more, then the faster one runs, its time a moving average, and every ``probe_every``-th call
+    runs the other one, whose time is that latest call, so that a change of conditions switches back."""
+
+    def __init__(self, probe_every: int = 50) -> None:
+        self.probe_every = probe_every
+        self.calls, self.seen, self.time = 0, [0, 0], [math.inf, math.inf]
+
+    def pick(self) -> int:
+        """The build to run next (0 serial, 1 threaded)."""
+        self.calls += 1
+        for b in (0, 1):
+            if self.seen[b] < 2:
+                return b
+        best = int(self.time[1] < self.time[0])
+        return 1 - best if self.calls % self.probe_every == 0 else best
+
+    def record(self, build: int, seconds: float) -> None:
+        """The wall time of a call of ``build`` (0 or 1)."""
+        self.seen[build] += 1
+        if self.seen[build] == 1:                # compile or cache load: not the loop's speed
+            return
+        faster = int(self.time[1] < self.time[0])
+        if build == faster and math.isfinite(self.time[build]):
+            self.time[build] = 0.8 * self.time[build] + 0.2 * seconds
+        else:                                    # a probe, or a build's first timed call
+            self.time[build] = seconds
+
+
+def run_chosen(choosers: dict, key, builds, *args) -> None:
+    """``builds[c](*args)`` with ``c`` the choice of ``choosers[key]`` (a :class:`BuildChooser`, made on
+    first use), timed for it."""
+    chooser = choosers.get(key)
+    if chooser is None:
+        if len(choosers) > 256:                  # many batch shapes: start over rather than grow
+            choosers.clear()
+        chooser = choosers[key] = BuildChooser()
+    b = chooser.pick()
+    t0 = time.perf_counter()
+    builds[b](*args)
+    chooser.record(b, time.perf_counter() - t0)
+
+
 PARALLEL_MIN_ROWS = 20_000   # below this numba's thread pool costs more than it saves (the light loops)
-# the filter's threaded build from this many rows: its rows are heavy enough (sin, sincos, sqrt, division)
-# for two threads to pay on 2 cores: 1.2× the serial speed at 100 rows, 1.6× at 300, 1.8× at 1000
+# the filter's threaded build is a candidate from this many rows (BuildChooser picks): its rows are heavy
+# enough (sin, sincos, sqrt, division) for two threads to pay on 2 cores with the second core free: 1.2×
+# the serial speed at 100 rows, 1.6× at 300, 1.8× at 1000
 FILTER_PARALLEL_MIN_ROWS = 256
+_FILTER_CHOOSERS: dict = {}
 
 if numba is not None:
     _holds = numba.njit(cache=True)(_holds)          # _robot (compiled or not) calls the compiled ones
@@ -231,15 +285,16 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backen
     out_flags = np.empty((N, 2), dtype=np.bool_)
     if backend == "numba" and _run_jit is None:
         raise ImportError("backend='numba' needs numba: pip install 'ccbf-marl[fast]'")
-    if backend in ("auto", "numba") and _run_jit is not None:
-        threaded = N >= FILTER_PARALLEL_MIN_ROWS and numba.get_num_threads() > 1
-        run = _run_par if threaded else _run_jit
+    args = (np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(w, dtype=np.float64),
+            np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
+            float(n), float(rho), float(gamma), float(dt), float(vmax), float(wmax), params, int(mode), out_u,
+            out_status, out_est, out_delta, out_flags)
+    if backend not in ("auto", "numba") or _run_jit is None:
+        _run_py(*args)
+    elif backend == "auto" and N >= FILTER_PARALLEL_MIN_ROWS and numba.get_num_threads() > 1:
+        run_chosen(_FILTER_CHOOSERS, N, (_run_jit, _run_par), *args)
     else:
-        run = _run_py
-    run(np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(w, dtype=np.float64),
-        np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
-        float(n), float(rho), float(gamma), float(dt), float(vmax), float(wmax), params, int(mode), out_u,
-        out_status, out_est, out_delta, out_flags)
+        _run_jit(*args)
     return out_u, out_status, out_est, out_delta, out_flags[:, 0], out_flags[:, 1]
 
 

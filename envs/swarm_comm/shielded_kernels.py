@@ -66,10 +66,12 @@ FUSED_MAX = 4096  # most robots per copy the fused step takes (measured 1.1× th
                   # 1.0× at 10000 on 2 cores; and the composed step's loops thread from 20000 rows)
 ADJ_MAX = 64      # mix on an n × n adjacency matrix up to this many robots, else on an edge list
 RANK_MAX = 16     # k-NN by O(n³) branch-free rank counts up to this many robots, else by insertion
-# the threaded build from this many rows (E·n) and two copies, where numba has more than one thread; on 2
-# cores it took 0.71× the serial time at 8 × 8 rows, 1.09× at 32 × 8, 1.46× at 64 × 8, 1.87× at 1024 × 8
+# the threaded build is a candidate from this many rows (E·n) and two copies, where numba has more than one
+# thread (ccbf_marl.kernels.BuildChooser then runs whichever is faster). With the second core free it gave
+# 0.71× the serial speed at 8 × 8 rows, 1.09× at 32 × 8, 1.46× at 64 × 8, 1.87× at 1024 × 8 on 2 cores
 # (NUMBA_NUM_THREADS=1 or numba.set_num_threads(1) keeps every step serial)
 PARALLEL_MIN_ROWS = 512
+_CHOOSERS: dict = {}
 GRID_MIN = BRUTE_MAX   # ... and above this many by the cell grid (as graph.k_nearest)
 
 
@@ -95,22 +97,22 @@ def _step(n, poses, y, phi, d_prev, reached, slots, mask, u_nom, P, W, goal, bas
     # the copies in `chunks` contiguous runs, one per thread in the threaded build (each its own
     # scratch arrays); the copies are independent, so any split gives the same bits
     for chunk in prange(chunks):
-        dense = n <= ADJ_MAX                           # mix on an adjacency matrix, else on an edge list
+        dense = n <= ADJ_MAX                          # mix on an adjacency matrix, else on an edge list
         adj = np.zeros((n, n) if dense else (1, 1), dtype=np.bool_)
-        local = np.empty((n, k), dtype=np.int64)       # one swarm's slots as local indices (edge list)
+        local = np.empty((n, k), dtype=np.int64)      # one swarm's slots as local indices (edge list)
         e_buf = np.empty((n * k, 2), dtype=np.intp)
-        p_loc = np.empty((1, n, 2))                     # one swarm's positions, slots, mask and offsets
-        l_slots = np.empty((1, n, k), dtype=np.int64)   # (the k-NN by insertion above RANK_MAX)
+        p_loc = np.empty((1, n, 2))                   # one swarm's positions, and its k-NN above RANK_MAX
+        l_slots = np.empty((1, n, k), dtype=np.int64)
         l_mask = np.empty((1, n, k), dtype=np.bool_)
         l_rel = np.empty((1, n, k, 2))
         deg = np.empty(n)
         into_lo = np.empty(n)
         into_hi = np.empty(n)
         xs, ys = np.empty(n), np.empty(n)
-        best_d = np.empty(k_eff + 1)                   # slot k_eff: where ranks ≥ k_eff are dropped
+        best_d = np.empty(k_eff + 1)                  # slot k_eff: where ranks ≥ k_eff are dropped
         best_j = np.empty(k_eff + 1, dtype=np.int64)
         dist = np.empty(n)
-        D = 7 + 3 * k                                  # the env's observation columns; then the fields
+        D = 7 + 3 * k                                 # the env's observation columns; then the fields
         n_intervened, n_fallback, n_bad = 0, 0, 0
         for e in range(chunk * E // chunks, (chunk + 1) * E // chunks):
             o = e * n
@@ -346,7 +348,8 @@ def step(n, poses, y, phi, d_prev, reached, slots, mask, u_nom, radial_params, w
     ``y``/``phi`` ``(E·n,)`` the consensus values and ``φ`` at ``poses``; ``slots``/``mask`` the current
     k-NN graph (stacked-row indices); ``reached`` is updated in place; ``scalars`` packed as ``S_*``.
     ``width`` = the env's ``7 + 3k`` columns + the shield's ``k + 2``. ``backend``: ``"auto"`` (compiled;
-    threaded from ``PARALLEL_MIN_ROWS`` rows and two copies), ``"numba"`` (compiled, serial),
+    from ``PARALLEL_MIN_ROWS`` rows and two copies serial or threaded, whichever runs faster here:
+    ``ccbf_marl.kernels.BuildChooser``), ``"numba"`` (compiled, serial),
     ``"parallel"`` (compiled, threaded) or ``"python"`` (the same loop uncompiled, for tests).
     ``threads``: how many runs of copies the threaded build splits the batch into (default: numba's
     thread count)."""
@@ -356,15 +359,24 @@ def step(n, poses, y, phi, d_prev, reached, slots, mask, u_nom, radial_params, w
         raise ImportError(f"backend={backend!r} needs numba: pip install 'ccbf-marl[fast]'")
     if backend not in ("auto", "numba", "parallel", "python"):
         raise ValueError(f"backend must be 'auto', 'numba', 'parallel' or 'python', got {backend!r}")
-    chunks = 1
+    args = (int(n), poses, y, phi, d_prev, reached, slots, mask, u_nom, radial_params, world_params, goal,
+            base, scalars, out.poses, out.y, out.phi, out.slots, out.mask, out.rel, out.u, out.status, out.f,
+            out.b, out.obs, out.met, out.count)
     if backend == "python" or _STEP_JIT is None:
-        run = _STEP_PY
-    elif backend == "parallel" or (backend == "auto" and rows >= PARALLEL_MIN_ROWS and n_envs >= 2
-                                   and (threads or numba.get_num_threads()) > 1):
-        run, chunks = _STEP_PAR, max(1, min(int(n_envs), threads or numba.get_num_threads()))
+        _STEP_PY(*args, 1)
+        return out
+    threads = threads or numba.get_num_threads()
+    chunks = max(1, min(int(n_envs), threads))
+    if backend == "parallel":
+        _STEP_PAR(*args, chunks)
+    elif backend == "auto" and rows >= PARALLEL_MIN_ROWS and n_envs >= 2 and threads > 1:
+        # serial or threaded, whichever runs faster here now (ccbf_marl.kernels.BuildChooser)
+        filter_kernels.run_chosen(_CHOOSERS, (rows, int(n), chunks), (_serial, _STEP_PAR), *args, chunks)
     else:
-        run = _STEP_JIT
-    run(int(n), poses, y, phi, d_prev, reached, slots, mask, u_nom, radial_params, world_params, goal, base,
-        scalars, out.poses, out.y, out.phi, out.slots, out.mask, out.rel, out.u, out.status, out.f, out.b,
-        out.obs, out.met, out.count, chunks)
+        _STEP_JIT(*args, 1)
     return out
+
+
+def _serial(*args):
+    """The serial build with the threaded build's arguments (the run count is ignored: one run)."""
+    _STEP_JIT(*args[:-1], 1)

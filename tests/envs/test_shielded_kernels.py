@@ -136,26 +136,34 @@ def test_threaded_build_gives_the_serial_bits(n_envs, n_robots, threads):
         venv.step(u)
 
 
-def test_batches_from_parallel_min_rows_take_the_threaded_build(monkeypatch):
+def test_batches_from_parallel_min_rows_choose_between_the_builds(monkeypatch):
+    """Below PARALLEL_MIN_ROWS the serial build runs; from it the chooser times both (each twice,
+    the first call of each untimed) and then runs the faster."""
     if numba.get_num_threads() < 2:
         pytest.skip("numba has one thread here")
-    calls = {"_STEP_JIT": 0, "_STEP_PAR": 0}
+    monkeypatch.setattr(vk, "_CHOOSERS", {})
+    for n_envs, want in ((vk.PARALLEL_MIN_ROWS // 8 - 1, {"_STEP_JIT": 6, "_STEP_PAR": 0}),
+                         (vk.PARALLEL_MIN_ROWS // 8, {"_STEP_JIT": 2, "_STEP_PAR": 2})):
+        calls = dict.fromkeys(want, 0)
 
-    def counted(build):
-        fn = getattr(vk, build)
+        def counted(build, calls=calls):
+            fn = getattr(vk, build)
 
-        def run(*a):
-            calls[build] += 1
-            return fn(*a)
-        return run
+            def run(*a):
+                calls[build] += 1
+                return fn(*a)
+            return run
 
-    for build in calls:
-        monkeypatch.setattr(vk, build, counted(build))
-    for n_envs in (vk.PARALLEL_MIN_ROWS // 8 - 1, vk.PARALLEL_MIN_ROWS // 8):
-        venv = SwarmVecEnv(n_envs=n_envs, n_robots=8, seed=0)
-        venv.reset()
-        venv.step(np.zeros((venv.num_envs, 2)))
-    assert calls == {"_STEP_JIT": 1, "_STEP_PAR": 1}     # one batch below the threshold, one at it
+        with monkeypatch.context() as m:
+            for build in calls:
+                m.setattr(vk, build, counted(build))
+            venv = SwarmVecEnv(n_envs=n_envs, n_robots=8, seed=0)
+            venv.reset()
+            for _ in range(6 if want["_STEP_PAR"] == 0 else 4):
+                venv.step(np.zeros((venv.num_envs, 2)))
+        assert calls == want
+    chooser = vk._CHOOSERS[(vk.PARALLEL_MIN_ROWS, 8, min(vk.PARALLEL_MIN_ROWS // 8, numba.get_num_threads()))]
+    assert all(np.isfinite(chooser.time))
 
 
 def test_step_names_a_bad_backend():
