@@ -107,9 +107,16 @@ def make_inputs(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarra
 
 
 # -- timing ------------------------------------------------------------------------------------------
+# untimed calls before timing: numba's compile or cache load, and ccbf_marl.kernels.BuildChooser's first
+# calls of the serial and the threaded build (it runs each twice before it picks, each first call untimed)
+WARMUP_CALLS = 5
+
+
 def time_per_call(fn: Callable[[], object], seconds: float, rounds: int) -> float:
-    """Median over ``rounds`` of the mean wall time (s) of ``fn()``, each round about ``seconds`` long."""
-    fn()
+    """Median over ``rounds`` of the mean wall time (s) of ``fn()``, each round about ``seconds`` long,
+    after ``WARMUP_CALLS`` untimed calls."""
+    for _ in range(WARMUP_CALLS):
+        fn()
     t0 = time.perf_counter()
     fn()
     once = max(time.perf_counter() - t0, 1e-7)

@@ -36,6 +36,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import _common  # first: it puts this checkout on sys.path
+import bench_filter
 import numpy as np
 
 # Targets of the performance issue (ratios from rows of one run).
@@ -138,7 +139,8 @@ def dict_rate(make, seconds: float, seed: int) -> tuple[float, int]:
         u = rng.uniform(lo, hi).astype(np.float32)
         return {a: u[row[a]] for a in env.agents}
 
-    env.step(actions())  # warm-up (numba load)
+    for _ in range(bench_filter.WARMUP_CALLS):  # warm-up: numba load, the BuildChooser's first runs
+        env.step(actions())
     steps, timed = 0, 0.0
     while timed < seconds:
         if not env.agents:
@@ -168,7 +170,8 @@ def array_rate(n_envs: int, n_robots: int, shield: str, seconds: float, seed: in
     venv.reset()
     rng = np.random.default_rng(seed)
     lo, hi = venv.action_space.low, venv.action_space.high
-    venv.step(rng.uniform(lo, hi, size=(venv.num_envs, len(lo))))  # warm-up
+    for _ in range(bench_filter.WARMUP_CALLS):  # warm-up: numba load, the BuildChooser's first runs
+        venv.step(rng.uniform(lo, hi, size=(venv.num_envs, len(lo))))
     steps, timed = 0, 0.0
     while timed < seconds:
         a = rng.uniform(lo, hi, size=(venv.num_envs, len(lo)))
@@ -182,7 +185,6 @@ def array_rate(n_envs: int, n_robots: int, shield: str, seconds: float, seed: in
 # -- the filter vs the per-robot OSQP loop -----------------------------------------------------------
 def filter_rows(sizes: list[int], seconds: float, seed: int) -> tuple[list[dict], list[dict]]:
     """``bench_filter.bench_size`` for each n: the fused SafetyFilter (both modes) and the OSQP loop."""
-    import bench_filter
 
     # every robot of the loop is timed (no extrapolation); 3 rounds of seconds/4 per measurement
     bf_args = bench_filter.Args(sizes=sizes, osqp_subset=max(sizes), seconds=seconds / 4, rounds=3, seed=seed)
