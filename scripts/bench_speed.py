@@ -22,6 +22,10 @@ All rates come from one run, so ratios compare like with like on a noisy machine
   (``fused=False``), where it is in separate ``ShieldCore.decide/observe/features/reset_rows`` calls,
   timed in place: an upper bound for the fused step, which does the same work faster.
   The four models run interleaved, one iteration each per round, the first round discarded.
+* The two ratio targets (shielded dict env at n = 10 / MPE2 at N = 10; dict path / array path at
+  n = 1000) come from **interleaved pairs**: both sides stepped in turn, ``--pair-rounds`` rounds of
+  ``seconds / rounds`` each, the median of the per-round ratios. The rows above are minutes apart, and
+  this machine's speed drifts by up to 2× between minutes.
 
     python scripts/bench_speed.py --quick          # ~1.5 minutes
     python scripts/bench_speed.py --json outputs/bench_speed.json --plot   # docs/figures/bench_speed.png
@@ -90,6 +94,8 @@ class Args:
     torch's default (one per core; on a shared 2-core machine its iterations vary up to 20×)"""
     seconds: float = 3.0
     """timed budget per row"""
+    pair_rounds: int = 6
+    """rounds of the interleaved pairs behind the two ratio targets (each side ``seconds`` in all)"""
     quick: bool = False
     """shorter budget: 1 s per row, 2 timed PPO iterations"""
     json: str = ""
@@ -121,11 +127,13 @@ def parse_args(argv=None) -> Args:
 
 
 # -- dict and array rows -----------------------------------------------------------------------------
-def dict_rate(make, seconds: float, seed: int) -> tuple[float, int]:
-    """Env steps/s through the PettingZoo dict API under random actions; and the agent count.
+def dict_stepper(make, seed: int):
+    """``(run, agents)``: ``run(seconds)`` steps a fresh ``make()`` env through the PettingZoo dict API
+    under random actions for ``seconds`` of timed ``step`` calls and returns env steps/s.
 
     Each step's actions are one uniform draw per agent from its box (rows of one array draw: the drawing
-    stays cheap next to the timed ``step`` even at n = 10000)."""
+    stays cheap next to the timed ``step`` even at n = 10000), drawn outside the timer; episode resets
+    are not timed."""
     env = make()
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
@@ -141,16 +149,27 @@ def dict_rate(make, seconds: float, seed: int) -> tuple[float, int]:
 
     for _ in range(bench_filter.WARMUP_CALLS):  # warm-up: numba load, the BuildChooser's first runs
         env.step(actions())
-    steps, timed = 0, 0.0
-    while timed < seconds:
-        if not env.agents:
-            env.reset()
-        act = actions()
-        t0 = time.perf_counter()
-        env.step(act)
-        timed += time.perf_counter() - t0
-        steps += 1
-    return steps / timed, n
+
+    def run(seconds: float) -> float:
+        steps, timed = 0, 0.0
+        while timed < seconds:
+            if not env.agents:
+                env.reset()
+            act = actions()
+            t0 = time.perf_counter()
+            env.step(act)
+            timed += time.perf_counter() - t0
+            steps += 1
+        return steps / timed
+
+    return run, n
+
+
+def dict_rate(make, seconds: float, seed: int) -> tuple[float, int]:
+    """Env steps/s through the PettingZoo dict API under random actions (:func:`dict_stepper`); and the
+    agent count."""
+    run, n = dict_stepper(make, seed)
+    return run(seconds), n
 
 
 def make_dict_env(n: int, mode: str):
@@ -162,8 +181,9 @@ def make_dict_env(n: int, mode: str):
     return env if mode == "raw" else CCBFShield(env, mode=shield_mode, solver=solver or "auto")
 
 
-def array_rate(n_envs: int, n_robots: int, shield: str, seconds: float, seed: int) -> tuple[float, int]:
-    """``SwarmVecEnv.step`` calls/s (E copies × n robots, shield included) under random actions."""
+def array_stepper(n_envs: int, n_robots: int, shield: str, seed: int):
+    """``(run, slots)``: ``run(seconds)`` times ``SwarmVecEnv.step`` (E copies × n robots, shield
+    included) under fresh random actions, drawn outside the timer, and returns calls/s."""
     from agents.vec_env import SwarmVecEnv
 
     venv = SwarmVecEnv(n_envs=n_envs, shield=shield, n_robots=n_robots, seed=seed)
@@ -172,14 +192,33 @@ def array_rate(n_envs: int, n_robots: int, shield: str, seconds: float, seed: in
     lo, hi = venv.action_space.low, venv.action_space.high
     for _ in range(bench_filter.WARMUP_CALLS):  # warm-up: numba load, the BuildChooser's first runs
         venv.step(rng.uniform(lo, hi, size=(venv.num_envs, len(lo))))
-    steps, timed = 0, 0.0
-    while timed < seconds:
-        a = rng.uniform(lo, hi, size=(venv.num_envs, len(lo)))
-        t0 = time.perf_counter()
-        venv.step(a)
-        timed += time.perf_counter() - t0
-        steps += 1
-    return steps / timed, venv.num_envs
+
+    def run(seconds: float) -> float:
+        steps, timed = 0, 0.0
+        while timed < seconds:
+            a = rng.uniform(lo, hi, size=(venv.num_envs, len(lo)))
+            t0 = time.perf_counter()
+            venv.step(a)
+            timed += time.perf_counter() - t0
+            steps += 1
+        return steps / timed
+
+    return run, venv.num_envs
+
+
+def array_rate(n_envs: int, n_robots: int, shield: str, seconds: float, seed: int) -> tuple[float, int]:
+    """``SwarmVecEnv.step`` calls/s (:func:`array_stepper`); and the slot count."""
+    run, slots = array_stepper(n_envs, n_robots, shield, seed)
+    return run(seconds), slots
+
+
+def paired(a, b, seconds: float, rounds: int) -> dict:
+    """Steps/s of two steppers' ``run`` (:func:`dict_stepper`, :func:`array_stepper`) timed in turn,
+    ``rounds`` times ``seconds / rounds`` each, so that a change of the machine's speed during the run
+    hits both alike: the median of the per-round ratios a / b, and the rounds."""
+    per = max(seconds / rounds, 0.05)
+    pairs = [(a(per), b(per)) for _ in range(rounds)]
+    return {"ratio": float(np.median([x / y for x, y in pairs])), "rounds": pairs}
 
 
 # -- the filter vs the per-robot OSQP loop -----------------------------------------------------------
@@ -368,7 +407,8 @@ def check(target: str, value, threshold: float, op: str, unit: str = "") -> dict
     return {"target": target, "value": value, "threshold": threshold, "op": op, "unit": unit, "met": met}
 
 
-def targets(rows: list[dict], args: Args, spread_name: str, agreement: list[dict]) -> list[dict]:
+def targets(rows: list[dict], args: Args, spread_name: str, agreement: list[dict],
+            pairs: dict | None = None) -> list[dict]:
     by = {r["name"]: r for r in rows}
 
     def val(name, key):
@@ -381,16 +421,22 @@ def targets(rows: list[dict], args: Args, spread_name: str, agreement: list[dict
     big = max((n for n in args.filter_sizes if n >= 1000), default=None)   # the filter target's n
     dict_1000, array_1000 = val("swarm_comm_v0 n=1000 sampled", "us_per_step"), \
         val("SwarmVecEnv E=1 n=1000 sampled", "us_per_step")
+    pairs = pairs or {}
+    # the ratios from the interleaved pairs where they ran (both sides have N = n = 10 agents), else rows
+    vs_mpe = pairs["vs_mpe"]["ratio"] if "vs_mpe" in pairs else ratio(
+        val("swarm_comm_v0 n=10 sampled", "agent_steps_per_s"),
+        val(f"mpe2 {spread_name} N=10", "agent_steps_per_s"))
+    dict_vs_array = (pairs["dict_vs_array"]["ratio"] if "dict_vs_array" in pairs
+                     else ratio(dict_1000, array_1000))
     return [
-        check("shielded dict env (sampled) n=10 / MPE2 N=10, agent-steps/s",
-              ratio(val("swarm_comm_v0 n=10 sampled", "agent_steps_per_s"),
-                    val(f"mpe2 {spread_name} N=10", "agent_steps_per_s")), TARGET_VS_MPE, ">=", "x"),
+        check("shielded dict env (sampled) n=10 / MPE2 N=10, agent-steps/s (interleaved)",
+              vs_mpe, TARGET_VS_MPE, ">=", "x"),
         check("SwarmVecEnv 1024 x 8, shield sampled, agent-steps/s",
               val("SwarmVecEnv E=1024 n=8 sampled", "agent_steps_per_s"), TARGET_BATCHED, ">=", "/s"),
         check("n=1000, one env, shielded step (array path, sampled), µs",
               array_1000, TARGET_STEP_US, "<=", "µs"),
-        check("n=1000, dict path / array path step time (sampled)",
-              ratio(dict_1000, array_1000), TARGET_DICT_VS_ARRAY, "<=", "x"),
+        check("n=1000, dict path / array path step time (sampled, interleaved)",
+              dict_vs_array, TARGET_DICT_VS_ARRAY, "<=", "x"),
         check(f"shield time / PPO iteration time (E={E} x 8, sampled; timed on the composed step)",
               val(f"PPO rollout E={E} n=8 sampled-composed", "shield_share"), TARGET_SHIELD_SHARE, "<=", ""),
         check(f"PPO rollout slot-steps/s, shielded / zero-cost ceiling (E={E} x 8)",
@@ -507,6 +553,18 @@ def main(argv=None) -> dict:
                                  args.seed)
         add("dict", f"mpe2 {spread_name} N={N}", agents, rate, envs=1, robots=N, mode="mpe2")
     lap("mpe2")
+    # the two ratio targets from interleaved pairs: the rows above are minutes apart, and this machine's
+    # speed drifts by up to 2× between minutes
+    pairs = {}
+    if 10 in args.sizes and 10 in args.mpe:
+        pairs["vs_mpe"] = paired(dict_stepper(lambda: make_dict_env(10, "sampled"), args.seed)[0],
+                                 dict_stepper(lambda: spread.parallel_env(N=10, continuous_actions=True),
+                                              args.seed)[0], secs, args.pair_rounds)
+    if 1000 in args.sizes and 1000 in args.array_sizes:
+        pairs["dict_vs_array"] = paired(array_stepper(1, 1000, "sampled", args.seed)[0],
+                                        dict_stepper(lambda: make_dict_env(1000, "sampled"), args.seed)[0],
+                                        secs, args.pair_rounds)
+    lap("pairs")
     agreement = []
     if args.filter_sizes:
         f_rows, agreement = filter_rows(args.filter_sizes, secs, args.seed)
@@ -575,14 +633,20 @@ def main(argv=None) -> dict:
               f"sampled/off = {on['iteration_s'] / off['iteration_s']:.3f} (fused), "
               f"{comp['iteration_s'] / off['iteration_s']:.3f} (composed)")
 
-    checks = targets(rows, args, spread_name, agreement)
+    for key, label in (("vs_mpe", "shielded dict n=10 / MPE2 N=10 steps/s"),
+                       ("dict_vs_array", "n=1000 dict path / array path step time")):
+        if key in pairs:
+            print(f"  interleaved ({args.pair_rounds} rounds, median of per-round ratios): {label} = "
+                  f"{pairs[key]['ratio']:.2f}x")
+    checks = targets(rows, args, spread_name, agreement, pairs)
     print("\ntargets (performance issue, one run):")
     for t in checks:
         state = {True: "MET    ", False: "NOT MET", None: "n/a    "}[t["met"]]
         print(f"  {state}  {t['target']}: {fmt(t['value'], t['unit'])} (threshold {t['op']} "
               f"{fmt(t['threshold'], t['unit'])})")
 
-    record = {"config": asdict(args), "rows": rows, "targets": checks, "filter_agreement": agreement,
+    record = {"config": asdict(args), "rows": rows, "targets": checks, "pairs": pairs,
+              "filter_agreement": agreement,
               "ppo": ppo_info, "notes": notes, "wall_s": wall, "numpy": np.__version__}
     if args.json:
         print(f"\nwrote {_common.save_json(Path(args.json), record)}")

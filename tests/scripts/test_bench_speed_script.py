@@ -19,7 +19,7 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
          "--modes", "raw", "sampled", "continuous-osqp", "--large", "1000", "--large-modes", "raw", "sampled",
          "--array-sizes", "8", "1000", "--batch", "1", "1024", "--filter-sizes", "8", "1000", "--mpe", "10",
          "--ppo-envs", "2", "--ppo-steps", "16", "--ppo-epochs", "1", "--ppo-rounds", "1",
-         "--seconds", "0.05", "--json", str(out), "--plot", str(fig)],
+         "--seconds", "0.05", "--pair-rounds", "2", "--json", str(out), "--plot", str(fig)],
         cwd=ROOT, check=True, capture_output=True, text=True, timeout=300)
     record = json.loads(out.read_text())
     rows = record["rows"]
@@ -51,6 +51,12 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
 
     targets = record["targets"]
     assert len(targets) == 8
+    # the two ratio targets come from interleaved pairs (per-round rates of both sides, medians)
+    pairs = record["pairs"]
+    assert set(pairs) == {"vs_mpe", "dict_vs_array"}
+    for key, target in (("vs_mpe", targets[0]), ("dict_vs_array", targets[3])):
+        assert len(pairs[key]["rounds"]) == 2 and all(a > 0 and b > 0 for a, b in pairs[key]["rounds"])
+        assert target["value"] == pairs[key]["ratio"] and "interleaved" in target["target"]
     for t in targets:
         assert isinstance(t["met"], bool), t
         assert isinstance(t["value"], float) and t["threshold"] > 0 and t["op"] in (">=", "<=")
