@@ -365,15 +365,16 @@ def step(n, poses, y, phi, d_prev, reached, slots, mask, u_nom, radial_params, w
     if backend == "python" or _STEP_JIT is None:
         _STEP_PY(*args, 1)
         return out
-    threads = threads or numba.get_num_threads()
-    chunks = max(1, min(int(n_envs), threads))
-    if backend == "parallel":
-        _STEP_PAR(*args, chunks)
-    elif backend == "auto" and rows >= PARALLEL_MIN_ROWS and n_envs >= 2 and threads > 1:
-        # serial or threaded, whichever runs faster here now (ccbf_marl.kernels.BuildChooser)
-        filter_kernels.run_chosen(_CHOOSERS, (rows, int(n), chunks), (_serial, _STEP_PAR), *args, chunks)
-    else:
-        _STEP_JIT(*args, 1)
+    if backend == "parallel" or (backend == "auto" and rows >= PARALLEL_MIN_ROWS and n_envs >= 2):
+        threads = threads or numba.get_num_threads()   # (~1 µs: asked only where threads may run)
+        chunks = max(1, min(int(n_envs), threads))
+        if backend == "parallel":
+            _STEP_PAR(*args, chunks)
+            return out
+        if threads > 1:   # serial or threaded, whichever runs faster here now (kernels.BuildChooser)
+            filter_kernels.run_chosen(_CHOOSERS, (rows, int(n), chunks), (_serial, _STEP_PAR), *args, chunks)
+            return out
+    _STEP_JIT(*args, 1)
     return out
 
 
