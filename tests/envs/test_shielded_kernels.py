@@ -57,7 +57,7 @@ def plain(infos):
     dict(shield="sampled", n_robots=64, n_envs=2),
     dict(shield="sampled", n_envs=vk.PARALLEL_MIN_ROWS // 8),                      # the threaded build
     dict(shield="sampled", n_robots=vk.RANK_MAX + 1, n_envs=3),                   # k-NN by insertion
-    dict(shield="sampled", n_robots=vk.ADJ_MAX + 1, n_envs=2),                    # mix on an edge list
+    dict(shield="sampled", n_robots=vk.ADJ_MAX + 1, n_envs=2),                    # mix on an edge list, grid
     dict(shield="sampled", n_robots=150, n_envs=2, neighbour_range=0.3, neighbours=4),
     dict(shield="sampled", n_robots=vk.GRID_MIN + 1, n_envs=2, neighbours=5),     # k-NN by the cell grid
     dict(shield="sampled", n_robots=300, n_envs=1, neighbour_range=0.25),

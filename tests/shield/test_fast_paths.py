@@ -90,7 +90,7 @@ def _away(env):
     ({"mode": "continuous"}, {"dt": 0.02, "max_cycles": 300}),
     ({"k_L": 2.0, "gamma": 1.0}, {"neighbour_range": 0.4, "neighbours": 5}),
     ({}, {"n_robots": 2}),
-    ({}, {"n_robots": 100}),                          # the edge-list mix and the insertion k-NN
+    ({}, {"n_robots": 100}),                          # the edge-list mix and the cell-grid k-NN
 ], ids=["sampled", "off", "continuous", "range", "n=2", "n=100"])
 def test_fused_shield_step_equals_the_composed_step(shield, config):
     """Where the env runs env + shield in one pass (step_shielded), every output, the log and the
