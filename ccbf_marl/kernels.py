@@ -18,6 +18,7 @@ call; a compiled loop costs ~10 ns per robot.
 from __future__ import annotations
 
 import math
+import os
 import time
 import types
 
@@ -227,9 +228,33 @@ class BuildChooser:
             self.time[build] = seconds
 
 
+_THREADS_PID: int | None = None   # the process that has run a threaded build
+
+
+def threads_ok(rows: int | None = None, min_rows: int = 0) -> bool:
+    """Whether a threaded build may run here (and, given ``rows``, whether ``rows >= min_rows``); if so,
+    this process is noted as one that has run threads.
+
+    Numba's threads run on GNU OpenMP here (its ``omp`` layer), and GNU OpenMP is not fork-safe: a
+    process forked from one that has run a threaded loop is terminated by numba at its first threaded
+    loop ("fork() called from a process already using GNU OpenMP"). So a fork of a process that has run
+    threads (``multiprocessing``'s default start on Linux, ``SubprocVecEnv(start_method="fork")``)
+    runs every loop serial: the same bits. Spawned processes start afresh."""
+    global _THREADS_PID
+    if rows is not None and rows < min_rows:
+        return False
+    pid = os.getpid()
+    if _THREADS_PID is None:
+        _THREADS_PID = pid
+    return _THREADS_PID == pid
+
+
 def run_chosen(choosers: dict, key, builds, *args) -> None:
     """``builds[c](*args)`` with ``c`` the choice of ``choosers[key]`` (a :class:`BuildChooser`, made on
-    first use), timed for it."""
+    first use), timed for it; the serial build where threads may not run (:func:`threads_ok`)."""
+    if not threads_ok():
+        builds[0](*args)
+        return
     chooser = choosers.get(key)
     if chooser is None:
         if len(choosers) > 256:                  # many batch shapes: start over rather than grow

@@ -138,10 +138,10 @@ else:  # pragma: no cover
 
 def _pick(builds, python, rows: int, backend: str):
     """The uncompiled loop (``backend="python"`` or no numba), else the serial or the threaded build
-    (from ``ccbf_marl.kernels.PARALLEL_MIN_ROWS`` rows)."""
+    (from ``ccbf_marl.kernels.PARALLEL_MIN_ROWS`` rows, where threads may run: ``kernels.threads_ok``)."""
     if not HAVE_NUMBA or backend == "python":
         return python
-    return builds[rows >= filter_kernels.PARALLEL_MIN_ROWS]
+    return builds[filter_kernels.threads_ok(rows, filter_kernels.PARALLEL_MIN_ROWS)]
 
 
 class StepTerms:

@@ -7,6 +7,8 @@ bit. The uncompiled loop (``backend="python"``) must give the compiled loop's bi
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -164,6 +166,36 @@ def test_batches_from_parallel_min_rows_choose_between_the_builds(monkeypatch):
         assert calls == want
     chooser = vk._CHOOSERS[(vk.PARALLEL_MIN_ROWS, 8, min(vk.PARALLEL_MIN_ROWS // 8, numba.get_num_threads()))]
     assert all(np.isfinite(chooser.time))
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="fork only")
+def test_a_fork_of_a_process_that_ran_threads_steps_serial():
+    """GNU OpenMP is not fork-safe: numba terminates a forked child at its first threaded loop if the
+    parent ran one. A fork child of a process that ran the threaded build steps serial, with the same
+    observations as the parent's next steps."""
+    if numba.get_num_threads() < 2:
+        pytest.skip("numba has one thread here")
+    venv = SwarmVecEnv(n_envs=vk.PARALLEL_MIN_ROWS // 8, n_robots=8, seed=0)
+    venv.reset()
+    for _ in range(4):                                  # the chooser's first runs include the threaded build
+        venv.step(np.zeros((venv.num_envs, 2)))
+    assert any(c.seen[1] for c in vk._CHOOSERS.values())
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:                                        # the child: step on, send the observations back
+        try:
+            obs = [venv.step(np.full((venv.num_envs, 2), 0.05))[0] for _ in range(60)]
+            os.write(write, np.stack(obs).tobytes())
+        finally:
+            os._exit(0)
+    os.close(write)
+    data = b""
+    while chunk := os.read(read, 1 << 20):
+        data += chunk
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0, status
+    want = np.stack([venv.step(np.full((venv.num_envs, 2), 0.05))[0] for _ in range(60)])
+    assert np.array_equal(np.frombuffer(data, dtype=want.dtype).reshape(want.shape), want)
 
 
 def test_step_names_a_bad_backend():
