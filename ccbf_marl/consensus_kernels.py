@@ -83,7 +83,7 @@ def mix(flat: np.ndarray, edges: np.ndarray, kdt: float, backend: str = "auto") 
 def features(y, est, slots, mask, clip, out, col0=0, backend: str = "auto") -> np.ndarray:
     """Fill ``out[:, col0:col0 + K(1 + k) + 1]`` (float32) with the shield's fields; returns ``out``."""
     if HAVE_NUMBA and backend == "auto":
-        run = _FEATURES[filter_kernels.threads_ok(len(y), filter_kernels.PARALLEL_MIN_ROWS)]
+        run = _FEATURES[len(y) >= filter_kernels.PARALLEL_MIN_ROWS and filter_kernels.threads_ok()]
     else:
         run = _features
     run(y, est, slots, mask, float(clip), out, int(col0))

@@ -231,9 +231,9 @@ class BuildChooser:
 _THREADS_PID: int | None = None   # the process that has run a threaded build
 
 
-def threads_ok(rows: int | None = None, min_rows: int = 0) -> bool:
-    """Whether a threaded build may run here (and, given ``rows``, whether ``rows >= min_rows``); if so,
-    this process is noted as one that has run threads.
+def threads_ok() -> bool:
+    """Whether a threaded build may run in this process; if so, the process is noted as one that has
+    run threads (ask only where one is about to run).
 
     Numba's threads run on GNU OpenMP here (its ``omp`` layer), and GNU OpenMP is not fork-safe: a
     process forked from one that has run a threaded loop is terminated by numba at its first threaded
@@ -241,8 +241,6 @@ def threads_ok(rows: int | None = None, min_rows: int = 0) -> bool:
     threads (``multiprocessing``'s default start on Linux, ``SubprocVecEnv(start_method="fork")``)
     runs every loop serial: the same bits. Spawned processes start afresh."""
     global _THREADS_PID
-    if rows is not None and rows < min_rows:
-        return False
     pid = os.getpid()
     if _THREADS_PID is None:
         _THREADS_PID = pid

@@ -38,6 +38,7 @@ import math
 
 import numpy as np
 
+from ccbf_marl import consensus_kernels
 from ccbf_marl import kernels as filter_kernels
 from ccbf_marl.kernels import MODE_CODES
 from ccbf_marl.safety_filter import FilterResult
@@ -79,7 +80,7 @@ def _step(n, poses, y, phi, d_prev, reached, slots, mask, u_nom, P, W, goal, bas
          o_poses, o_y, o_phi, o_slots, o_mask, o_rel, o_u, o_status, o_f, o_b, o_obs, o_met, o_count,
          chunks):
     """The step loop (module docstring): plain Python as it stands (``backend="python"``, calling the
-    compiled per-robot pieces ``_robot``, ``_edges_of``, ``_knn_of``, ``_grid_of``), compiled by the builds
+    compiled pieces ``_robot``, ``_edges_of``, ``_knn_of``, ``_grid_of``, ``_mix_of``), compiled by the builds
     below. Module-level, not a closure over those dispatchers: numba keys its on-disk cache by a
     closure's contents, and a dispatcher's pickle holds a per-process id, so a closure was compiled
     again (seconds) in every new process."""
@@ -101,6 +102,7 @@ def _step(n, poses, y, phi, d_prev, reached, slots, mask, u_nom, P, W, goal, bas
         adj = np.zeros((n, n) if dense else (1, 1), dtype=np.bool_)
         local = np.empty((n, k), dtype=np.int64)      # one swarm's slots as local indices (edge list)
         e_buf = np.empty((n * k, 2), dtype=np.intp)
+        w_loc = np.empty((n, 1))                      # one swarm's mixed values (edge list)
         p_loc = np.empty((1, n, 2))                   # one swarm's positions, and its k-NN above RANK_MAX
         l_slots = np.empty((1, n, k), dtype=np.int64)
         l_mask = np.empty((1, n, k), dtype=np.bool_)
@@ -140,27 +142,16 @@ def _step(n, poses, y, phi, d_prev, reached, slots, mask, u_nom, P, W, goal, bas
                             f = eps * (y[o + j] - y[o + i])
                             into_lo[i] += f
                             into_hi[j] += -f
-            else:   # the same edges in the same order, from graph_kernels' counting sort (n² is too many)
-                for i in range(n):
+            else:   # the edges from graph_kernels' counting sort (n² is too many), mixed by the composed
+                for i in range(n):   # step's own loop (consensus_kernels._mix) into w_loc
                     for s in range(k):
                         local[i, s] = slots[o + i, s] - o
-                    deg[i] = 0.0
-                    into_lo[i] = 0.0
-                    into_hi[i] = 0.0
                 m_e = _edges_of(local, mask[o:o + n], e_buf)
-                for t in range(m_e):
-                    deg[e_buf[t, 0]] += 1.0
-                    deg[e_buf[t, 1]] += 1.0
-                for t in range(m_e):
-                    i, j = e_buf[t, 0], e_buf[t, 1]
-                    eps = min(kdt, 1.0 / (1.0 + max(deg[i], deg[j])))
-                    f = eps * (y[o + j] - y[o + i])
-                    into_lo[i] += f
-                    into_hi[j] += -f
+                _mix_of(y[o:o + n].reshape(n, 1), e_buf[:m_e], kdt, w_loc)
             met = False
             for i in range(n):
                 r = o + i
-                w_r = y[r] + (into_lo[i] + into_hi[i])
+                w_r = y[r] + (into_lo[i] + into_hi[i]) if dense else w_loc[i, 0]
                 # 2. the filter (sampled and off: the mixed value; continuous: the robot's own y)
                 z = y[r] if mode == filter_kernels.CONTINUOUS else w_r
                 x0, y0, th = poses[r, 0], poses[r, 1], poses[r, 2]
@@ -265,10 +256,11 @@ def _step(n, poses, y, phi, d_prev, reached, slots, mask, u_nom, P, W, goal, bas
 
 
 # the per-robot pieces: compiled (numba dispatchers, called from the compiled builds as from plain Python)
-_robot, _edges_of, _knn_of, _grid_of = (
+_robot, _edges_of, _knn_of, _grid_of, _mix_of = (
     (filter_kernels._robot_jit, graph_kernels._edges_large_jit, graph_kernels._knn_jit,
-     graph_kernels._grid_auto_jit) if HAVE_NUMBA else
-    (filter_kernels._robot, graph_kernels._edges_large, graph_kernels._knn, graph_kernels._grid_auto))
+     graph_kernels._grid_auto_jit, consensus_kernels._mix_jit) if HAVE_NUMBA else
+    (filter_kernels._robot, graph_kernels._edges_large, graph_kernels._knn, graph_kernels._grid_auto,
+     consensus_kernels._mix))
 GRID_PPC = graph_kernels.GRID_PPC
 _STEP_PY = _step
 if HAVE_NUMBA:

@@ -141,7 +141,7 @@ def _pick(builds, python, rows: int, backend: str):
     (from ``ccbf_marl.kernels.PARALLEL_MIN_ROWS`` rows, where threads may run: ``kernels.threads_ok``)."""
     if not HAVE_NUMBA or backend == "python":
         return python
-    return builds[filter_kernels.threads_ok(rows, filter_kernels.PARALLEL_MIN_ROWS)]
+    return builds[rows >= filter_kernels.PARALLEL_MIN_ROWS and filter_kernels.threads_ok()]
 
 
 class StepTerms:
