@@ -26,7 +26,9 @@ import numpy as np
 
 from ccbf_marl.solvers import CLIPPED, INFEASIBLE, INVALID_NOMINAL, OK, SHRINK
 
-VERIFY_RTOL = 1e-12   # = safety_filter.VERIFY_RTOL (kept here so the kernel has no import cycle)
+# Units of rounding the verification of the condition allows, relative to the quantities involved
+# (safety_filter's module docstring): lhs ≥ rhs − ROUNDING·(|lhs| + |rhs| + n·|Φ'(c)|·(|w| + |φ⁺| + |φ|)).
+ROUNDING = 8.0 * float(np.finfo(np.float64).eps)
 
 try:  # optional compiled path
     import numba
@@ -51,7 +53,7 @@ def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mo
     else:
         est = 1.0 - P[6] - eps - math.exp(n * w)
     rhs = rho * est
-    zero_ok = est >= rhs - VERIFY_RTOL * (1.0 + abs(est) + abs(rhs))
+    zero_ok = _holds(x, y, 0.0, 0.0, 0.0, w, phi, n, rhs, P)   # the fallback keeps φ: Φ(nw) ≥ ρΦ(nw)
     om_ok = math.isfinite(om_raw)
     om = min(max(om_raw if om_ok else 0.0, -wmax), wmax)
     if not (om_ok and math.isfinite(v_raw)):
@@ -144,7 +146,7 @@ def _continuous(x, y, th, yi, v_nom, om, n, gamma, vmax, P, est, status, clipped
     ok = (lo <= hi) if av != 0.0 else (b <= 0.0)
     v = min(max(v_nom, lo), hi) if ok else 0.0
     if ok:
-        ok = av * v >= b - VERIFY_RTOL * (1.0 + abs(b) + abs(av) * abs(v))
+        ok = av * v >= b - ROUNDING * (abs(b) + abs(av) * abs(v))
     if not ok:
         v = 0.0
         status = INFEASIBLE
@@ -152,15 +154,21 @@ def _continuous(x, y, th, yi, v_nom, om, n, gamma, vmax, P, est, status, clipped
 
 
 def _holds(x, y, v, dx, dy, w, phi, n, rhs, P):
-    """The exact sampled condition at speed v (SafetyFilter.condition_holds for one robot)."""
+    """The sampled condition at speed v, to the rounding of the quantities involved
+    (SafetyFilter.condition_holds for one robot; the next value ``w + (φ⁺ − φ)`` as the consensus forms it)."""
     kind, ox, oy, s2, eps = P[0], P[1], P[2], P[3], P[4]
     px, py = x + v * dx - ox, y + v * dy - oy
     q2 = px * px + py * py
     if kind == 0.0:
-        lhs = n * (w + max(s2 - q2, 0.0) - phi) - eps
+        phi1 = max(s2 - q2, 0.0)
+        lhs = n * (w + (phi1 - phi)) - eps
+        grad = 1.0
     else:
-        lhs = 1.0 - P[6] - eps - math.exp(n * (w + math.log1p(-P[5] * math.exp(-q2 / s2)) - phi))
-    return lhs >= rhs - VERIFY_RTOL * (1.0 + abs(lhs) + abs(rhs))
+        phi1 = math.log1p(-P[5] * math.exp(-q2 / s2))
+        grad = math.exp(n * (w + (phi1 - phi)))
+        lhs = 1.0 - P[6] - eps - grad
+    scale = abs(lhs) + abs(rhs) + grad * n * (abs(w) + abs(phi1) + abs(phi))
+    return lhs >= rhs - ROUNDING * scale
 
 
 def _run(x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status, out_est, out_delta,

@@ -20,8 +20,18 @@ Modes:
 * ``"off"`` — no filtering; the nominal is still sanitised (non-finite → fallback, out of bounds →
   clipped) so nothing invalid reaches the env.
 
-Every answer is re-verified against the original condition and the bounds; a row that fails gets the
-model's fallback (unicycle: stop and keep turning; single integrator: stand still) and a status.
+Every answer is re-verified against the original condition, on the barrier object itself (its ``phi``
+and ``outer``), and the bounds; a row that fails gets the model's fallback (unicycle: stop and keep
+turning; single integrator: stand still) and a status. The compiled kernel runs only for a barrier
+whose class declares its closed form (:attr:`~ccbf_marl.barriers.ConsensusBarrier.has_closed_form`, not
+inherited by subclasses), and its answers are verified on the barrier object like the others'.
+
+Verification slack. The condition is accepted when ``lhs ≥ rhs − tol`` with ``tol`` the rounding of the
+quantities involved, ``ROUNDING·(|lhs| + |rhs| + n·Σ|∇Φ(c)|·(|w| + |φ(x⁺)| + |φ(x)|))``, never an absolute
+floor: near ``B = 0`` the barrier values are themselves tiny, and a floor larger than them would accept
+actions that leave the safe set. The next consensus value is formed as the consensus filter forms it,
+``w + (φ(x⁺) − φ(x))``, so the fallback (which keeps φ exactly) is admissible exactly when
+``Σ_m Φ_m(n·w) ≥ 0``.
 """
 
 from __future__ import annotations
@@ -40,6 +50,7 @@ from ccbf_marl.solvers import (
     INFEASIBLE,
     INVALID_NOMINAL,
     OK,
+    SHRINK,
     SOLVER_FAILED,
     OSQPBoxHalfspace,
     line_disc_interval,
@@ -52,7 +63,7 @@ from ccbf_marl.types import BoolArray, Controls, FloatArray, IntArray, Locals, S
 MODES = ("sampled", "continuous", "off")
 SOLVERS = ("auto", "closed_form", "osqp")
 BISECTION_STEPS = 60          # 2⁻⁶⁰ of the segment: below float resolution
-VERIFY_RTOL = 1e-12           # rounding slack of the verification, far below the barrier margins
+ROUNDING = kernels.ROUNDING   # units of rounding the verification allows, relative to the quantities involved
 
 
 @dataclass(frozen=True)
@@ -118,10 +129,13 @@ class SafetyFilter:
                 f"{self.n * self.gamma * self.dt:.3g} >= 1: the once-per-step enforcement of eq. (16) does "
                 "not keep B(x) >= 0 (DESIGN.md §3). Use mode='sampled' or a smaller dt or γ.",
                 GuaranteeWarning, stacklevel=2)
+        if mode != "off":
+            barrier.check_margin(self.n)
         self._osqp: OSQPBoxHalfspace | None = None
-        # the compiled fused path (ccbf_marl.kernels) where it applies; fused=False forces the general one
-        self._fused = bool(fused and kernels.HAVE_NUMBA and solver != "osqp"
-                           and isinstance(dynamics, Unicycle) and hasattr(barrier, "radial_params"))
+        # the compiled fused path (ccbf_marl.kernels) where it applies: a barrier whose own class declares
+        # the closed form (a subclass may have changed φ or Φ); fused=False forces the general one
+        self._fused = bool(fused and kernels.HAVE_NUMBA and solver != "osqp" and isinstance(dynamics, Unicycle)
+                           and barrier.has_closed_form and hasattr(barrier, "radial_params"))
 
     @property
     def fused(self) -> bool:
@@ -151,6 +165,8 @@ class SafetyFilter:
                 x, z[:, 0, 0], phi[:, 0, 0], u_nom, self.n, self.rho, self.dt, self.dynamics.v_max,
                 self.dynamics.w_max, self.barrier.radial_params, mode=kernels.MODE_CODES[self.mode],
                 gamma=self.gamma)
+            if self.mode == "sampled":
+                self._verify_compiled(x, z, phi, u, status, intervened)
             return FilterResult(u, status, intervened, clipped, delta, est)
         rows = x.shape[0]
         valid = np.all(np.isfinite(u_nom), axis=1)
@@ -181,12 +197,29 @@ class SafetyFilter:
         return FilterResult(u, status, intervened, clipped, delta, estimate)
 
     def condition_holds(self, x: States, w: Locals, u: Controls, phi: Locals | None = None) -> BoolArray:
-        """The sampled condition of DESIGN.md §3, evaluated exactly with the model's one-step map."""
+        """The sampled condition of DESIGN.md §3, evaluated with the model's one-step map, to the rounding of
+        the quantities involved (module docstring)."""
         phi = self.barrier.phi(x) if phi is None else phi
-        x_next = self.dynamics.step(x, u, self.dt)
-        lhs = self.barrier.outer(self.n * (w + self.barrier.phi(x_next) - phi)).sum(axis=-1)
+        phi_next = self.barrier.phi(self.dynamics.step(x, u, self.dt))
+        c = self.n * (w + (phi_next - phi))                 # n·y⁺, as ConsensusFilter.update forms y⁺
+        lhs = self.barrier.outer(c).sum(axis=-1)
         rhs = self.rho * self.barrier.outer(self.n * w).sum(axis=-1)
-        return lhs >= rhs - VERIFY_RTOL * (1.0 + np.abs(lhs) + np.abs(rhs))
+        spread = self.n * (np.abs(w) + np.abs(phi_next) + np.abs(phi))
+        scale = np.abs(lhs) + np.abs(rhs) + np.sum(np.abs(self.barrier.outer_grad(c)) * spread, axis=(-2, -1))
+        return lhs >= rhs - ROUNDING * scale
+
+    def _verify_compiled(self, x, w, phi, u, status, intervened) -> None:
+        """Check the compiled kernel's answers on the barrier object (its own ``phi`` and ``outer``); a row
+        that fails gets the fallback, or status ``infeasible`` where that fails too (in place)."""
+        ok = self.condition_holds(x, w, u, phi)
+        if ok.all():
+            return
+        bad = np.flatnonzero(~ok)
+        fallback = self.dynamics.fallback(u[bad])
+        u[bad] = fallback
+        zero_ok = self.condition_holds(x[bad], w[bad], fallback, phi[bad])
+        status[bad[~zero_ok]] = INFEASIBLE
+        intervened[bad] = True
 
     # -- modes -------------------------------------------------------------------------------------
     def _check(self, x, z, u):
@@ -211,25 +244,31 @@ class SafetyFilter:
         failed = np.zeros(len(x), dtype=bool)
         if isinstance(self.dynamics, SingleIntegrator):
             u, ok = project_disc_halfspace(u_c, np.zeros(2), self.dynamics.speed, A, b)
-        elif self.solver == "osqp":
-            lo, hi = self.dynamics.control_low, self.dynamics.control_high
-            feasible = np.einsum("ic,ic->i", A, np.where(A > 0, hi, lo)) >= b
-            if self._osqp is None or self._osqp.n != len(x):
-                self._osqp = OSQPBoxHalfspace(len(x), self.dynamics.control_dim, lo, hi)
-            u, verified, _ = self._osqp.solve(u_c, A, np.where(feasible, b, -np.inf))
-            ok = feasible & verified
-            failed = feasible & ~verified
         else:
-            u, ok = project_box_halfspace(u_c, self.dynamics.control_low, self.dynamics.control_high, A, b)
-        tol = VERIFY_RTOL * (1.0 + np.abs(b) + np.linalg.norm(A, axis=1) * np.linalg.norm(u, axis=1))
+            # the projections aim a little inside the half-space (relative to the quantities involved), so
+            # that their rounding, or OSQP's tolerance, leaves the answer verifiable; the check below is exact
+            # to the rounding
+            lo, hi = self.dynamics.control_low, self.dynamics.control_high
+            size = np.abs(b) + np.abs(A) @ np.maximum(np.abs(lo), np.abs(hi))
+            if self.solver == "osqp":
+                if self._osqp is None or self._osqp.n != len(x):
+                    self._osqp = OSQPBoxHalfspace(len(x), self.dynamics.control_dim, lo, hi)
+                aim = b + 10.0 * self._osqp.eps * (1.0 + size)   # OSQP's accuracy is absolute
+                feasible = np.einsum("ic,ic->i", A, np.where(A > 0, hi, lo)) >= aim
+                u, verified, _ = self._osqp.solve(u_c, A, np.where(feasible, aim, -np.inf))
+                ok = feasible & verified
+                failed = feasible & ~verified
+            else:
+                u, ok = project_box_halfspace(u_c, lo, hi, A, b + SHRINK * size)
+        tol = ROUNDING * (np.abs(b) + np.einsum("ic,ic->i", np.abs(A), np.abs(u)))
         ok &= np.einsum("ic,ic->i", A, u) >= b - tol
         return u, ok, failed
 
     def _sampled(self, x, w, u_c, phi):
-        radial = self.barrier.sampled_sq_radius(x, w, self.rho, self.n)
-        # The fallback (v = 0 / u = 0) keeps φ, so the condition at it reads Φ(n·w) ≥ ρ·Φ(n·w): it is
-        # admissible exactly when the robot's estimate is ≥ 0 (to the verification's rounding slack).
-        # The closed forms go through D², whose rounding near B = 0 must not exclude it.
+        radial = self.barrier.sampled_sq_radius(x, w, self.rho, self.n) if self.barrier.has_closed_form else None
+        # The fallback (v = 0 / u = 0) keeps φ exactly, so the condition at it reads Φ(n·w) ≥ ρ·Φ(n·w): it
+        # is admissible exactly when the robot's estimate is ≥ 0. The closed forms go through D², whose
+        # rounding near B = 0 must not exclude it.
         zero_ok = self.condition_holds(x, w, self.dynamics.fallback(u_c), phi)
         if radial is None:
             u, ok = self._bisect(x, w, u_c, phi)

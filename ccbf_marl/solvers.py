@@ -256,6 +256,7 @@ class OSQPBoxHalfspace:
         self.prob = osqp.OSQP()
         self.prob.setup(P, np.zeros(N), A, self._l, self._u, eps_abs=eps, eps_rel=eps, polishing=True,
                         max_iter=max_iter, verbose=False)
+        self.eps = eps
         self.tol = 1e3 * eps
 
     def solve(self, z: FloatArray, a: FloatArray, b: FloatArray) -> tuple[FloatArray, BoolArray, str]:

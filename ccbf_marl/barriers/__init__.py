@@ -2,6 +2,7 @@
 
 from ccbf_marl.barriers.builtin import (
     OrBarrier,
+    ProbabilityBarrier,
     RadialProbabilityBarrier,
     or_constraint,
     probability_constraint,
@@ -14,6 +15,7 @@ __all__ = [
     "ConsensusBarrier",
     "GaussianLink",
     "OrBarrier",
+    "ProbabilityBarrier",
     "ProbabilityModel",
     "RadialProbabilityBarrier",
     "Term",

@@ -8,12 +8,20 @@ the filter projects onto it in closed form.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ccbf_marl.barriers.core import ConsensusBarrier, Term
 from ccbf_marl.barriers.links import GaussianLink, ProbabilityModel
 from ccbf_marl.errors import ConfigError, check_open_unit, check_positive
 from ccbf_marl.types import FloatArray, Locals, States
+
+
+# Rounding units the smallest margin allows for (MARGIN_ULPS·n·ε_mach·scale², see min_margin): the sum
+# invariant Σy = Σφ drifts by about n·ε_mach·scale² over a long episode at the boundary (README, the soak
+# run: 4.4e-16 in 10⁵ steps at n = 8, r = 0.5), and φ itself is computed to a few ε_mach·scale².
+MARGIN_ULPS = 256
 
 
 def _center(center) -> FloatArray:
@@ -24,10 +32,91 @@ def _center(center) -> FloatArray:
 
 
 def _margin(margin: float) -> float:
-    m = float(margin)
+    try:
+        m = float(margin)
+    except (TypeError, ValueError):
+        raise ConfigError(f"margin must be a number in [0, 0.01), got {margin!r}") from None
     if not (0.0 <= m < 1e-2):
         raise ConfigError(f"margin must lie in [0, 0.01), got {margin!r}")
     return m
+
+
+# The formulas are module-level callables, not closures or lambdas, so barriers pickle (subprocess vector
+# envs and distributed runners pickle the env, which holds its barrier).
+@dataclass(frozen=True)
+class _DiscPhi:
+    """``φ_i = max(r² − ‖p_i − o‖², 0)`` as ``(n, 1)`` (eq. 19)."""
+
+    center: tuple[float, float]
+    r2: float
+
+    def __call__(self, x: States) -> FloatArray:
+        return np.maximum(self.r2 - np.sum((x[:, :2] - np.asarray(self.center)) ** 2, axis=1), 0.0)[:, None]
+
+
+@dataclass(frozen=True)
+class _DiscJacobian:
+    """``d_φ = −2(p_i − o)`` inside the disc, 0 outside (eq. 20), as ``(n, 1, d)``."""
+
+    center: tuple[float, float]
+    r2: float
+
+    def __call__(self, x: States) -> FloatArray:
+        rel = x[:, :2] - np.asarray(self.center)
+        inside = np.sum(rel**2, axis=1) <= self.r2
+        j = np.zeros((x.shape[0], 1, x.shape[1]))
+        j[:, 0, :2] = np.where(inside[:, None], -2.0 * rel, 0.0)
+        return j
+
+
+@dataclass(frozen=True)
+class _Shift:
+    """``Φ(c) = c − ε`` (eq. 18 with the margin)."""
+
+    margin: float
+
+    def __call__(self, c: FloatArray) -> FloatArray:
+        return c[..., 0] - self.margin
+
+
+@dataclass(frozen=True)
+class _TopMinusExp:
+    """``Φ(c) = top − e^c`` (eq. 24, ``top = 1 − q − ε``)."""
+
+    top: float
+
+    def __call__(self, c: FloatArray) -> FloatArray:
+        return self.top - np.exp(c[..., 0])
+
+
+def _minus_exp(c: FloatArray) -> FloatArray:
+    """``∇Φ(c) = −e^c`` of :class:`_TopMinusExp`."""
+    return -np.exp(c)
+
+
+@dataclass(frozen=True)
+class _LogFailure:
+    """``φ_i = log(1 − p(x_i))`` (eq. 25) as ``(n, 1)``."""
+
+    link: ProbabilityModel
+
+    def __call__(self, x: States) -> FloatArray:
+        return np.log1p(-self.link(x))[:, None]
+
+
+@dataclass(frozen=True)
+class _LogFailureJacobian:
+    """``∂φ_i/∂x_i = −∇p / (1 − p)`` as ``(n, 1, d)``."""
+
+    link: ProbabilityModel
+
+    def __call__(self, x: States) -> FloatArray:
+        return (-self.link.gradient(x) / (1.0 - self.link(x))[:, None])[:, None, :]
+
+
+def _rounding_floor(n: int, scale: float) -> float:
+    """``MARGIN_ULPS·n·ε_mach·scale``: the smallest margin for ``n`` robots whose φ are of size ``scale``."""
+    return MARGIN_ULPS * max(int(n), 1) * float(np.finfo(float).eps) * scale
 
 
 class OrBarrier(ConsensusBarrier):
@@ -36,31 +125,31 @@ class OrBarrier(ConsensusBarrier):
     ``φ_i = max(r² − ‖p_i − o‖², 0)``, generalised derivative ``d_φ = −2(p_i − o)`` inside the disc and
     0 outside (eq. 20), ``Φ(c) = c − margin``. Φ is linear, so concave and increasing: Theorems 1 and 2
     both apply. The margin (DESIGN.md §3) keeps the last robot in the disc from converging to its edge
-    and being rounded out after tens of seconds.
+    and being rounded out after tens of seconds; it must be at least :meth:`min_margin`, since φ clamps
+    at 0 outside the disc and without a margin B = 0 cannot tell the edge from beyond it.
     """
+
+    CLOSED_FORM = True   # sampled_sq_radius and radial_params are this class's φ and Φ (not inherited)
 
     def __init__(self, center, radius: float, margin: float = 1e-6) -> None:
         self.center = _center(center)
         self.radius = check_positive("radius", radius)
         self.margin = _margin(margin)
         o, r2, eps = self.center, self.radius**2, self.margin
-
-        def inner(x: States) -> FloatArray:
-            return np.maximum(r2 - np.sum((x[:, :2] - o) ** 2, axis=1), 0.0)[:, None]
-
-        def inner_jac(x: States) -> FloatArray:
-            rel = x[:, :2] - o
-            inside = np.sum(rel**2, axis=1) <= r2
-            j = np.zeros((x.shape[0], 1, x.shape[1]))
-            j[:, 0, :2] = np.where(inside[:, None], -2.0 * rel, 0.0)
-            return j
-
-        term = Term(outer=lambda c: c[..., 0] - eps, outer_grad=np.ones_like, inner=inner,
-                    inner_jac=inner_jac, concave=True, monotone="increasing",
+        if not np.isfinite(r2):
+            raise ConfigError(f"radius = {radius!r}: its square overflows")
+        c = (float(o[0]), float(o[1]))
+        term = Term(outer=_Shift(eps), outer_grad=np.ones_like, inner=_DiscPhi(c, r2),
+                    inner_jac=_DiscJacobian(c, r2), concave=True, monotone="increasing",
                     sample_range=(-10.0 * r2, 10.0 * r2), name="or")
         super().__init__([term], name="or_constraint")
         # (kind, ox, oy, r², ε, unused…): the fused kernels of ccbf_marl.kernels evaluate φ and Φ from these
         self.radial_params = np.array([0.0, o[0], o[1], r2, eps, 0.0, 0.0])
+
+    def min_margin(self, n: int) -> float:
+        """``MARGIN_ULPS·n·ε_mach·(r + ‖o‖_∞)²``: φ is computed from coordinates of size ``r + ‖o‖_∞`` to a
+        few rounding units of their square, and the n robots' values are summed (Σy = Σφ)."""
+        return _rounding_floor(n, (self.radius + float(np.max(np.abs(self.center)))) ** 2)
 
     # Direct formulas for the two hottest calls (same values as the Term-based ones, fewer numpy calls;
     # tests/ccbf_marl/test_barriers.py compares them).
@@ -76,7 +165,7 @@ class OrBarrier(ConsensusBarrier):
         """B from the robots' squared distances ``q2`` ``(n,)`` to the centre (for an env that has them)."""
         return float(np.maximum(self.radius**2 - q2, 0.0).sum()) - self.margin
 
-    def sampled_sq_radius(self, x: States, w: Locals, rho: float, n: int):
+    def sampled_sq_radius(self, x: States, w: Locals, rho, n: int):
         wi = w[:, 0, 0]
         phi = self.phi(x)[:, 0, 0]
         # Φ(n(w + φ⁺ − φ)) ≥ ρΦ(nw)  ⟺  φ⁺ ≥ τ,  Φ⁻¹(R) = R + ε
@@ -85,13 +174,36 @@ class OrBarrier(ConsensusBarrier):
         return self.center, d2
 
 
-class RadialProbabilityBarrier(ConsensusBarrier):
-    """``1 − Π_i(1 − p(x_i)) − q − margin ≥ 0`` (eqs. 22–25) for a :class:`GaussianLink` p."""
+class ProbabilityBarrier(ConsensusBarrier):
+    """``1 − Π_i(1 − p(x_i)) − q − margin ≥ 0`` (eqs. 22–25) for any success-probability model p.
+
+    ``Φ(c) = 1 − q − margin − e^c`` and ``φ_i = log(1 − p(x_i))``: Φ is monotone decreasing (Theorem 2)
+    and concave (Theorem 1). The filter searches the sampled condition numerically.
+    """
+
+    def __init__(self, link: ProbabilityModel, q: float, margin: float) -> None:
+        self.link, self.q, self.margin = link, q, margin
+        term = Term(outer=_TopMinusExp(1.0 - q - margin), outer_grad=_minus_exp, inner=_LogFailure(link),
+                    inner_jac=_LogFailureJacobian(link), concave=True, monotone="decreasing",
+                    sample_range=(-30.0, 1.0), name="probability")
+        super().__init__([term], name="probability_constraint")
+
+    def min_margin(self, n: int) -> float:
+        """``MARGIN_ULPS·n·ε_mach·s`` with ``s = max(1, |log(1 − p_max)|, p_max/(1 − p_max))``, the size of φ
+        and of its rounding from p's (``p_max`` of the link; 0.9 where the model has none)."""
+        p_max = float(getattr(self.link, "p_max", 0.9))
+        return _rounding_floor(n, max(1.0, abs(np.log1p(-p_max)), p_max / (1.0 - p_max)))
+
+
+class RadialProbabilityBarrier(ProbabilityBarrier):
+    """:class:`ProbabilityBarrier` for a :class:`GaussianLink` p: the sampled condition is a disc about
+    the base station, solved in closed form."""
+
+    CLOSED_FORM = True   # sampled_sq_radius and radial_params are this class's φ and Φ (not inherited)
 
     def __init__(self, link: GaussianLink, q: float, margin: float) -> None:
-        self.link, self.q, self.margin = link, q, margin
+        super().__init__(link, q, margin)
         self.center = np.asarray(link.center)
-        _probability_init(self, link, q, margin)
         # (kind, ox, oy, R², ε, p_max, q): see OrBarrier.radial_params
         self.radial_params = np.array([1.0, *self.center, link.radius**2, margin, link.p_max, q])
 
@@ -108,7 +220,7 @@ class RadialProbabilityBarrier(ConsensusBarrier):
         p = self.link.p_max * np.exp(-q2 / self.link.radius**2)
         return float(-np.expm1(np.log1p(-p).sum())) - self.q - self.margin
 
-    def sampled_sq_radius(self, x: States, w: Locals, rho: float, n: int):
+    def sampled_sq_radius(self, x: States, w: Locals, rho, n: int):
         wi = w[:, 0, 0]
         phi = self.phi(x)[:, 0, 0]
         top = 1.0 - self.q - self.margin
@@ -121,21 +233,6 @@ class RadialProbabilityBarrier(ConsensusBarrier):
         d2 = np.where(tau >= 0.0, np.inf, d2)
         d2 = np.where(arg > 0.0, d2, -1.0)
         return self.center, d2
-
-
-def _probability_init(self: ConsensusBarrier, link: ProbabilityModel, q: float, margin: float) -> None:
-    top = 1.0 - q - margin
-
-    def inner(x: States) -> FloatArray:
-        return np.log1p(-link(x))[:, None]
-
-    def inner_jac(x: States) -> FloatArray:
-        return (-link.gradient(x) / (1.0 - link(x))[:, None])[:, None, :]
-
-    term = Term(outer=lambda c: top - np.exp(c[..., 0]), outer_grad=lambda c: -np.exp(c),
-                inner=inner, inner_jac=inner_jac, concave=True, monotone="decreasing",
-                sample_range=(-30.0, 1.0), name="probability")
-    ConsensusBarrier.__init__(self, [term], name="probability_constraint")
 
 
 def or_constraint(center, radius: float, margin: float = 1e-6) -> OrBarrier:
@@ -156,11 +253,9 @@ def probability_constraint(link_probability: ProbabilityModel, q: float, margin:
     if not (callable(link_probability) and hasattr(link_probability, "gradient")):
         raise ConfigError(f"link_probability must be callable with a .gradient(x) method, "
                           f"got {link_probability!r}")
-    if isinstance(link_probability, GaussianLink):
+    if type(link_probability) is GaussianLink:   # a subclass may change p: then the general search
         return RadialProbabilityBarrier(link_probability, q, margin)
-    barrier = ConsensusBarrier.__new__(ConsensusBarrier)
-    _probability_init(barrier, link_probability, q, margin)
-    return barrier
+    return ProbabilityBarrier(link_probability, q, margin)
 
 
 def task_success(task_probability: ProbabilityModel, q: float) -> ConsensusBarrier:
@@ -174,15 +269,54 @@ def task_success(task_probability: ProbabilityModel, q: float) -> ConsensusBarri
     """
     q = check_open_unit("q", q)
     p = task_probability
-
-    def jac1(x):
-        return -p.gradient(x)[:, None, :]
-
-    def jac2(x):
-        return (-2.0 * (1.0 - p(x))[:, None] * p.gradient(x))[:, None, :]
-
-    t1 = Term(outer=lambda c: 1.0 - q - 0.5 * c[..., 0] ** 2, outer_grad=lambda c: -c,
-              inner=lambda x: (1.0 - p(x))[:, None], inner_jac=jac1, concave=True, name="sum")
-    t2 = Term(outer=lambda c: 0.5 * c[..., 0], outer_grad=lambda c: 0.5 * np.ones_like(c),
-              inner=lambda x: ((1.0 - p(x)) ** 2)[:, None], inner_jac=jac2, concave=True, name="squares")
+    t1 = Term(outer=_OneMinusHalfSquare(1.0 - q), outer_grad=np.negative, inner=_Failure(p, 1),
+              inner_jac=_FailureJacobian(p, 1), concave=True, name="sum")
+    t2 = Term(outer=_Half(), outer_grad=_half_ones, inner=_Failure(p, 2), inner_jac=_FailureJacobian(p, 2),
+              concave=True, name="squares")
     return ConsensusBarrier([t1, t2], name="task_success")
+
+
+@dataclass(frozen=True)
+class _Failure:
+    """``(1 − p(x_i))^power`` as ``(n, 1)`` (Example 1's φ_i1, φ_i2)."""
+
+    p: ProbabilityModel
+    power: int
+
+    def __call__(self, x: States) -> FloatArray:
+        return ((1.0 - self.p(x)) ** self.power)[:, None]
+
+
+@dataclass(frozen=True)
+class _FailureJacobian:
+    """``∂(1 − p)^k/∂x = −k(1 − p)^{k−1}∇p`` as ``(n, 1, d)``."""
+
+    p: ProbabilityModel
+    power: int
+
+    def __call__(self, x: States) -> FloatArray:
+        a = (1.0 - self.p(x)) ** (self.power - 1)
+        return (-self.power * a[:, None] * self.p.gradient(x))[:, None, :]
+
+
+@dataclass(frozen=True)
+class _OneMinusHalfSquare:
+    """``Φ_1(c) = top − c²/2`` (``top = 1 − q``)."""
+
+    top: float
+
+    def __call__(self, c: FloatArray) -> FloatArray:
+        return self.top - 0.5 * c[..., 0] ** 2
+
+
+@dataclass(frozen=True)
+class _Half:
+    """``Φ_2(c) = c/2``."""
+
+    def __call__(self, c: FloatArray) -> FloatArray:
+        return 0.5 * c[..., 0]
+
+
+def _half_ones(c: FloatArray) -> FloatArray:
+    """``∇Φ_2 = 1/2``."""
+    return 0.5 * np.ones_like(c)

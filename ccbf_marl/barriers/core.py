@@ -12,6 +12,13 @@ Which guarantee applies is decided by declared, sampled-and-checked properties o
 
 Anything else carries no guarantee; building it warns with :class:`~ccbf_marl.errors.GuaranteeWarning`.
 
+Closed forms are opt-in per class. A barrier may offer a closed form of the sampled condition
+(:meth:`ConsensusBarrier.sampled_sq_radius`) and the compiled filter of :mod:`ccbf_marl.kernels`; the filter
+takes them only where :attr:`ConsensusBarrier.has_closed_form` is true, which a class states in its own
+body (``CLOSED_FORM = True``) and a subclass does not inherit: a subclass may change φ or Φ, and a parent's
+closed form would then enforce the parent's constraint. Every other barrier gets the general search, on
+its own ``phi`` and ``outer``.
+
 Arrays: ``x`` is ``(n, d)``; ``φ(x)`` and ``y`` are ``(n, M, l)`` with ``l = max_m l_m`` (a term of
 smaller width is zero-padded and its padding ignored).
 """
@@ -24,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ccbf_marl.errors import BarrierError, GuaranteeWarning
+from ccbf_marl.errors import BarrierError, ConfigError, GuaranteeWarning
 from ccbf_marl.types import FloatArray, Locals, States
 
 MONOTONE = ("increasing", "decreasing")
@@ -120,6 +127,10 @@ class ConsensusBarrier:
         guarantee: ``"theorem1"``, ``"theorem2"`` or ``None`` (then a :class:`GuaranteeWarning` was issued).
     """
 
+    CLOSED_FORM = False
+    """Set ``True`` in a class body whose :meth:`sampled_sq_radius` (and ``radial_params``, for the compiled
+    filter) compute exactly that class's own φ and Φ; read through :attr:`has_closed_form`."""
+
     def __init__(self, terms: Sequence[Term], name: str = "barrier") -> None:
         terms = tuple(terms)
         if not terms or not all(isinstance(t, Term) for t in terms):
@@ -142,6 +153,32 @@ class ConsensusBarrier:
                 f"barrier {name!r}: no Φ_m is declared concave for all m (Theorem 1) and it is not a single "
                 "monotone scalar term (Theorem 2), so CCBF guarantees no forward invariance for it.",
                 GuaranteeWarning, stacklevel=2)
+
+    @property
+    def has_closed_form(self) -> bool:
+        """Whether the filter may use this barrier's closed forms: ``CLOSED_FORM = True`` in the body of
+        ``type(self)`` itself, not inherited (module docstring)."""
+        return type(self).__dict__.get("CLOSED_FORM", False) is True
+
+    def min_margin(self, n: int) -> float:
+        """The smallest margin the float arithmetic of an ``n``-robot swarm can honour (0 for a barrier
+        without one; the built-in barriers override it). :class:`~ccbf_marl.safety_filter.SafetyFilter`
+        refuses a barrier whose ``margin`` is below it."""
+        return 0.0
+
+    def check_margin(self, n: int) -> None:
+        """Raise :class:`~ccbf_marl.errors.ConfigError` if this barrier's ``margin`` is below
+        :meth:`min_margin` for ``n`` robots (a barrier without a ``margin`` always passes)."""
+        margin = getattr(self, "margin", None)
+        if margin is None:
+            return
+        low = self.min_margin(n)
+        if not margin >= low:
+            raise ConfigError(
+                f"{self.name}: margin = {margin!r} is below the smallest margin the float arithmetic can "
+                f"honour for n = {n} robots, {low:.3g}: the barrier keeps B = Σφ − margin ≥ 0, and a margin "
+                f"within the rounding of Σφ lets the last robot in range be rounded out of it (the sum "
+                f"invariant Σy = Σφ holds only to rounding). Use margin >= {low:.3g} (default 1e-6).")
 
     # -- local terms -------------------------------------------------------------------------------
     def phi(self, x: States) -> Locals:
@@ -211,7 +248,8 @@ class ConsensusBarrier:
 
         Returns ``(center (2,), D² (n,))`` such that robot i's sampled condition (DESIGN.md §3) holds
         iff ``‖p_i⁺ − center‖² ≤ D²_i`` (``inf``: always; negative: never), or ``None`` when this
-        barrier has no such form (the filter then searches numerically).
+        barrier has no such form (the filter then searches numerically). The filter calls it only where
+        :attr:`has_closed_form`.
         """
         return None
 

@@ -27,11 +27,17 @@ def make_barrier(cfg: SwarmCommConfig) -> ConsensusBarrier:
     ``disk``: ``B = Σ_i max(r² − ‖p_i − o‖², 0) − margin`` (at least one robot within ``comm_radius``,
     §V-A). ``probability``: ``B = 1 − Π_i(1 − p_i) − min_success − margin`` with the Gaussian link
     ``p_i = p_max·exp(−‖p_i − o‖²/comm_radius²)`` (§V-B).
+
+    The margin must be one the float arithmetic of ``n_robots`` robots can honour
+    (:meth:`~ccbf_marl.barriers.ConsensusBarrier.check_margin` raises a ``ConfigError`` naming the smallest).
     """
     if cfg.comm_model == "disk":
-        return or_constraint(cfg.base_station, cfg.comm_radius, cfg.margin)
-    link = GaussianLink(cfg.base_station, cfg.comm_radius, cfg.p_max)
-    return probability_constraint(link, cfg.min_success, cfg.margin)
+        barrier = or_constraint(cfg.base_station, cfg.comm_radius, cfg.margin)
+    else:
+        link = GaussianLink(cfg.base_station, cfg.comm_radius, cfg.p_max)
+        barrier = probability_constraint(link, cfg.min_success, cfg.margin)
+    barrier.check_margin(cfg.n_robots)
+    return barrier
 
 
 def sample_start(rng: np.random.Generator, cfg: SwarmCommConfig) -> States:

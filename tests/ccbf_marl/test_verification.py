@@ -1,0 +1,129 @@
+"""The filter's acceptance check is exact to rounding, and fast paths run only for the barrier they copy.
+
+Regressions of the adversarial review: (1) a slack of ``1e-12·(1 + |lhs| + |rhs|)`` accepted actions whose
+condition failed by up to 1e-12, which near ``B = 0`` is larger than the barrier values themselves, so
+with a small margin the last robot in range drove out; (2) a subclass of a built-in barrier inherited the
+built-in's compiled kernel and closed form and had the parent's constraint enforced instead of its own.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ccbf_marl import ConfigError, Unicycle, or_constraint, probability_constraint
+from ccbf_marl.barriers import GaussianLink, OrBarrier
+from ccbf_marl.kernels import HAVE_NUMBA
+from ccbf_marl.safety_filter import SafetyFilter
+from envs import swarm_comm_v0
+
+from .util import swarm_near
+
+FUSED = [False, True] if HAVE_NUMBA else [False]
+
+
+def _edge_case(barrier, n, inside, excess, v_nom=0.1):
+    """One robot ``inside`` (in φ units) of the disc edge, facing out at speed ``v_nom``, whose estimate
+    ``n·w − ε`` is ``excess``; the other robots far outside, with estimates 0."""
+    r = barrier.radius
+    x = np.tile([5.0, 5.0, 0.0], (n, 1))
+    x[0] = [np.sqrt(r * r - inside), 0.0, 0.0]              # heading +x: straight out of the disc
+    w = np.full((n, 1, 1), barrier.margin / n)
+    w[0] = (barrier.margin + excess) / n
+    u = np.tile([v_nom, 0.0], (n, 1))
+    return x, w, u
+
+
+@pytest.mark.parametrize("fused", FUSED)
+def test_an_action_that_fails_the_condition_by_a_tiny_amount_is_refused(fused):
+    """The issue's one-call case at a margin the arithmetic honours: φ ≈ 1e-14 inside, estimate 1e-15
+    above 0. Driving out breaks the condition by ≈ n·φ = 8e-14, which the old slack (≈ 1e-12) accepted."""
+    n = 8
+    barrier = or_constraint((0.0, 0.0), 0.5, margin=1e-12)
+    x, w, u = _edge_case(barrier, n, inside=1e-14, excess=1e-15)
+    f = SafetyFilter(barrier, Unicycle(), n, gamma=5.0, dt=0.05, fused=fused)
+    assert f.fused == fused
+    res = f(x, w, u)
+    assert res.u[0, 0] < 1e-9                               # stopped (it may creep along the edge)
+    assert res.status[0] == 0 and f.condition_holds(x, w, res.u)[0]
+    nxt = Unicycle().step(x, res.u, 0.05)
+    assert barrier.phi(nxt)[0, 0, 0] > 0.0                  # still inside
+
+
+@pytest.mark.parametrize("fused", FUSED)
+def test_the_fallback_is_admissible_exactly_when_the_estimate_is_non_negative(fused):
+    n = 8
+    barrier = or_constraint((0.0, 0.0), 0.5, margin=1e-12)
+    f = SafetyFilter(barrier, Unicycle(), n, gamma=5.0, dt=0.05, fused=fused)
+    for excess, status in ((0.0, 0), (1e-20, 0), (-1e-20, 2)):   # ok, ok, infeasible
+        x, w, u = _edge_case(barrier, n, inside=1e-14, excess=excess)
+        res = f(x, w, u)
+        assert res.status[0] == status, (excess, res.status[0])
+        assert res.u[0, 0] == 0.0 or status == 0
+
+
+@pytest.mark.parametrize("kw", [dict(margin=0.0), dict(margin=1e-16), dict(margin=1e-14, n_robots=64),
+                                dict(margin=0.0, comm_model="probability")])
+def test_margins_the_arithmetic_cannot_honour_are_refused_naming_the_smallest(kw):
+    with pytest.raises(ConfigError, match=r"margin = .* is below the smallest .* Use margin >= \d"):
+        swarm_comm_v0.parallel_env(**kw)
+
+
+def test_the_shield_refuses_a_user_barrier_with_too_small_a_margin():
+    with pytest.raises(ConfigError, match="margin >= "):
+        SafetyFilter(or_constraint((0.0, 0.0), 0.5, margin=0.0), Unicycle(), 8)
+    with pytest.raises(ConfigError, match="margin >= "):
+        SafetyFilter(probability_constraint(GaussianLink((0, 0), 0.5, 0.9), 0.1, margin=0.0), Unicycle(), 8)
+    SafetyFilter(or_constraint((0.0, 0.0), 0.5, margin=0.0), Unicycle(), 8, mode="off")   # nothing enforced
+
+
+@pytest.mark.parametrize("comm_model", ["disk", "probability"])
+def test_the_smallest_margin_holds_against_the_adversary(comm_model):
+    """At exactly the smallest margin the error names, the adversarial policy never breaks the requirement
+    (judged from the true poses)."""
+    from agents import AdversarialPolicy
+    from ccbf_marl import CCBFShield
+
+    barrier = swarm_comm_v0.parallel_env(comm_model=comm_model).barrier
+    low = barrier.min_margin(8)
+    env = CCBFShield(swarm_comm_v0.parallel_env(margin=low, max_cycles=1500, comm_model=comm_model))
+    obs, _ = env.reset(seed=0)
+    policy = AdversarialPolicy(env)
+    broken = 0
+    while env.agents:
+        obs, *_ = env.step(policy.act(obs))
+        broken += not env.unwrapped.requirement_met()
+    assert broken == 0
+
+
+class SmallerDisc(OrBarrier):
+    """A user's subclass that changes φ (a disc of 0.8 r) and inherits everything else."""
+
+    def phi(self, x):
+        d2 = (x[:, 0] - self.center[0]) ** 2 + (x[:, 1] - self.center[1]) ** 2
+        return np.maximum((0.8 * self.radius) ** 2 - d2, 0.0)[:, None, None]
+
+
+def test_a_subclass_does_not_inherit_the_closed_form():
+    sub = SmallerDisc((0.0, 0.0), 0.5)
+    assert or_constraint((0.0, 0.0), 0.5).has_closed_form
+    assert not sub.has_closed_form
+    assert not SafetyFilter(sub, Unicycle(), 8).fused
+
+
+def test_a_subclass_that_changes_phi_gets_its_own_constraint():
+    """On the old code the subclass took the parent's compiled kernel: answers that differ from the
+    general filter's and violate the subclass's own condition."""
+    n = 200
+    sub = SmallerDisc((0.0, 0.0), 0.5)
+    rng = np.random.default_rng(0)
+    x = swarm_near(rng, n, (0.0, 0.0), radius=0.45)
+    w = sub.phi(x) * rng.uniform(0.0, 1.2, (n, 1, 1)) + sub.margin / n    # every estimate ≥ 0
+    u = rng.uniform([0.0, -1.0], [0.1, 1.0], (n, 2))
+    default = SafetyFilter(sub, Unicycle(), n)
+    general = SafetyFilter(sub, Unicycle(), n, fused=False)
+    a, b = default(x, w, u), general(x, w, u)
+    np.testing.assert_array_equal(a.u, b.u)
+    assert default.condition_holds(x, w, a.u).all()
+    parent = SafetyFilter(OrBarrier((0.0, 0.0), 0.5), Unicycle(), n, fused=False)(x, w, u)
+    assert (np.abs(parent.u - a.u).max(axis=1) > 1e-9).sum() > 10     # the two constraints differ here
