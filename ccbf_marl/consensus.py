@@ -118,6 +118,32 @@ class ConsensusFilter:
         self._phi[rows] = phi
         self.y[rows] = phi
 
+    def resync(self, x: States, live: BoolArray | None = None) -> Locals:
+        """Re-synchronise after the states were set from outside the dynamics (a teleport, not a move).
+
+        Every live robot's value becomes the live robots' average of ``φ(x)``: ``Σ_live y = Σ_live φ``
+        holds again and every estimate ``Σ_m Φ_m(n·y_i)`` equals the swarm's ``B(x)`` at once (y is then
+        in both B and B₊ of Theorems 1–2 whenever ``B(x) ≥ 0``). A failed robot holds its own φ. With
+        flow tracking the redistribution is recorded as the pairwise flows ``(φ_j − φ_i)/n_live`` of a
+        complete averaging step, so a later failure still hands back exactly what it should.
+        """
+        if self.y is None:
+            raise RuntimeError("ConsensusFilter.resync before reset(x)")
+        phi = self.barrier.phi(x)
+        n = phi.shape[0]
+        live = np.ones(n, dtype=bool) if live is None else np.asarray(live, dtype=bool)
+        flat = phi.reshape(n, -1)
+        y = flat.copy()
+        idx = np.flatnonzero(live)
+        if idx.size:
+            y[idx] = flat[idx].mean(axis=0)
+        self._phi, self.y, self.w = phi, y.reshape(phi.shape), None
+        self._history.clear()
+        if self.flows is not None:
+            self.flows[:] = 0.0
+            self.flows[np.ix_(idx, idx)] = (flat[idx][None, :, :] - flat[idx][:, None, :]) / max(idx.size, 1)
+        return self.y
+
     def mix(self, edges: Edges, edge_mask: BoolArray | None = None) -> Locals:
         """Mix over the links of this step (``edge_mask`` selects those used) and return ``w``."""
         if self.y is None:
@@ -168,7 +194,7 @@ class ConsensusFilter:
         n = self.y.shape[0]
         e = check_edges(edges, n)
         flat = self.y.reshape(n, -1)
-        values = np.asarray(values, dtype=float).reshape(len(e), 2, -1)
+        values = np.asarray(values, dtype=float).reshape(len(e), 2, flat.shape[1])   # (E may be 0)
         ok = np.asarray(ok, dtype=bool).reshape(len(e), 2)
         self._history.append(flat.copy())
         if exchange == "handshake":

@@ -38,6 +38,8 @@ class EpisodeStats:
     links_lost: int = 0
     failures: int = 0
     recovery_steps: int | None = None
+    resyncs: int = 0
+    holds: int = 0
 
     def add(self, barrier_true: float, violated: bool, estimate: np.ndarray, status: np.ndarray,
             intervened: np.ndarray, delta: np.ndarray, clipped: np.ndarray) -> None:
@@ -46,7 +48,8 @@ class EpisodeStats:
         self.robot_steps += status.size
         self.violation_steps += int(violated)
         self.min_barrier = min(self.min_barrier, barrier_true)
-        self.min_estimate = min(self.min_estimate, float(estimate.min()))
+        if estimate.size:                       # (every robot may have failed)
+            self.min_estimate = min(self.min_estimate, float(estimate.min()))
         self.interventions += int(np.count_nonzero(intervened))
         self.delta_u_sum += float(delta.sum())
         counts = np.bincount(status, minlength=len(STATUS_NAMES))    # one pass for the status counts
@@ -71,6 +74,8 @@ class EpisodeStats:
             "links_lost": self.links_lost,
             "failures": self.failures,
             "recovery_steps": self.recovery_steps,
+            "resyncs": self.resyncs,
+            "holds": self.holds,
         }
 
 

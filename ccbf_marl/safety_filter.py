@@ -150,16 +150,24 @@ class SafetyFilter:
         self.rho = float(np.exp(-self.n * self.gamma * self.dt))
 
     # -- the public call ---------------------------------------------------------------------------
-    def __call__(self, x: States, z: Locals, u_nominal: Controls, phi: Locals | None = None) -> FilterResult:
+    def __call__(self, x: States, z: Locals, u_nominal: Controls, phi: Locals | None = None,
+                 hold: BoolArray | None = None) -> FilterResult:
         """Filter all robots' nominal actions.
 
         Args:
             x: ``(n, d)`` states. z: ``(n, M, l)``: the mixed ``w`` in sampled mode, ``y`` in continuous.
             u_nominal: ``(n, c)`` nominal actions (may hold NaN/inf: those rows get the fallback).
             phi: ``φ(x)`` if the caller has it (saves one evaluation).
+            hold: ``(n,)`` robots that must not lower their own contribution this step (the shield's hold
+                after a fault, :class:`~ccbf_marl.shield_core.ShieldCore`): their condition takes ``ρ = 1``
+                (sampled; ``Σ_m Φ_m(n·y⁺) ≥ Σ_m Φ_m(n·w)``) or ``γ = 0`` (continuous), which the fallback
+                always meets.
         """
         x, z, u_nom = self._check(x, z, u_nominal)
-        if self._fused:
+        held = hold is not None and bool(np.any(hold))
+        rho = np.where(hold, 1.0, self.rho) if held else self.rho
+        gamma = np.where(hold, 0.0, self.gamma) if held else self.gamma
+        if self._fused and not held:   # (a hold is rare: after a fault; the general path takes it)
             phi = self.barrier.phi(x) if phi is None else phi
             u, status, est, delta, clipped, intervened = kernels.sampled_unicycle_radial(
                 x, z[:, 0, 0], phi[:, 0, 0], u_nom, self.n, self.rho, self.dt, self.dynamics.v_max,
@@ -177,10 +185,10 @@ class SafetyFilter:
         if self.mode == "off":
             u, ok = u_c, np.ones(rows, dtype=bool)
         elif self.mode == "continuous":
-            u, ok, failed = self._continuous(x, z, u_c)
+            u, ok, failed = self._continuous(x, z, u_c, gamma)
         else:
             phi = self.barrier.phi(x) if phi is None else phi
-            u, ok = self._sampled(x, z, u_c, phi)
+            u, ok = self._sampled(x, z, u_c, phi, rho)
         bad = ~ok | ~valid
         u = np.where(bad[:, None], fallback, u)
         if not (np.all(np.isfinite(u)) and not self.dynamics.clip(u)[1].any()):
@@ -196,14 +204,16 @@ class SafetyFilter:
         estimate = self.barrier.estimates(z, self.n)
         return FilterResult(u, status, intervened, clipped, delta, estimate)
 
-    def condition_holds(self, x: States, w: Locals, u: Controls, phi: Locals | None = None) -> BoolArray:
+    def condition_holds(self, x: States, w: Locals, u: Controls, phi: Locals | None = None,
+                        rho: float | FloatArray | None = None) -> BoolArray:
         """The sampled condition of DESIGN.md §3, evaluated with the model's one-step map, to the rounding of
-        the quantities involved (module docstring)."""
+        the quantities involved (module docstring); ``rho`` (scalar or ``(n,)``) defaults to ``e^{−nγdt}``."""
         phi = self.barrier.phi(x) if phi is None else phi
+        rho = self.rho if rho is None else rho
         phi_next = self.barrier.phi(self.dynamics.step(x, u, self.dt))
         c = self.n * (w + (phi_next - phi))                 # n·y⁺, as ConsensusFilter.update forms y⁺
         lhs = self.barrier.outer(c).sum(axis=-1)
-        rhs = self.rho * self.barrier.outer(self.n * w).sum(axis=-1)
+        rhs = rho * self.barrier.outer(self.n * w).sum(axis=-1)
         spread = self.n * (np.abs(w) + np.abs(phi_next) + np.abs(phi))
         scale = np.abs(lhs) + np.abs(rhs) + np.sum(np.abs(self.barrier.outer_grad(c)) * spread, axis=(-2, -1))
         return lhs >= rhs - ROUNDING * scale
@@ -238,8 +248,8 @@ class SafetyFilter:
                 raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
         return x, z, u
 
-    def _continuous(self, x, y, u_c):
-        a, b = self.barrier.continuous_rows(x, y, self.gamma, self.n)
+    def _continuous(self, x, y, u_c, gamma):
+        a, b = self.barrier.continuous_rows(x, y, gamma, self.n)
         A = np.einsum("id,idc->ic", a, self.dynamics.g(x))
         failed = np.zeros(len(x), dtype=bool)
         if isinstance(self.dynamics, SingleIntegrator):
@@ -264,14 +274,14 @@ class SafetyFilter:
         ok &= np.einsum("ic,ic->i", A, u) >= b - tol
         return u, ok, failed
 
-    def _sampled(self, x, w, u_c, phi):
-        radial = self.barrier.sampled_sq_radius(x, w, self.rho, self.n) if self.barrier.has_closed_form else None
+    def _sampled(self, x, w, u_c, phi, rho):
+        radial = self.barrier.sampled_sq_radius(x, w, rho, self.n) if self.barrier.has_closed_form else None
         # The fallback (v = 0 / u = 0) keeps φ exactly, so the condition at it reads Φ(n·w) ≥ ρ·Φ(n·w): it
         # is admissible exactly when the robot's estimate is ≥ 0. The closed forms go through D², whose
         # rounding near B = 0 must not exclude it.
-        zero_ok = self.condition_holds(x, w, self.dynamics.fallback(u_c), phi)
+        zero_ok = self.condition_holds(x, w, self.dynamics.fallback(u_c), phi, rho)
         if radial is None:
-            u, ok = self._bisect(x, w, u_c, phi)
+            u, ok = self._bisect(x, w, u_c, phi, rho)
         elif isinstance(self.dynamics, Unicycle):
             center, d2 = radial
             d = self.dynamics.displacement(x, u_c[:, 1], self.dt)
@@ -289,16 +299,16 @@ class SafetyFilter:
             ok &= d2 >= 0.0
             u = np.where(ok[:, None], u, 0.0)
         ok &= np.all(np.isfinite(u), axis=1)
-        ok &= self.condition_holds(x, w, np.where(ok[:, None], u, u_c), phi)
+        ok &= self.condition_holds(x, w, np.where(ok[:, None], u, u_c), phi, rho)
         # a candidate that fails verification gets the fallback, admissible exactly when zero_ok
         u = np.where(ok[:, None], u, self.dynamics.fallback(u_c))
         # a nominal that meets the condition is returned as it is (the closed forms may round a
         # boundary case a few ulps away from it)
-        nominal_ok = self.condition_holds(x, w, u_c, phi)
+        nominal_ok = self.condition_holds(x, w, u_c, phi, rho)
         u = np.where(nominal_ok[:, None], u_c, u)
         return u, ok | zero_ok | nominal_ok
 
-    def _bisect(self, x, w, u_c, phi):
+    def _bisect(self, x, w, u_c, phi, rho):
         """Admissible point nearest the nominal on the segment fallback → nominal (any barrier)."""
         u0 = self.dynamics.fallback(u_c)
         if self.dynamics.clip(u0)[1].any():
@@ -307,12 +317,12 @@ class SafetyFilter:
         def at(s):
             return u0 + s[:, None] * (u_c - u0)
 
-        ok_nom = self.condition_holds(x, w, u_c, phi)
-        ok0 = self.condition_holds(x, w, u0, phi)
+        ok_nom = self.condition_holds(x, w, u_c, phi, rho)
+        ok0 = self.condition_holds(x, w, u0, phi, rho)
         lo, hi = np.zeros(len(x)), np.ones(len(x))
         for _ in range(BISECTION_STEPS):
             mid = 0.5 * (lo + hi)
-            good = self.condition_holds(x, w, at(mid), phi)
+            good = self.condition_holds(x, w, at(mid), phi, rho)
             lo = np.where(good, mid, lo)
             hi = np.where(good, hi, mid)
         s = np.where(ok_nom, 1.0, lo)

@@ -53,7 +53,7 @@ from ccbf_marl.barriers import ConsensusBarrier
 from ccbf_marl.errors import GuaranteeWarning
 from ccbf_marl.log import EpisodeStats, ViolationLog
 from ccbf_marl.protocol import missing_members
-from ccbf_marl.shield_core import OBS_CLIP, ShieldCore
+from ccbf_marl.shield_core import OBS_CLIP, ShieldCore, noise_margin
 from ccbf_marl.solvers import ROBOT_FAILED, STATUS_NAMES, is_fallback
 
 
@@ -97,8 +97,19 @@ class CCBFShield(BaseParallelWrapper):
         n = len(self._agents)
         self._channel = bool(getattr(base, "imperfect_channel", False)) and hasattr(base, "deliver")
         self._can_fail = bool(getattr(base, "can_fail", False)) and hasattr(base, "failed")
+        # faults can leave estimates negative (a repair, stale or noisy messages): hold then (ShieldCore);
+        # noisy messages spread the values: the filter's margin absorbs it (shield_core.noise_margin)
+        sigma = float(getattr(base, "message_noise", 0.0)) if self._channel else 0.0
+        self.noise_margin = noise_margin(n, sigma) if sigma > 0.0 and mode != "off" else 0.0
+        if self.noise_margin > 0.0 and self.barrier.with_margin(self.barrier.margin) is None:
+            warnings.warn(f"CCBFShield: the channel's message_noise = {sigma:g} spreads the robots' values, "
+                          f"and {self.barrier!r} has no margin to raise for it (ConsensusBarrier.with_margin): "
+                          "the requirement may break on noise.", GuaranteeWarning, stacklevel=2)
+            self.noise_margin = 0.0
+        hold = n if (self._channel or self._can_fail) else None
         self.core = ShieldCore(self.barrier, base.dynamics, n, base.dt, gamma=gamma, k_L=k_L, mode=mode,
-                               solver=solver, exchange=exchange, track_flows=self._can_fail)
+                               solver=solver, exchange=exchange, track_flows=self._can_fail, hold_steps=hold,
+                               noise_margin=self.noise_margin)
         self.mode, self.gamma, self.k_L = mode, gamma, k_L
         self.log = ViolationLog(log_all=log_all)
         self.stats = EpisodeStats()
@@ -195,10 +206,12 @@ class CCBFShield(BaseParallelWrapper):
         self.core.reset(self.env.unwrapped.poses)
         self.stats = EpisodeStats()
         self._warned = False
+        self._warned_violation = False
         self._last_failure: int | None = None
         self._recovered_at: int | None = None
         self.episode += 1
         self._t = 0
+        self._pose_epoch = getattr(self.env.unwrapped, "pose_epoch", None)
         b = float(self.barrier.value(self.env.unwrapped.poses))
         est = self.core.estimates
         for a, info in infos.items():
@@ -210,6 +223,8 @@ class CCBFShield(BaseParallelWrapper):
         u_nom = self._parse(actions)
         base = self.env.unwrapped
         n = len(self._agents)
+        if getattr(base, "pose_epoch", None) != self._pose_epoch:
+            self._resync(base)
         if self._fused:
             # the env runs its step and this core's in one compiled pass (protocol: step_shielded)
             res, full, est, rewards, terms, truncs, infos = base.step_shielded(u_nom, self.core)
@@ -222,7 +237,8 @@ class CCBFShield(BaseParallelWrapper):
         b = float(base.barrier_value() if self.barrier is base.barrier and hasattr(base, "barrier_value")
                   else self.barrier.value(base.poses))
         live = self.core.live
-        if self._last_failure is not None and self._recovered_at is None and est[live].min() >= 0.0:
+        if (self._last_failure is not None and self._recovered_at is None and live.any()
+                and est[live].min() >= 0.0):
             self._recovered_at = self._t
             self.stats.recovery_steps = self._t - self._last_failure
         # the env's cost judges the requirement itself (its requirement_met() is the same verdict, in
@@ -236,6 +252,16 @@ class CCBFShield(BaseParallelWrapper):
         self.stats.add(b, violated, est if live.all() else est[live], res.status, res.intervened, res.delta,
                        res.clipped)
         self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated)
+        if self.core.hold_steps is not None:
+            self.stats.holds += int(np.count_nonzero(self.core.held))
+        if self.mode != "off" and violated and not self._warned_violation:
+            self._warned_violation = True  # once per episode; every violation step is counted and logged
+            dead = self.core.live is not None and not self.core.live.all()
+            cause = ("robots have failed: if the last ones in range failed, no action restores the "
+                     "requirement at once" if dead else "an assumption of the guarantee broke")
+            warnings.warn(f"CCBFShield step {self._t}: the requirement is broken under the shield "
+                          f"(B(x) = {b:.3g}); {cause} (README, Reliability; the log and the episode summary "
+                          "count every step).", GuaranteeWarning, stacklevel=2)
         if self.mode != "off" and fallback.any() and not self._warned:
             self._warned = True  # once per episode; every event is counted in the summary and the log
             names = [self._agents[i] for i in np.flatnonzero(fallback)[:10]]
@@ -263,6 +289,20 @@ class CCBFShield(BaseParallelWrapper):
         if full is not None:      # the fused step's observations already hold the shield's fields
             return dict(zip(self._agents, full, strict=True)), rewards, terms, truncs, infos
         return self._observe(obs, est), rewards, terms, truncs, infos
+
+    def _resync(self, base) -> None:
+        """Poses were assigned from outside the dynamics since the last step (the env's ``pose_epoch``
+        changed): re-synchronise the consensus before deciding, so the sum invariant holds and every
+        estimate is ``B(x)`` at once; warn now if the assigned poses are outside the safe set."""
+        self._pose_epoch = getattr(base, "pose_epoch", None)
+        est = self.core.resync(base.poses)
+        self.stats.resyncs += 1
+        live = self.core.live
+        if self.mode != "off" and live.any() and est[live].min() < 0.0:
+            warnings.warn(f"CCBFShield step {self._t + 1}: the poses assigned from outside the dynamics are "
+                          f"outside the safe set (B(x) = {float(est[live].min()):.3g} < 0); the consensus was "
+                          "re-synchronised but no action can undo a teleport. Assign safe poses, or start "
+                          'there with reset(options={"poses": ...}).', GuaranteeWarning, stacklevel=3)
 
     def _step_composed(self, u_nom: np.ndarray, base):
         """Decide, step the env, update the consensus (and handle faults): the shield's step in calls."""

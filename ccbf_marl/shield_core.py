@@ -8,23 +8,56 @@ One control step (DESIGN.md §1, §3)::
     y_i ← w_i + φ_i(x_i⁺) − φ_i(x_i)                      # each robot, its own state only
 
 No PettingZoo here: :class:`ccbf_marl.CCBFShield` is the thin dict layer on top.
+
+Faults (all optional, set by the shield when its env can have them):
+
+* **Hold** (``hold_steps=H``). Theorem 2's argument needs every estimate ``≥ 0`` (y ∈ B₊); a repair after
+  a robot failure, a delayed or a noisy message can leave some robot's estimate negative while another
+  robot's overstates B, and that robot would then lower its φ on a budget the swarm does not have. So a
+  robot whose mixed estimate is negative, or that has just handed back a failed neighbour's flows,
+  *holds* until step ``t + H``: it keeps its own contribution (its condition with ``ρ = 1``, which the
+  fallback always meets, so it is never infeasible). The expiry step travels in every message (a small
+  integer field beside ``y``, over the same links and with the same delay), and a robot holds while any
+  expiry it heard is in the future: the hold spreads one hop per step, in the same messages that carry the
+  distorted values, so a robot whose mixed value a fault touched has heard of it. While everyone holds,
+  ``Σ_m Φ_m`` of every robot never decreases, so B(x) never decreases (monotone Φ); once every estimate is
+  ``≥ 0`` again, it stays so, and the holds expire. ``H = n`` covers a connected graph's diameter.
+* **Noise margin** (``noise_margin=μ``). The filter enforces the barrier with its margin raised by μ
+  (:meth:`~ccbf_marl.barriers.ConsensusBarrier.with_margin`), so that the spread that noisy messages
+  leave between the robots' values (``n·|y_i − ȳ|``) cannot carry the last robot in range out:
+  :func:`noise_margin` sizes it from the noise's standard deviation.
 """
 
 from __future__ import annotations
 
 import warnings
+from collections import deque
 
 import numpy as np
 
 from ccbf_marl import consensus_kernels
 from ccbf_marl.barriers import ConsensusBarrier
-from ccbf_marl.consensus import EXCHANGES, ConsensusFilter
+from ccbf_marl.consensus import EXCHANGES, MAX_AGE, ConsensusFilter
 from ccbf_marl.dynamics import Dynamics
-from ccbf_marl.errors import GuaranteeWarning, check_choice
+from ccbf_marl.errors import ConfigError, GuaranteeWarning, check_choice
 from ccbf_marl.safety_filter import FilterResult, SafetyFilter
 from ccbf_marl.types import BoolArray, Controls, Edges, FloatArray, Locals, States
 
 OBS_CLIP = 1e3  # bound of the appended observation fields (the built-in barriers stay far inside)
+NOISE_SIGMAS = 6.0  # noise_margin covers this many standard deviations of the values' spread
+
+
+def noise_margin(n: int, sigma: float) -> float:
+    """The margin μ that absorbs Gaussian message noise of standard deviation ``sigma`` in a swarm of
+    ``n`` (module docstring): ``NOISE_SIGMAS·n·σ/√2``.
+
+    Why: with the handshake each link's flow carries the receiver's noise ``ε_ij·η`` into both ends with
+    opposite signs, so the values keep their sum and spread about their mean. The spread's steady state
+    under the mixing ``W = I − L_ε`` that injects it is ``σ²·Σ_k ε·λ_k/(1 − (1 − λ_k)²)`` per robot,
+    ``≤ σ²·ε_max/(2 − λ_max) ≤ σ²/2`` for these weights (``ε_max ≤ 1/(1 + deg)``, ``λ_max ≤ 2·deg/(1 + deg)``),
+    and a robot's estimate ``Φ(n·y_i)`` moves with ``n·y_i`` at a rate ``|Φ'| ≤ 1`` for both built-ins.
+    """
+    return NOISE_SIGMAS * max(int(n), 1) * float(sigma) / np.sqrt(2.0)
 
 
 class ShieldCore:
@@ -39,18 +72,39 @@ class ShieldCore:
             (:meth:`ConsensusFilter.mix_received`).
         track_flows: keep each robot's net flow per neighbour so that a failed robot can be removed
             (:meth:`fail`); costs ``n²`` memory, so only for envs with a failure model.
+        hold_steps: H of the hold after a fault (module docstring); ``None``: no hold (a perfect channel
+            and no failures keep every estimate ``≥ 0`` on their own).
+        noise_margin: μ ≥ 0 added to the barrier's margin for the filter (module docstring); needs a
+            barrier with :meth:`~ccbf_marl.barriers.ConsensusBarrier.with_margin`.
     """
 
     def __init__(self, barrier: ConsensusBarrier, dynamics: Dynamics, n_robots: int, dt: float,
                  gamma: float = 5.0, k_L: float = 5.0, mode: str = "sampled", solver: str = "auto",
-                 exchange: str = "handshake", track_flows: bool = False) -> None:
+                 exchange: str = "handshake", track_flows: bool = False, hold_steps: int | None = None,
+                 noise_margin: float = 0.0) -> None:
+        if not (noise_margin >= 0.0 and np.isfinite(noise_margin)):
+            raise ConfigError(f"noise_margin must be a finite number >= 0, got {noise_margin!r}")
+        if noise_margin > 0.0:
+            robust = barrier.with_margin(barrier.margin + noise_margin)
+            if robust is None:
+                raise ConfigError(f"noise_margin={noise_margin!r} needs a barrier with a margin to raise; "
+                                  f"{barrier!r} has none (ConsensusBarrier.with_margin)")
+            barrier = robust
+        if hold_steps is not None and (int(hold_steps) != hold_steps or hold_steps < 1):
+            raise ConfigError(f"hold_steps must be an integer >= 1 or None, got {hold_steps!r}")
         self.barrier = barrier
+        self.noise_margin = float(noise_margin)
+        self.hold_steps = None if hold_steps is None else int(hold_steps)
         self.filter = SafetyFilter(barrier, dynamics, n_robots, gamma=gamma, dt=dt, mode=mode, solver=solver)
         self.consensus = ConsensusFilter(barrier, k_L=k_L, dt=dt, track_flows=track_flows)
         self.n = self._n0 = n_robots
         self.mode = mode
         self.exchange = check_choice("exchange", exchange, EXCHANGES)
         self.live: np.ndarray | None = None
+        self.t = 0                                       # decisions since the reset
+        self.hold_until: np.ndarray | None = None        # (n,) int: the latest hold expiry each robot heard
+        self.held: np.ndarray | None = None              # (n,) bool: the robots that held at the last decision
+        self._sent_holds: deque = deque(maxlen=MAX_AGE + 1)   # past hold_until, for delayed messages
 
     def reset(self, x: States) -> Locals:
         """Start the consensus at ``y(0) = φ(x(0))``; warns if the start voids the guarantee.
@@ -59,10 +113,21 @@ class ShieldCore:
         """
         y = self.consensus.reset(np.asarray(x, dtype=float))
         self.live = np.ones(len(y), dtype=bool)
+        self.t = 0
+        self.hold_until = np.zeros(len(y), dtype=np.int64)
+        self.held = np.zeros(len(y), dtype=bool)
+        self._sent_holds.clear()
         self.n = self._n0
         self.filter.set_swarm_size(self.n)
         self._check_start(self.estimates)
         return y
+
+    def resync(self, x: States) -> FloatArray:
+        """The states were set from outside the dynamics: re-synchronise the consensus
+        (:meth:`ConsensusFilter.resync`: the live robots' average of φ, so every estimate is ``B(x)``);
+        returns the estimates."""
+        self.consensus.resync(np.asarray(x, dtype=float), self.live)
+        return self.estimates
 
     def reset_rows(self, x: States, rows) -> None:
         """Restart the robots ``rows`` (one finished swarm of a batch) at ``y_i = φ_i(x_i)``."""
@@ -90,8 +155,34 @@ class ShieldCore:
         else:
             values, ok, age = delivery
             w = self.consensus.mix_received(edges, values, ok, self.exchange, age)
+        self.t += 1
         z = self.consensus.y if self.mode == "continuous" else w
-        return self.filter(x, z, u_nominal, phi=self.consensus.phi)
+        hold = None
+        if self.hold_steps is not None:
+            hold = self._hold(edges, edge_mask, delivery, z)
+        return self.filter(x, z, u_nominal, phi=self.consensus.phi, hold=hold)
+
+    def _hold(self, edges: Edges, edge_mask, delivery, z: Locals) -> BoolArray:
+        """This step's holds (module docstring): each robot takes the latest expiry it heard, sent with the
+        messages (same links, same age), and a robot whose own estimate is negative sets ``t + H``."""
+        sent_now = self.hold_until.copy()
+        self._sent_holds.append(sent_now)
+        e = np.asarray(edges, dtype=np.intp).reshape(-1, 2)
+        if delivery is None:
+            ok = np.ones((len(e), 2), dtype=bool) if edge_mask is None else np.repeat(
+                np.asarray(edge_mask, dtype=bool)[:, None], 2, axis=1)
+            age = 0
+        else:
+            ok, age = np.asarray(delivery[1], dtype=bool).reshape(len(e), 2), int(delivery[2])
+        sent = self._sent_holds[-1 - min(age, len(self._sent_holds) - 1)]
+        heard = sent_now.copy()
+        np.maximum.at(heard, e[ok[:, 0], 0], sent[e[ok[:, 0], 1]])     # i heard j
+        np.maximum.at(heard, e[ok[:, 1], 1], sent[e[ok[:, 1], 0]])     # j heard i
+        negative = self.live & (self.barrier.estimates(z, self.n) < 0.0)
+        heard[negative] = np.maximum(heard[negative], self.t + self.hold_steps)
+        self.hold_until = heard
+        self.held = self.live & (heard >= self.t)
+        return self.held
 
     def fail(self, robots) -> None:
         """Robots that failed: restore the survivors' sum invariant and rescale to the live count."""
@@ -99,6 +190,10 @@ class ShieldCore:
         robots = robots[self.live[robots]]
         if not robots.size:
             return
+        if self.hold_steps is not None and self.consensus.flows is not None:
+            # the robots that hand back a failed neighbour's flows hold (module docstring)
+            touched = np.any(self.consensus.flows[:, robots] != 0.0, axis=(1, 2))
+            self.hold_until[touched] = np.maximum(self.hold_until[touched], self.t + self.hold_steps)
         self.consensus.remove(robots)
         self.live[robots] = False
         self.n = int(self.live.sum())

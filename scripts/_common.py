@@ -1,5 +1,5 @@
-"""Shared helpers of the scripts: the repository on the path, dataclass arguments, the episode runner,
-the policy registry, warning counting and JSON output.
+"""Shared helpers of the scripts: the repository on the path, the argument validators and dataclass
+arguments, the episode runner, the policy registry, warning counting and JSON output.
 
 Importing this module puts the repository root first on ``sys.path``, so ``python scripts/<name>.py``
 finds ``agents``, ``ccbf_marl`` and ``envs`` of this checkout whatever is installed.
@@ -12,10 +12,11 @@ import dataclasses
 import inspect
 import itertools
 import json
+import math
 import sys
 import time
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +29,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 import agents  # noqa: E402
-from ccbf_marl import CCBFShield, GuaranteeWarning  # noqa: E402
+from ccbf_marl import CCBFShield, ConfigError, GuaranteeWarning  # noqa: E402
 from envs import swarm_comm_v0  # noqa: E402
 
 DEFAULT_PPO = ROOT / "agents" / "pretrained" / "ppo_swarm.zip"
@@ -36,13 +37,100 @@ BUILTIN_POLICIES = {"goto": agents.GoToGoal, "random": agents.RandomPolicy,
                     "adversarial": agents.AdversarialPolicy}
 
 
+# -- argument validators -----------------------------------------------------------------------------
+# argparse ``type=`` callables: a bad value is refused while parsing, before any work runs, with exit
+# code 2 and ``argument --flag: must be …, got …`` on stderr (argparse prefixes the flag to the message of
+# an ArgumentTypeError). Every numeric field of a script's arguments gets one (:func:`field_type`).
+def int_at_least(low: int, name: str = "") -> Callable[[str], int]:
+    """An integer ``>= low`` (``name``: the callable's ``__name__``)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {value}")
+        return value
+
+    parse.__name__ = name or f"int_at_least({low})"
+    return parse
+
+
+def float_in(low: float = -math.inf, high: float = math.inf, *, low_open: bool = False,
+             high_open: bool = False, name: str = "") -> Callable[[str], float]:
+    """A finite float in the interval from ``low`` to ``high`` (each end open or closed); nan and ±inf
+    are refused whatever the interval (``name``: the callable's ``__name__``)."""
+    if math.isinf(low) and math.isinf(high):
+        want = "a finite number"
+    elif math.isinf(high):
+        want = f"a finite number {'>' if low_open else '>='} {low:g}"
+    elif math.isinf(low):
+        want = f"a finite number {'<' if high_open else '<='} {high:g}"
+    else:
+        want = f"a number in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {want}, got {text!r}") from None
+        inside = (math.isfinite(value) and (low < value if low_open else low <= value)
+                  and (value < high if high_open else value <= high))
+        if not inside:
+            raise argparse.ArgumentTypeError(f"must be {want}, got {value:g}")
+        return value
+
+    parse.__name__ = name or f"float_in({want})"
+    return parse
+
+
+positive_int = int_at_least(1, "positive_int")
+"""counts, sizes, steps, episodes, intervals: an integer >= 1"""
+nonneg_int = int_at_least(0, "nonneg_int")
+"""seeds, and counts where 0 means something (documented at the flag): an integer >= 0"""
+positive_float = float_in(0.0, low_open=True, name="positive_float")
+"""periods, horizons, gains, time budgets: a finite float > 0"""
+nonneg_float = float_in(0.0, name="nonneg_float")
+"""penalties and coefficients: a finite float >= 0"""
+finite_float = float_in(name="finite_float")
+"""any finite float (e.g. a log std)"""
+probability = float_in(0.0, 1.0, name="probability")
+"""a float in [0, 1]"""
+open_probability = float_in(0.0, 1.0, low_open=True, high_open=True, name="open_probability")
+"""a float in (0, 1)"""
+
+
+def field_type(name: str, default: Any, types: dict[str, Callable[[str], Any]]) -> Callable[[str], Any]:
+    """The ``type=`` of the argument of field ``name`` (for a list field: of each element).
+
+    ``types[name]`` if given; else the default's type for a string field. A numeric field (int, float,
+    ``float | None``, a list of numbers) without a validator in ``types`` is a mistake of the script: it
+    raises ``TypeError``, so a new numeric flag cannot go unchecked.
+    """
+    if name in types:
+        return types[name]
+    elem = (default[0] if default else "") if isinstance(default, list) else default
+    if isinstance(elem, str):
+        return str
+    raise TypeError(f"argument field {name!r} (default {default!r}) needs a validator in types= "
+                    "(one of the argparse types of scripts/_common.py)")
+
+
 # -- arguments ---------------------------------------------------------------------------------------
+Check = Callable[[Any], str | None]
+
+
 def parse_dataclass(cls: type, argv: list[str] | None, description: str,
-                    choices: dict[str, tuple] | None = None) -> Any:
+                    choices: dict[str, tuple] | None = None,
+                    types: dict[str, Callable[[str], Any]] | None = None,
+                    checks: tuple[Check, ...] = ()) -> Any:
     """Parse ``argv`` into the dataclass ``cls``: one ``--flag`` per field, its docstring as help.
 
-    Booleans become ``--flag`` switches, lists take ``nargs="+"`` of the element type, ``float | None``
-    fields take a float.
+    Booleans become ``--flag`` switches, lists take ``nargs="+"`` (at least one value). ``types`` maps
+    fields to their argparse ``type=`` (the validators above; required for every numeric field, see
+    :func:`field_type`), ``choices`` to their allowed values (of each element, for a list). Each of
+    ``checks`` is called with the parsed arguments and returns ``None`` or the message of a constraint
+    between flags, reported by ``parser.error`` (exit code 2) before the script does anything.
     """
     p = argparse.ArgumentParser(description=description,
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -57,13 +145,37 @@ def parse_dataclass(cls: type, argv: list[str] | None, description: str,
         if isinstance(default, bool):
             p.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
         elif isinstance(default, list):
-            elem = type(default[0]) if default else str
-            p.add_argument(flag, type=elem, nargs="+", **kw)
-        elif default is None:
-            p.add_argument(flag, type=float, **kw)
+            p.add_argument(flag, type=field_type(f.name, default, types or {}), nargs="+", **kw)
         else:
-            p.add_argument(flag, type=type(default), **kw)
-    return cls(**vars(p.parse_args(argv)))
+            p.add_argument(flag, type=field_type(f.name, default, types or {}), **kw)
+    args = cls(**vars(p.parse_args(argv)))
+    for check in checks:
+        msg = check(args)
+        if msg:
+            p.error(msg)  # exit code 2, the usage and the message on stderr
+    return args
+
+
+def policy_error(flag: str, specs: list[str] | str) -> str | None:
+    """``argument FLAG: …`` if some policy of ``specs`` cannot be built here (:func:`policy_unavailable`)."""
+    for spec in [specs] if isinstance(specs, str) else specs:
+        reason = policy_unavailable(spec)
+        if reason is not None:
+            return f"argument {flag}: policy {spec!r} is unavailable: {reason}"
+    return None
+
+
+def env_config_error(**env_kwargs: Any) -> str | None:
+    """Why ``swarm_comm_v0`` would refuse ``env_kwargs`` (the message of its ``ConfigError``), or ``None``.
+
+    For constraints between flags that the env checks (e.g. whether the swarm starts in the safe set)."""
+    from envs.swarm_comm import make_config
+
+    try:
+        make_config(**env_kwargs)
+    except ConfigError as e:
+        return str(e)
+    return None
 
 
 def field_docs(cls: type) -> dict[str, str]:

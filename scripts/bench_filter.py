@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from _common import field_type, nonneg_int, positive_float, positive_int
 
 from ccbf_marl import GuaranteeWarning, Unicycle, or_constraint
 from ccbf_marl.safety_filter import SafetyFilter
@@ -71,6 +72,10 @@ class Args:
     """if set, write the figures to this JSON file"""
 
 
+TYPES = {"sizes": positive_int, "osqp_subset": positive_int, "seconds": positive_float,
+         "rounds": positive_int, "gamma": positive_float, "dt": positive_float, "seed": nonneg_int}
+
+
 def parse_args(argv: list[str] | None = None) -> Args:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     for f in fields(Args):
@@ -79,9 +84,11 @@ def parse_args(argv: list[str] | None = None) -> Args:
         if isinstance(default, bool):
             p.add_argument(flag, action="store_true", help=f"{f.name}")
         elif isinstance(default, list):
-            p.add_argument(flag, type=int, nargs="+", default=default, help=f"(default: {default})")
+            p.add_argument(flag, type=field_type(f.name, default, TYPES), nargs="+", default=default,
+                           help=f"(default: {default})")
         else:
-            p.add_argument(flag, type=type(default), default=default, help=f"(default: {default})")
+            p.add_argument(flag, type=field_type(f.name, default, TYPES), default=default,
+                           help=f"(default: {default})")
     args = Args(**vars(p.parse_args(argv)))
     if args.quick:
         # smaller explicit values still win

@@ -42,6 +42,7 @@ from pathlib import Path
 import _common  # first: it puts this checkout on sys.path
 import bench_filter
 import numpy as np
+from _common import field_type, int_at_least, nonneg_int, positive_float, positive_int
 
 # Targets of the performance issue (ratios from rows of one run).
 TARGET_VS_MPE = 20.0           # × MPE2 simple_spread N = 10, agent-steps/s, shielded dict env at n = 10
@@ -106,6 +107,15 @@ class Args:
     """seed of envs and actions"""
 
 
+DICT_MODES = ("raw", "off", "sampled", "continuous", "continuous-osqp")
+TYPES = {"sizes": positive_int, "large": positive_int, "array_sizes": positive_int, "batch": positive_int,
+         "filter_sizes": positive_int, "mpe": positive_int, "ppo_envs": positive_int,
+         "ppo_steps": positive_int, "ppo_batch": int_at_least(2),  # SB3's PPO refuses batch_size 1
+         "ppo_epochs": positive_int, "ppo_rounds": positive_int, "ppo_threads": nonneg_int,
+         "seconds": positive_float, "pair_rounds": positive_int, "seed": nonneg_int}
+CHOICES = {"modes": DICT_MODES, "large_modes": DICT_MODES}
+
+
 def parse_args(argv=None) -> Args:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     for f in fields(Args):
@@ -114,11 +124,12 @@ def parse_args(argv=None) -> Args:
         if isinstance(default, bool):
             p.add_argument(name, action=argparse.BooleanOptionalAction, default=default)
         elif isinstance(default, list):
-            p.add_argument(name, type=type(default[0]), nargs="+", default=default)
+            p.add_argument(name, type=field_type(f.name, default, TYPES), nargs="+", default=default,
+                           choices=CHOICES.get(f.name))
         elif f.name == "plot":
             p.add_argument(name, nargs="?", const=DEFAULT_PLOT, default=default)
         else:
-            p.add_argument(name, type=type(default), default=default)
+            p.add_argument(name, type=field_type(f.name, default, TYPES), default=default)
     args = Args(**vars(p.parse_args(argv)))
     if args.quick:
         args.seconds = min(args.seconds, 1.0)

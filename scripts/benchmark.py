@@ -64,7 +64,11 @@ from _common import (
     make_env,
     make_policy,
     mean_std,
+    nonneg_int,
+    policy_error,
     policy_unavailable,
+    positive_float,
+    positive_int,
     progress,
     run_episode,
     save_json,
@@ -123,23 +127,49 @@ class Args:
     progress: bool = True
     """show a progress bar"""
 
-    def __post_init__(self) -> None:
-        for name in ("n_robots", "seeds", "episodes_per_seed", "max_cycles", "sweep_seeds"):
-            if getattr(self, name) < 1:
-                raise SystemExit(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
-        bad = [s for s in self.shields if s not in SHIELD_COLOURS]
-        if bad:
-            raise SystemExit(f"--shields: unknown mode(s) {bad}; choose from {list(SHIELD_COLOURS)}")
-        bad = [c for c in self.comm_models if c not in ("disk", "probability")]
-        if bad:
-            raise SystemExit(f"--comm-models: unknown model(s) {bad}; choose from ['disk', 'probability']")
-
     def resolved(self) -> Args:
         """The arguments with ``--quick`` applied."""
         if not self.quick:
             return self
         return replace(self, seeds=min(self.seeds, 3), max_cycles=min(self.max_cycles, 300),
                        sweep_seeds=1, sweep_horizon=min(self.sweep_horizon, 12.0))
+
+
+TYPES = {"n_robots": positive_int, "seeds": positive_int, "first_seed": nonneg_int,
+         "episodes_per_seed": positive_int, "max_cycles": positive_int, "dt": positive_float,
+         "gamma": positive_float, "k_l": positive_float, "sweep_dts": positive_float,
+         "sweep_seeds": positive_int, "sweep_horizon": positive_float}
+COMM_MODELS = ("disk", "probability")
+
+
+def check_choices(args: Args) -> str | None:
+    """Every shield mode and comm model is known (the message lists the unknown ones)."""
+    for flag, values, known, what in (("--shields", args.shields, tuple(SHIELD_COLOURS), "mode"),
+                                      ("--comm-models", args.comm_models, COMM_MODELS, "model")):
+        bad = [v for v in values if v not in known]
+        if bad:
+            return f"argument {flag}: unknown {what}(s) {bad}; choose from {list(known)}"
+    return None
+
+
+def check_sweep(args: Args) -> str | None:
+    """Each point of the sweep has a finite step count ``ceil(--sweep-horizon / dt)``."""
+    bad = [dt for dt in args.sweep_dts if not math.isfinite(args.sweep_horizon / dt)]
+    if args.dt_sweep and bad:
+        return (f"arguments --sweep-horizon, --sweep-dts: --sweep-horizon / dt must be a finite number of "
+                f"steps, got {args.sweep_horizon:g} / {bad[0]:g}")
+    return None
+
+
+def check_policies(args: Args) -> str | None:
+    """The policies the run needs: every one of the sweep's; at least one of the matrix's (the others are
+    skipped with a note)."""
+    if args.dt_sweep:
+        return policy_error("--sweep-policies", args.sweep_policies)
+    if all(policy_unavailable(p) is not None for p in args.policies):
+        reasons = "; ".join(f"{p!r}: {policy_unavailable(p)}" for p in args.policies)
+        return f"argument --policies: no policy to run here ({reasons})"
+    return None
 
 
 def provenance() -> dict:
@@ -287,8 +317,6 @@ def benchmark(args: Args) -> list[dict]:
         else:
             skipped[p] = reason
             print(f"note: skipping policy {p!r}: {reason}")
-    if not policies:
-        raise SystemExit("no policy to run")
     cells = [(p, s, c) for p in policies for s in args.shields for c in args.comm_models]
     total = len(cells) * args.seeds * args.episodes_per_seed
     rows = []
@@ -335,10 +363,6 @@ def benchmark(args: Args) -> list[dict]:
 def dt_sweep(args: Args) -> list[dict]:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    for p in args.sweep_policies:
-        reason = policy_unavailable(p)
-        if reason is not None:
-            raise SystemExit(f"--sweep-policies: {p!r} is unavailable: {reason}")
     combos = [(p, c, m, dt) for p in args.sweep_policies for c in args.comm_models
               for m in ("continuous", "sampled") for dt in args.sweep_dts]
     rows = []
@@ -466,7 +490,8 @@ def sweep_plot(args: Args, rows: list[dict], path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    args = _common.parse_dataclass(Args, argv, __doc__.splitlines()[0]).resolved()
+    args = _common.parse_dataclass(Args, argv, __doc__.splitlines()[0], types=TYPES,
+                                   checks=(check_choices, check_sweep, check_policies)).resolved()
     return dt_sweep(args) if args.dt_sweep else benchmark(args)
 
 

@@ -25,6 +25,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
+from _common import field_type, nonneg_int, positive_float, positive_int
 
 from agents import GoToGoal
 from ccbf_marl import CCBFShield
@@ -53,11 +54,16 @@ class Args:
     """path of the PNG; the JSON of config and results is written next to it (same stem, ``.json``)"""
 
 
+TYPES = {"n_robots": positive_int, "seed": nonneg_int, "max_cycles": positive_int, "gamma": positive_float,
+         "k_l": positive_float}
+CHOICES = {"comm_model": ("disk", "probability")}
+
+
 def parse_args(argv: list[str] | None = None) -> Args:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     for f in fields(Args):
-        p.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default,
-                       help=f"(default: {f.default})")
+        p.add_argument(f"--{f.name.replace('_', '-')}", type=field_type(f.name, f.default, TYPES),
+                       choices=CHOICES.get(f.name), default=f.default, help=f"(default: {f.default})")
     return Args(**vars(p.parse_args(argv)))
 
 

@@ -28,7 +28,17 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from _common import count_guarantee_warnings, make_env, make_policy, parse_dataclass, run_episode, save_json
+from _common import (
+    count_guarantee_warnings,
+    make_env,
+    make_policy,
+    nonneg_int,
+    parse_dataclass,
+    policy_error,
+    positive_int,
+    run_episode,
+    save_json,
+)
 
 from agents.training import COMM_MODELS, SHIELD_MODES
 
@@ -61,7 +71,19 @@ class Args:
     render: str = ""
     """path of an animated GIF of the first episode (empty: none)"""
     frame_every: int = 5
-    """with --render: one frame every this many steps"""
+    """with --render: one frame every this many steps (at most --max-cycles)"""
+
+
+TYPES = {"n_robots": positive_int, "neighbours": positive_int, "episodes": positive_int, "seed": nonneg_int,
+         "max_cycles": positive_int, "frame_every": positive_int}
+
+
+def check_frames(args: Args) -> str | None:
+    """A GIF needs a frame after the first: ``--frame-every`` at most ``--max-cycles``."""
+    if args.render and args.frame_every > args.max_cycles:
+        return (f"argument --frame-every: must be <= --max-cycles ({args.max_cycles}) with --render, "
+                f"got {args.frame_every}")
+    return None
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -109,9 +131,8 @@ def print_table(rows: list[dict], summary: dict, title: str) -> None:
 def main(argv: list[str] | None = None) -> dict:
     """Run the episodes, print the table, write the JSON (and the GIF); returns the JSON's content."""
     args = parse_dataclass(Args, argv, __doc__.splitlines()[0],
-                           choices={"shield": SHIELD_MODES, "comm_model": COMM_MODELS})
-    if args.episodes < 1:
-        raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
+                           choices={"shield": SHIELD_MODES, "comm_model": COMM_MODELS}, types=TYPES,
+                           checks=(check_frames, lambda a: policy_error("--policy", a.policy)))
     render = bool(args.render)
     env = make_env(args.shield, n_robots=args.n_robots, comm_model=args.comm_model,
                    neighbours=args.neighbours, max_cycles=args.max_cycles,

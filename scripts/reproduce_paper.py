@@ -32,7 +32,18 @@ from pathlib import Path
 
 import _common  # first: it puts this checkout on sys.path
 import numpy as np
-from _common import count_guarantee_warnings, make_env, make_policy, run_episode, save_json
+from _common import (
+    count_guarantee_warnings,
+    env_config_error,
+    make_env,
+    make_policy,
+    nonneg_int,
+    open_probability,
+    positive_float,
+    positive_int,
+    run_episode,
+    save_json,
+)
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
@@ -85,6 +96,35 @@ FIG_SETTINGS = {
               comm_model="probability", file="fig3_probability_estimates.png"),
     "4": dict(title="Fig. 4: 8 unicycles, |N_i| = 3", preset="paper_fig4", file="fig4_unicycles.png"),
 }
+
+
+TYPES = {"seed": nonneg_int, "n_robots": positive_int, "dt": positive_float, "horizon": positive_float,
+         "gamma": positive_float, "k_l_or": positive_float, "k_l_probability": positive_float,
+         "q": open_probability, "goal_tol": positive_float, "gif_steps": positive_int,
+         "gif_every": positive_int, "gif_width": positive_int}
+CHOICES = {"modes": ("continuous", "sampled"), "figures": tuple(FIG_SETTINGS)}
+
+
+def check_gif(args: Args) -> str | None:
+    """The GIF needs a frame after the first: ``--gif-every`` at most ``--gif-steps``."""
+    if args.gif and args.gif_every > args.gif_steps:
+        return (f"argument --gif-every: must be <= --gif-steps ({args.gif_steps}) with --gif, "
+                f"got {args.gif_every}")
+    return None
+
+
+def check_envs(args: Args) -> str | None:
+    """Every figure's env accepts the flags together (e.g. Fig. 3's swarm of --n-robots starts with a link
+    success probability above --q)."""
+    if not math.isfinite(args.horizon / args.dt):
+        return (f"arguments --horizon, --dt: --horizon / --dt must be a finite number of steps, got "
+                f"{args.horizon:g} / {args.dt:g}")
+    for fig in args.figures:
+        msg = env_config_error(**env_kwargs(args, fig))
+        if msg:
+            return (f"arguments --n-robots, --q, --dt, --horizon: swarm_comm_v0 refuses Fig. {fig}'s env "
+                    f"(its min_success is --q): {msg}")
+    return None
 
 
 def env_kwargs(args: Args, fig: str) -> dict:
@@ -301,11 +341,8 @@ def make_gif(args: Args, path: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _common.parse_dataclass(Args, argv, __doc__.splitlines()[0])
-    bad = [f for f in args.figures if f not in FIG_SETTINGS] + [m for m in args.modes
-                                                               if m not in ("continuous", "sampled")]
-    if bad:
-        raise SystemExit(f"unknown figure(s)/mode(s) {bad}; figures are 2 3 4, modes continuous sampled")
+    args = _common.parse_dataclass(Args, argv, __doc__.splitlines()[0], choices=CHOICES, types=TYPES,
+                                   checks=(check_gif, check_envs))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     record: dict = {"args": asdict(args), "figures": {}, "checks": []}

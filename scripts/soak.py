@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from scripts._common import parse_dataclass
+from scripts._common import float_in, nonneg_int, parse_dataclass, positive_int
 
 
 @dataclass
@@ -49,8 +49,13 @@ class Args:
     """write the figures here"""
 
 
+TYPES = {"steps": positive_int, "n_robots": positive_int, "link_drop": float_in(0.0, 1.0, high_open=True),
+         "seed": nonneg_int, "log_rows": positive_int}
+CHOICES = {"comm_model": ("disk", "probability"), "link_drop_mode": ("symmetric", "one_sided")}
+
+
 def main(argv=None) -> dict:
-    args = parse_dataclass(Args, argv, __doc__)
+    args = parse_dataclass(Args, argv, __doc__, choices=CHOICES, types=TYPES)
     from agents import GoToGoal
     from ccbf_marl import CCBFShield
     from envs import swarm_comm_v0

@@ -23,7 +23,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import _common  # noqa: F401  (puts this checkout first on sys.path)
-from _common import ROOT, parse_dataclass, save_json
+from _common import (
+    ROOT,
+    finite_float,
+    float_in,
+    int_at_least,
+    nonneg_float,
+    nonneg_int,
+    parse_dataclass,
+    positive_float,
+    positive_int,
+    probability,
+    save_json,
+)
 
 from agents.learned import describe_space
 from agents.training import COMM_MODELS, SHIELD_MODES, TrainConfig, train
@@ -97,6 +109,17 @@ class Args:
         return TrainConfig(**kw, k_L=self.k_l, net_arch=tuple(self.net_arch))
 
 
+# the ranges of TrainConfig.__post_init__, checked while parsing
+TYPES = {"timesteps": positive_int, "n_robots": positive_int, "neighbours": positive_int,
+         "max_cycles": positive_int, "gamma_shield": positive_float, "k_l": positive_float,
+         "intervention_penalty": nonneg_float, "seed": nonneg_int, "n_envs": positive_int,
+         "learning_rate": positive_float, "n_steps": int_at_least(2), "batch_size": int_at_least(2),
+         "n_epochs": positive_int, "gamma": float_in(0.0, 1.0, low_open=True), "gae_lambda": probability,
+         "clip_range": positive_float, "ent_coef": nonneg_float, "log_std_init": finite_float,
+         "net_arch": positive_int, "torch_threads": positive_int, "verbose": nonneg_int}
+CHOICES = {"shield": SHIELD_MODES, "comm_model": COMM_MODELS, "store": ("nominal", "filtered")}
+
+
 def versions() -> dict[str, str]:
     """Python, the platform and the installed versions of the packages this run depends on."""
     out = {"python": platform.python_version(), "platform": platform.platform()}
@@ -123,8 +146,7 @@ def git_commit() -> dict[str, str | bool | None]:
 
 def main(argv: list[str] | None = None) -> dict:
     """Train, save the model, the config and the curve; returns the config record."""
-    args = parse_dataclass(Args, argv, __doc__.splitlines()[0],
-                           choices={"shield": SHIELD_MODES, "comm_model": COMM_MODELS})
+    args = parse_dataclass(Args, argv, __doc__.splitlines()[0], choices=CHOICES, types=TYPES)
     config = args.config()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

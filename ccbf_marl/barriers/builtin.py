@@ -31,13 +31,16 @@ def _center(center) -> FloatArray:
     return c
 
 
-def _margin(margin: float) -> float:
+MAX_MARGIN = 1e-2   # the margins users set; a robust copy (with_margin) may go beyond
+
+
+def _margin(margin: float, cap: float = MAX_MARGIN) -> float:
     try:
         m = float(margin)
     except (TypeError, ValueError):
-        raise ConfigError(f"margin must be a number in [0, 0.01), got {margin!r}") from None
-    if not (0.0 <= m < 1e-2):
-        raise ConfigError(f"margin must lie in [0, 0.01), got {margin!r}")
+        raise ConfigError(f"margin must be a number in [0, {cap:g}), got {margin!r}") from None
+    if not (0.0 <= m < cap):
+        raise ConfigError(f"margin must lie in [0, {cap:g}), got {margin!r}")
     return m
 
 
@@ -131,10 +134,10 @@ class OrBarrier(ConsensusBarrier):
 
     CLOSED_FORM = True   # sampled_sq_radius and radial_params are this class's φ and Φ (not inherited)
 
-    def __init__(self, center, radius: float, margin: float = 1e-6) -> None:
+    def __init__(self, center, radius: float, margin: float = 1e-6, max_margin: float = MAX_MARGIN) -> None:
         self.center = _center(center)
         self.radius = check_positive("radius", radius)
-        self.margin = _margin(margin)
+        self.margin = _margin(margin, max_margin)
         o, r2, eps = self.center, self.radius**2, self.margin
         if not np.isfinite(r2):
             raise ConfigError(f"radius = {radius!r}: its square overflows")
@@ -150,6 +153,9 @@ class OrBarrier(ConsensusBarrier):
         """``MARGIN_ULPS·n·ε_mach·(r + ‖o‖_∞)²``: φ is computed from coordinates of size ``r + ‖o‖_∞`` to a
         few rounding units of their square, and the n robots' values are summed (Σy = Σφ)."""
         return _rounding_floor(n, (self.radius + float(np.max(np.abs(self.center)))) ** 2)
+
+    def with_margin(self, margin: float) -> OrBarrier:
+        return OrBarrier(self.center, self.radius, margin, max_margin=np.inf)
 
     # Direct formulas for the two hottest calls (same values as the Term-based ones, fewer numpy calls;
     # tests/ccbf_marl/test_barriers.py compares them).
@@ -193,6 +199,9 @@ class ProbabilityBarrier(ConsensusBarrier):
         and of its rounding from p's (``p_max`` of the link; 0.9 where the model has none)."""
         p_max = float(getattr(self.link, "p_max", 0.9))
         return _rounding_floor(n, max(1.0, abs(np.log1p(-p_max)), p_max / (1.0 - p_max)))
+
+    def with_margin(self, margin: float) -> ProbabilityBarrier:
+        return type(self)(self.link, self.q, _margin(margin, cap=1.0 - self.q))
 
 
 class RadialProbabilityBarrier(ProbabilityBarrier):

@@ -166,6 +166,11 @@ class ConsensusBarrier:
         refuses a barrier whose ``margin`` is below it."""
         return 0.0
 
+    def with_margin(self, margin: float) -> ConsensusBarrier | None:
+        """The same barrier with another ``margin`` (a stricter copy for a robust filter), or ``None`` for a
+        barrier without one (the built-in barriers override it)."""
+        return None
+
     def check_margin(self, n: int) -> None:
         """Raise :class:`~ccbf_marl.errors.ConfigError` if this barrier's ``margin`` is below
         :meth:`min_margin` for ``n`` robots (a barrier without a ``margin`` always passes)."""

@@ -47,9 +47,7 @@ def test_batched_shield_core_equals_the_dict_shield():
     core.reset(b.poses)
     shields = [CCBFShield(swarm_comm_v0.parallel_env(n_robots=n)) for _ in range(E)]
     for e, sh in enumerate(shields):
-        sh.reset(seed=e)
-        sh.unwrapped.poses = b.poses[e * n:(e + 1) * n]
-        sh.core.reset(sh.unwrapped.poses)
+        sh.reset(seed=e, options={"poses": b.poses[e * n:(e + 1) * n]})
     intervened = 0
     for _ in range(200):
         away = np.arctan2(b.poses[:, 1], b.poses[:, 0]) - b.poses[:, 2]       # leave the base station

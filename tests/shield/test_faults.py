@@ -57,7 +57,8 @@ def test_every_lost_link_and_message_age_is_in_the_info():
 
 
 def test_one_sided_drops_break_the_naive_exchange_not_the_handshake():
-    naive = [run(seed=s, exchange="naive", link_drop=0.3, link_drop_mode="one_sided") for s in range(3)]
+    with pytest.warns(GuaranteeWarning, match="the requirement is broken under the shield"):
+        naive = [run(seed=s, exchange="naive", link_drop=0.3, link_drop_mode="one_sided") for s in range(3)]
     shake = [run(seed=s, exchange="handshake", link_drop=0.3, link_drop_mode="one_sided") for s in range(3)]
     assert sum(r[0] for r in naive) > 0                      # the test has teeth: the sum drifts and ...
     assert max(r[2] for r in naive) > 1e-3                   # ... the requirement breaks
