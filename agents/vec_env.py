@@ -31,8 +31,10 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
+from ccbf_marl.errors import ConfigError, check_int, real_number
 from ccbf_marl.shield_core import OBS_CLIP, ShieldCore
 from ccbf_marl.solvers import is_fallback
+from ccbf_marl.validation import as_action_array
 from envs.swarm_comm import shielded_kernels as vk
 from envs.swarm_comm.batched import BatchedSwarmComm
 from envs.swarm_comm.graph import Neighbours
@@ -71,12 +73,17 @@ class SwarmVecEnv(VecEnv):
     def __init__(self, n_envs: int = 8, shield: str = "sampled", gamma: float = 5.0, k_L: float = 5.0,
                  intervention_penalty: float = 0.0, seed: int | None = None, fused: bool = True,
                  **env_config: Any) -> None:
-        if not intervention_penalty >= 0.0:
-            raise ValueError(f"intervention_penalty must be >= 0, got {intervention_penalty!r}")
+        penalty = real_number(intervention_penalty)
+        if penalty is None or not penalty < np.inf:   # (an infinite λ makes λ·0 = NaN rewards)
+            raise ConfigError("intervention_penalty must be a finite number >= 0, got "
+                              f"{intervention_penalty!r}")
+        if not penalty >= 0.0:
+            raise ConfigError(f"intervention_penalty must be >= 0, got {intervention_penalty!r}")
+        seed = None if seed is None else check_int("seed", seed, 0)   # numpy integers too
         self.world = BatchedSwarmComm(n_envs, **env_config)
         w = self.world
         self.n_robots, self.n_copies = w.n_robots, w.n_envs
-        self.shield_mode, self.penalty = shield, float(intervention_penalty)
+        self.shield_mode, self.penalty = shield, penalty
         self.core = ShieldCore(w.barrier, w.dynamics, w.n_robots, w.dt, gamma=gamma, k_L=k_L, mode=shield)
         extra = w.barrier.n_terms * w.barrier.width * (1 + w.neighbours) + 1
         inner = w.observation_space
@@ -87,6 +94,9 @@ class SwarmVecEnv(VecEnv):
         super().__init__(w.rows, obs_space, w.action_space)
         self._seed = seed
         self._actions: np.ndarray | None = None
+        self._actions_shape = (self.num_envs, *self.action_space.shape)
+        self._actions_name = (f"SwarmVecEnv actions (one row per slot: {self.num_envs} slots = {w.n_envs} "
+                              f"copies × {w.n_robots} robots)")
         self.last = None  # the last step's FilterResult, for callbacks and tests
         self.shield_totals = dict.fromkeys(("slot_steps", "intervened", "cost", "fallback", "delta_u"), 0.0)
         self.fused = bool(fused) and self._fused_applies()
@@ -102,8 +112,17 @@ class SwarmVecEnv(VecEnv):
         self.reset_infos = [{} for _ in range(self.num_envs)]
         return self._full()
 
+    def _require_started(self, method: str) -> None:
+        if not self.world.started:
+            raise RuntimeError(f"SwarmVecEnv.{method} called before reset(); call reset() (or set_poses()) "
+                               "first")
+
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
+        """Take the slots' actions, ``(num_envs, 2)`` real numbers (row = slot, ``num_envs`` = copies ×
+        robots); any other shape raises ``ValueError`` (nothing is reshaped), as do bool, strings, complex
+        and None (:func:`ccbf_marl.validation.as_action_array`)."""
+        self._require_started("step()")
+        self._actions = as_action_array(actions, self._actions_name, self._actions_shape)
 
     def _fused_applies(self) -> bool:
         """Where :mod:`envs.swarm_comm.shielded_kernels` computes exactly the composed step (its module
@@ -111,6 +130,10 @@ class SwarmVecEnv(VecEnv):
         return vk.applies(self.world.config, self.core, self.world.barrier)
 
     def step_wait(self):
+        self._require_started("step_wait()")
+        if self._actions is None:
+            raise RuntimeError("SwarmVecEnv.step_wait() called without step_async(actions) first; call "
+                               "step(actions)")
         if self.fused:
             res, reward, cost, truncated, full, n_intervened, n_fallback = self._step_fused()
         else:
@@ -158,9 +181,7 @@ class SwarmVecEnv(VecEnv):
         (:mod:`envs.swarm_comm.shielded_kernels`); the world's and the consensus' state move with it."""
         w, core = self.world, self.core
         cons = core.consensus
-        u = self._actions
-        if u.shape != (w.rows, 2):
-            raise ValueError(f"actions must have shape ({w.rows}, 2), got {u.shape}")
+        u = self._actions   # (rows, 2) float64: step_async checked it
         out = vk.step(w.n_robots, w.poses, cons.y.reshape(-1), cons.phi.reshape(-1), w._d_goal, w._reached,
                       w._nb.slots, w._nb.mask, np.ascontiguousarray(u), w.barrier.radial_params,
                       w._advance_params, w.goal, w.base_station, vk.scalars_of(core, w.config, self.penalty),

@@ -155,7 +155,8 @@ def _continuous(x, y, th, yi, v_nom, om, n, gamma, vmax, P, est, status, clipped
 
 def _holds(x, y, v, dx, dy, w, phi, n, rhs, P):
     """The sampled condition at speed v, to the rounding of the quantities involved
-    (SafetyFilter.condition_holds for one robot; the next value ``w + (φ⁺ − φ)`` as the consensus forms it)."""
+    (SafetyFilter.condition_holds for one robot; the next value ``w + (φ⁺ − φ)`` as the consensus forms
+    it)."""
     kind, ox, oy, s2, eps = P[0], P[1], P[2], P[3], P[4]
     px, py = x + v * dx - ox, y + v * dy - oy
     q2 = px * px + py * py

@@ -59,6 +59,7 @@ from ccbf_marl.solvers import (
     project_two_discs,
 )
 from ccbf_marl.types import BoolArray, Controls, FloatArray, IntArray, Locals, States
+from ccbf_marl.validation import as_action_array
 
 MODES = ("sampled", "continuous", "off")
 SOLVERS = ("auto", "closed_form", "osqp")
@@ -134,7 +135,8 @@ class SafetyFilter:
         self._osqp: OSQPBoxHalfspace | None = None
         # the compiled fused path (ccbf_marl.kernels) where it applies: a barrier whose own class declares
         # the closed form (a subclass may have changed φ or Φ); fused=False forces the general one
-        self._fused = bool(fused and kernels.HAVE_NUMBA and solver != "osqp" and isinstance(dynamics, Unicycle)
+        self._fused = bool(fused and kernels.HAVE_NUMBA and solver != "osqp"
+                           and isinstance(dynamics, Unicycle)
                            and barrier.has_closed_form and hasattr(barrier, "radial_params"))
 
     @property
@@ -234,9 +236,9 @@ class SafetyFilter:
     # -- modes -------------------------------------------------------------------------------------
     def _check(self, x, z, u):
         """Rows are robots: ``n`` of one swarm, or ``E·n`` of E swarms of the same size stacked."""
-        x = np.asarray(x, dtype=float)
-        z = np.asarray(z, dtype=float)
-        u = np.asarray(u, dtype=float)
+        x = as_action_array(x, "x")
+        z = as_action_array(z, "z")
+        u = as_action_array(u, "u_nominal")
         rows = x.shape[0] if x.ndim == 2 else -1
         if rows < 1:
             raise ValueError(f"x must have shape (rows, {self.dynamics.state_dim}) with rows >= 1 robots "

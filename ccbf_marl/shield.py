@@ -55,6 +55,7 @@ from ccbf_marl.log import EpisodeStats, ViolationLog
 from ccbf_marl.protocol import missing_members
 from ccbf_marl.shield_core import OBS_CLIP, ShieldCore, noise_margin
 from ccbf_marl.solvers import ROBOT_FAILED, STATUS_NAMES, is_fallback
+from ccbf_marl.validation import as_action_array
 
 
 class CCBFShield(BaseParallelWrapper):
@@ -78,7 +79,17 @@ class CCBFShield(BaseParallelWrapper):
     ``can_fail``, a robot that fails is taken out of the consensus and the survivors' sum invariant is
     restored (:meth:`ShieldCore.fail`); its rows get status ``robot_failed``. The episode summary counts
     ``links_lost`` (robot-steps of graph links not used), ``failures`` and ``recovery_steps`` (steps from
-    the last failure until every live estimate is ≥ 0 again; ``None`` if it did not recover).
+    the last failure until every live estimate is ≥ 0 again; ``None`` if it did not recover). With any
+    fault the robots *hold* (keep their own contribution) while an estimate is negative or after a
+    repair, the hold spreading in the messages (:mod:`ccbf_marl.shield_core`; ``holds`` counts the
+    robot-steps); with ``message_noise`` σ the filter's margin is raised by
+    :func:`~ccbf_marl.shield_core.noise_margin` (:attr:`noise_margin`).
+
+    Poses set from outside the dynamics (the env's ``pose_epoch`` changed: ``env.unwrapped.poses = …``)
+    re-synchronise the consensus before the next decision (every estimate becomes B(x); ``resyncs`` counts
+    them), with a :class:`GuaranteeWarning` if they are outside the safe set. Whenever the requirement is
+    broken under the shield (the env's ``requirement_met()``), it warns once per episode; every such step
+    is in the summary, the log and ``infos[a]["cost"]``.
     """
 
     def __init__(self, env: ParallelEnv, barrier: ConsensusBarrier | None = None, gamma: float = 5.0,
@@ -103,10 +114,11 @@ class CCBFShield(BaseParallelWrapper):
         self.noise_margin = noise_margin(n, sigma) if sigma > 0.0 and mode != "off" else 0.0
         if self.noise_margin > 0.0 and self.barrier.with_margin(self.barrier.margin) is None:
             warnings.warn(f"CCBFShield: the channel's message_noise = {sigma:g} spreads the robots' values, "
-                          f"and {self.barrier!r} has no margin to raise for it (ConsensusBarrier.with_margin): "
+                          f"and {self.barrier!r} has no margin to raise for it "
+                          "(ConsensusBarrier.with_margin): "
                           "the requirement may break on noise.", GuaranteeWarning, stacklevel=2)
             self.noise_margin = 0.0
-        hold = n if (self._channel or self._can_fail) else None
+        hold = n if (self._channel or self._can_fail) and mode != "off" else None
         self.core = ShieldCore(self.barrier, base.dynamics, n, base.dt, gamma=gamma, k_L=k_L, mode=mode,
                                solver=solver, exchange=exchange, track_flows=self._can_fail, hold_steps=hold,
                                noise_margin=self.noise_margin)
@@ -181,23 +193,17 @@ class CCBFShield(BaseParallelWrapper):
                                  "act")
         c = self.core.filter.dynamics.control_dim
         u = np.zeros((len(self._agents), c))
-        try:  # fast path: every action converts at once; the loop below names the one that does not
-            stacked = np.array([actions[a] for a in live], dtype=np.float64)
-        except (TypeError, ValueError):
+        try:  # fast path: every action converts at once (real numbers only); the loop names a bad one
+            stacked = as_action_array([actions[a] for a in live], "CCBFShield: actions", (len(live), c))
+        except ValueError:
             stacked = None
-        if stacked is not None and stacked.shape == (len(live), c):
+        if stacked is not None:
             if live == self._agents:                 # every agent acts, in agent order: rows as they are
                 return stacked
             u[[self._row[a] for a in live]] = stacked
             return u
-        for a in live:
-            try:
-                r = np.asarray(actions[a], dtype=np.float64)
-            except (TypeError, ValueError):
-                raise ValueError(f"CCBFShield: action of {a} must be numeric, got {actions[a]!r}") from None
-            if r.shape != (c,):
-                raise ValueError(f"CCBFShield: action of {a} must have shape ({c},), got shape {r.shape}")
-            u[self._row[a]] = r
+        for a in live:                               # the first bad action raises, naming its agent
+            u[self._row[a]] = as_action_array(actions[a], f"CCBFShield: action of {a}", (c,))
         return u
 
     # -- PettingZoo API ------------------------------------------------------------------------------
@@ -300,7 +306,8 @@ class CCBFShield(BaseParallelWrapper):
         live = self.core.live
         if self.mode != "off" and live.any() and est[live].min() < 0.0:
             warnings.warn(f"CCBFShield step {self._t + 1}: the poses assigned from outside the dynamics are "
-                          f"outside the safe set (B(x) = {float(est[live].min()):.3g} < 0); the consensus was "
+                          f"outside the safe set (B(x) = {float(est[live].min()):.3g} < 0); the consensus "
+                          "was "
                           "re-synchronised but no action can undo a teleport. Assign safe poses, or start "
                           'there with reset(options={"poses": ...}).', GuaranteeWarning, stacklevel=3)
 

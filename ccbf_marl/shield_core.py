@@ -54,7 +54,8 @@ def noise_margin(n: int, sigma: float) -> float:
     Why: with the handshake each link's flow carries the receiver's noise ``ε_ij·η`` into both ends with
     opposite signs, so the values keep their sum and spread about their mean. The spread's steady state
     under the mixing ``W = I − L_ε`` that injects it is ``σ²·Σ_k ε·λ_k/(1 − (1 − λ_k)²)`` per robot,
-    ``≤ σ²·ε_max/(2 − λ_max) ≤ σ²/2`` for these weights (``ε_max ≤ 1/(1 + deg)``, ``λ_max ≤ 2·deg/(1 + deg)``),
+    ``≤ σ²·ε_max/(2 − λ_max) ≤ σ²/2`` for these weights (``ε_max ≤ 1/(1 + deg)``,
+    ``λ_max ≤ 2·deg/(1 + deg)``),
     and a robot's estimate ``Φ(n·y_i)`` moves with ``n·y_i`` at a rate ``|Φ'| ≤ 1`` for both built-ins.
     """
     return NOISE_SIGMAS * max(int(n), 1) * float(sigma) / np.sqrt(2.0)
@@ -85,7 +86,12 @@ class ShieldCore:
         if not (noise_margin >= 0.0 and np.isfinite(noise_margin)):
             raise ConfigError(f"noise_margin must be a finite number >= 0, got {noise_margin!r}")
         if noise_margin > 0.0:
-            robust = barrier.with_margin(barrier.margin + noise_margin)
+            try:
+                robust = barrier.with_margin(barrier.margin + noise_margin)
+            except ConfigError as err:
+                raise ConfigError(f"the noise margin μ = {noise_margin:.3g} (shield_core.noise_margin of the "
+                                  f"message noise) cannot be carried by {barrier!r}: {err}. The noise is too "
+                                  "large for this barrier; lower message_noise.") from None
             if robust is None:
                 raise ConfigError(f"noise_margin={noise_margin!r} needs a barrier with a margin to raise; "
                                   f"{barrier!r} has none (ConsensusBarrier.with_margin)")
@@ -103,7 +109,7 @@ class ShieldCore:
         self.live: np.ndarray | None = None
         self.t = 0                                       # decisions since the reset
         self.hold_until: np.ndarray | None = None        # (n,) int: the latest hold expiry each robot heard
-        self.held: np.ndarray | None = None              # (n,) bool: the robots that held at the last decision
+        self.held: np.ndarray | None = None              # (n,) bool: who held at the last decision
         self._sent_holds: deque = deque(maxlen=MAX_AGE + 1)   # past hold_until, for delayed messages
 
     def reset(self, x: States) -> Locals:

@@ -17,7 +17,6 @@ from ccbf_marl.barriers.links import GaussianLink, ProbabilityModel
 from ccbf_marl.errors import ConfigError, check_open_unit, check_positive
 from ccbf_marl.types import FloatArray, Locals, States
 
-
 # Rounding units the smallest margin allows for (MARGIN_ULPS·n·ε_mach·scale², see min_margin): the sum
 # invariant Σy = Σφ drifts by about n·ε_mach·scale² over a long episode at the boundary (README, the soak
 # run: 4.4e-16 in 10⁵ steps at n = 8, r = 0.5), and φ itself is computed to a few ε_mach·scale².
@@ -138,9 +137,11 @@ class OrBarrier(ConsensusBarrier):
         self.center = _center(center)
         self.radius = check_positive("radius", radius)
         self.margin = _margin(margin, max_margin)
-        o, r2, eps = self.center, self.radius**2, self.margin
-        if not np.isfinite(r2):
-            raise ConfigError(f"radius = {radius!r}: its square overflows")
+        o, r2, eps = self.center, self.radius * self.radius, self.margin
+        scale = self.radius + float(np.max(np.abs(self.center)))
+        if not np.isfinite(scale * scale):
+            raise ConfigError(f"radius = {radius!r} with center {tuple(o.tolist())}: (radius + |center|)² "
+                              "overflows float64")
         c = (float(o[0]), float(o[1]))
         term = Term(outer=_Shift(eps), outer_grad=np.ones_like, inner=_DiscPhi(c, r2),
                     inner_jac=_DiscJacobian(c, r2), concave=True, monotone="increasing",
@@ -152,7 +153,8 @@ class OrBarrier(ConsensusBarrier):
     def min_margin(self, n: int) -> float:
         """``MARGIN_ULPS·n·ε_mach·(r + ‖o‖_∞)²``: φ is computed from coordinates of size ``r + ‖o‖_∞`` to a
         few rounding units of their square, and the n robots' values are summed (Σy = Σφ)."""
-        return _rounding_floor(n, (self.radius + float(np.max(np.abs(self.center)))) ** 2)
+        scale = self.radius + float(np.max(np.abs(self.center)))
+        return _rounding_floor(n, scale * scale)
 
     def with_margin(self, margin: float) -> OrBarrier:
         return OrBarrier(self.center, self.radius, margin, max_margin=np.inf)

@@ -14,11 +14,13 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 
+from ccbf_marl.errors import check_int
 from ccbf_marl.types import Edges, FloatArray, States
+from ccbf_marl.validation import as_action_array
 from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm import world_kernels
-from envs.swarm_comm.config import SwarmCommConfig, make_config
+from envs.swarm_comm.config import FIELDS, SwarmCommConfig, make_config
 from envs.swarm_comm.env import _float32_inside
 from envs.swarm_comm.graph import Neighbours, connect_components, edges_from_slots_batched, k_nearest_batched
 from envs.swarm_comm.world import make_barrier, make_dynamics, pose_terms, sample_start
@@ -33,13 +35,18 @@ class BatchedSwarmComm:
     """
 
     def __init__(self, n_envs: int, config: SwarmCommConfig | None = None, **kwargs: Any) -> None:
-        if isinstance(n_envs, bool) or int(n_envs) != n_envs or n_envs < 1:
-            raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
-        cfg = self.config = config if config is not None else make_config(**kwargs)
+        n_envs = check_int("n_envs", n_envs, 1)   # Python or numpy integer (ConfigError, a ValueError)
+        if config is not None and not isinstance(config, SwarmCommConfig):
+            raise TypeError(f"config must be a SwarmCommConfig (or None), got {type(config).__name__}")
+        if config is None:
+            config = make_config(**kwargs)
+        elif kwargs:  # keywords override the config's fields, as in the env (not silently dropped)
+            config = make_config(**{**{f: getattr(config, f) for f in FIELDS}, **kwargs})
+        cfg = self.config = config
         if cfg.faults:
             raise ValueError("BatchedSwarmComm simulates fault-free copies only; link drops, delays, noise "
                              "and failures are modelled by the dict env (swarm_comm_v0.parallel_env)")
-        self.n_envs, self.n_robots = int(n_envs), cfg.n_robots
+        self.n_envs, self.n_robots = n_envs, cfg.n_robots
         self.rows = self.n_envs * self.n_robots
         self.dt, self.neighbours, self.max_cycles = cfg.dt, cfg.neighbours, cfg.max_cycles
         self.dynamics, self.barrier = make_dynamics(cfg), make_barrier(cfg)
@@ -59,17 +66,33 @@ class BatchedSwarmComm:
         self._frozen = np.zeros(self.rows, dtype=bool)   # no failures in the batch: nobody is frozen
         self._advance_params = world_kernels.advance_params(cfg, self.goal, self.base_station)
         self.render_mode = None  # SB3 asks; the batch does not render (use the dict env for that)
+        self.started = False     # whether the copies have a state: reset() or set_poses() was called
+
+    def _require_started(self, method: str) -> None:
+        if not self.started:
+            raise RuntimeError(f"BatchedSwarmComm.{method} called before reset(); call reset() (or "
+                               "set_poses()) first")
 
     # -- state ---------------------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> np.ndarray:
-        """Restart every copy; ``seed`` reseeds the shared generator. Returns ``(E·n, D)`` observations."""
+        """Restart every copy; ``seed`` (an integer >= 0, Python or numpy) reseeds the shared generator.
+        Returns ``(E·n, D)`` observations."""
         if seed is not None:
-            self.np_random, _ = seeding.np_random(seed)
+            self.np_random, _ = seeding.np_random(check_int("seed", seed, 0))
         return self.reset_envs(np.ones(self.n_envs, dtype=bool))
 
     def reset_envs(self, which: np.ndarray) -> np.ndarray:
-        """Restart the copies where ``which`` (``(E,)`` bool) is True; returns all observations."""
-        which = np.asarray(which, dtype=bool)
+        """Restart the copies where ``which`` (``(E,)`` bool) is True; returns all observations. Before the
+        first :meth:`reset` (or :meth:`set_poses`) every copy must restart: the others have no state."""
+        mask = np.asarray(which)
+        if mask.shape != (self.n_envs,) or mask.dtype != np.bool_:
+            raise ValueError(f"which must be a ({self.n_envs},) bool mask of the copies to restart, got "
+                             f"{mask.dtype} of shape {mask.shape}")
+        which = mask
+        if not self.started and not which.all():
+            raise RuntimeError("BatchedSwarmComm.reset_envs() called before reset() with copies "
+                               f"{np.flatnonzero(~which).tolist()} left out, which have no state yet; call "
+                               "reset() (or set_poses()) first")
         for e in np.flatnonzero(which):
             self.poses[e * self.n_robots:(e + 1) * self.n_robots] = sample_start(self.np_random, self.config)
         self.t[which] = 0
@@ -78,16 +101,19 @@ class BatchedSwarmComm:
         if not hasattr(self, "_reached"):
             self._reached = np.zeros(self.rows, dtype=bool)
         self._reached[rows] = (self._d_goal <= self.config.goal_radius)[rows]
+        self.started = True
         return self._observations()
 
     def set_poses(self, poses: States) -> np.ndarray:
-        """Place every robot (``(E·n, 3)``) and recompute what depends on the poses; returns observations."""
-        p = np.array(poses, dtype=np.float64)
+        """Place every robot (``(E·n, 3)`` real numbers) and recompute what depends on the poses; returns
+        observations."""
+        p = np.array(as_action_array(poses, "poses"))   # a copy: the caller keeps its array
         if p.shape != (self.rows, 3) or not np.all(np.isfinite(p)):
             raise ValueError(f"poses must be a finite ({self.rows}, 3) array, got shape {p.shape}")
         self.poses = p
         self._update()
         self._reached = self._d_goal <= self.config.goal_radius
+        self.started = True
         return self._observations()
 
     def _update(self, terms: tuple | None = None, neighbours: Neighbours | None = None) -> None:
@@ -116,12 +142,14 @@ class BatchedSwarmComm:
     def observe(self, extra: int = 0) -> np.ndarray:
         """``(E·n, D + extra)`` float32: the current observations in the first ``D`` columns, ``extra``
         columns left for the caller to fill (the SB3 adapter appends the shield's fields there)."""
+        self._require_started("observe()")
         out = np.empty((self.rows, self.observation_space.shape[0] + extra), dtype=np.float32)
         return self._observations(out)
 
     # -- the shield protocol, on stacked rows ---------------------------------------------------------
     def communication_edges(self) -> Edges:
         """Undirected edges of all copies, indices into the stacked rows (copies never connect)."""
+        self._require_started("communication_edges()")
         if self._edges is None:
             edges = edges_from_slots_batched(self._nb.slots, self._nb.mask, self.n_robots)
             if self.config.graph == "knn_connected":  # per copy (copies never connect)
@@ -137,18 +165,22 @@ class BatchedSwarmComm:
 
     @property
     def neighbour_slots(self) -> np.ndarray:
+        self._require_started("neighbour_slots")
         return self._nb.slots
 
     @property
     def neighbour_mask(self) -> np.ndarray:
+        self._require_started("neighbour_mask")
         return self._nb.mask
 
     def barrier_values(self) -> FloatArray:
         """``(E,)`` the true B of every copy."""
+        self._require_started("barrier_values()")
         return self.barrier.swarm_values(self.poses, self.n_envs)
 
     def requirement_met(self) -> np.ndarray:
         """``(E,)`` the swarm requirement per copy (the env's cost is ``1 − met``)."""
+        self._require_started("requirement_met()")
         if self.config.comm_model == "disk":
             return self._in_range.reshape(self.n_envs, -1).any(axis=1)
         log_fail = np.log1p(-self._link).reshape(self.n_envs, -1).sum(axis=1)
@@ -160,16 +192,19 @@ class BatchedSwarmComm:
         """Advance all copies one period.
 
         Args:
-            actions: ``(E·n, 2)`` finite actions (out-of-bounds rows are clipped and counted).
+            actions: ``(E·n, 2)`` finite real numbers (out-of-bounds rows are clipped and counted; bool,
+                strings, complex, None refused, see :func:`ccbf_marl.validation.as_action_array`).
             observe: build the observations; ``False`` returns None in their place (a caller that
                 builds them itself with :meth:`observe` saves one pass).
         Returns:
             observations ``(E·n, D)`` float32, rewards ``(E·n,)``, cost ``(E,)``, truncated ``(E,)`` bool
             and an info dict of arrays (``clipped`` ``(E·n,)``, ``at_goal`` ``(E·n,)``).
         """
-        u = np.asarray(actions, dtype=np.float64)
+        self._require_started("step()")
+        u = as_action_array(actions, "actions")
         if u.shape != (self.rows, 2):
-            raise ValueError(f"actions must have shape ({self.rows}, 2), got {u.shape}")
+            raise ValueError(f"actions must have shape ({self.rows}, 2), got {u.shape} (one row per robot: "
+                             f"row e·{self.n_robots} + i is robot i of copy e, {self.n_envs} copies)")
         if not np.isfinite(u).all():
             bad = int(np.flatnonzero(~np.isfinite(u).all(axis=1))[0])
             raise ValueError(f"action of row {bad} (env {bad // self.n_robots}, robot "

@@ -25,14 +25,17 @@ Unicycle: ``[v, ω]`` with ``v ∈ [0, v_max]``, ``ω ∈ [-w_max, w_max]``. Sin
 the box ``[-speed, speed]²``. The float32 bounds of the Box are the model's bounds rounded inwards (so
 ``float32(0.1)`` becomes ``0.099999994``), so no sample of the action space is ever clipped by the box;
 the single integrator then scales a velocity with ``‖u‖ > speed`` back onto the speed disc (direction
-kept). Actions are converted with ``np.asarray(a, dtype=np.float64)``, so a float64
-action is used exactly as received. Out-of-bounds actions are clipped (``dynamics.clip``), flagged in
+kept). An action is an array (or list) of two real numbers, integer or float of any width, converted
+to float64 (``ccbf_marl.validation.as_action_array``), so a float64 action is used exactly as received.
+Out-of-bounds actions are clipped (``dynamics.clip``), flagged in
 ``infos[a]["action_clipped"]`` and counted in ``env.unwrapped.clip_count``. The pose is integrated with
 ``dynamics.step`` of :mod:`ccbf_marl.dynamics` (the unicycle's exact arc), the call the shield predicts
 with.
 
 Bad actions raise ``ValueError`` naming the robot: a key that is not a live agent, a missing live
-agent, a shape other than ``(2,)``, a NaN or infinite entry.
+agent, a shape other than ``(2,)`` (nothing is reshaped), an entry that is not a real number (bool,
+complex, a string such as ``"0.05"``, bytes, ``None``, an object array holding any of these), a NaN or
+infinite entry. ``step_array`` checks the same on its ``(n, 2)`` array.
 
 ## Observations (per robot; "robot frame" = rotated by ``−θ``; positions clipped to ``±obs_clip``)
 | index | content |
@@ -73,7 +76,9 @@ model ``p_i``, disk 1.0/0.0), ``at_goal`` (bool, ``d ≤ goal_radius`` now), ``a
 this step; False at reset).
 
 ## Protocol for the shield (``env.unwrapped``)
-``poses`` ``(n, 3)`` float64 ``[x, y, θ]`` in agent order (assigning it updates the derived quantities);
+``poses`` ``(n, 3)`` float64 ``[x, y, θ]`` in agent order (assigning it updates the derived quantities and
+``pose_epoch``, a counter of the times poses were set from outside the dynamics: ``CCBFShield`` then
+re-synchronises its consensus before its next step; assign, never write into the array);
 ``base_station``, ``goal`` ``(2,)`` float64; ``comm_radius``, ``min_success``, ``dt``, ``n_robots``,
 ``neighbours``; ``dynamics``; ``barrier``; ``config``; ``communication_edges()`` → ``(E, 2)`` intp edges
 ``i < j``, unique, sorted, for the current poses; ``neighbour_slots`` ``(n, k)`` intp (the observation's
@@ -106,6 +111,12 @@ robot stops moving and communicating, stays in the agent list (flagged in ``info
 the observation) and no longer counts for the requirement, ``barrier_value()`` or the cost.
 
 ## Arguments (``envs/swarm_comm/config.py``; unknown keywords raise ``TypeError``, bad values ``ValueError``)
+Numeric arguments take Python or numpy numbers (``np.int64(8)``, ``np.float32(0.5)``, 0-d arrays); bool,
+strings and complex are refused. Values whose arithmetic in the env would overflow float64 (a squared
+radius, ``n_robots·comm_radius²``, the distance between base station and goal, the farthest a robot can
+drive in an episode, the largest reward) are refused naming the fields and the limit, and so is an
+``obs_clip`` beyond float32.
+
 ``n_robots=8``: number of robots (integer ≥ 1).
 
 ``neighbours=3``: k of the k-nearest-neighbour communication graph and the number of neighbour slots
@@ -181,9 +192,10 @@ direction, chosen at random, is lost).
 
 ``failure_rate=0.0``: probability in [0, 1) that a live robot fails on a step.
 
-## Seeding
-Only through ``reset(seed=...)`` (``gymnasium.utils.seeding.np_random``); ``options`` is accepted and
-ignored.
+## Seeding and starts
+Only through ``reset(seed=...)`` (``gymnasium.utils.seeding.np_random``). ``reset(options={"poses": p})``
+starts the robots at ``p`` (``(n, 3)``, finite) instead of the random start (which is still drawn, so the
+random stream does not depend on it); other option keys are ignored.
 
 ## Version history
 * v0: initial (dynamics, rewards, spaces, the k-NN graph, and the fault model, which is off by default).
@@ -200,6 +212,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from ccbf_marl.types import Edges, States
+from ccbf_marl.validation import as_action_array
 from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm import shielded_kernels, world_kernels
@@ -270,10 +283,19 @@ class SwarmCommEnv(ParallelEnv):
         self.clip_count = 0
         self.num_moves = 0
         self._poses: States | None = None
+        # counts the times the poses were set from outside the dynamics (reset, the poses setter): a
+        # shield that sees it change re-synchronises its consensus (protocol: optional pose_epoch)
+        self.pose_epoch = 0
         self._renderer = None
         # the last observations as one (n, D) float32 array in agent order, whose rows are the values of
         # the observation dict (the shield reads it instead of re-stacking the dict; read-only use)
         self.observation_array: np.ndarray | None = None
+
+    def __getstate__(self) -> dict:
+        """Pickle without the render window (a matplotlib figure; it is made again on the next render)."""
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
 
     # -- spaces ------------------------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:
@@ -292,11 +314,21 @@ class SwarmCommEnv(ParallelEnv):
 
     @poses.setter
     def poses(self, value: States) -> None:
-        p = np.array(value, dtype=np.float64)
-        if p.shape != (self.n_robots, 3) or not np.all(np.isfinite(p)):
-            raise ValueError(f"poses must be a finite ({self.n_robots}, 3) array, got shape {p.shape}")
-        self._poses = p
+        self._poses = self._check_poses(value, "poses")
+        self.pose_epoch += 1          # a shield re-synchronises its consensus to poses set from outside
         self._update()
+
+    def _check_poses(self, value: Any, name: str) -> np.ndarray:
+        try:
+            p = np.array(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be a finite ({self.n_robots}, 3) array of [x, y, θ], got "
+                             f"{value!r}") from None
+        if p.shape != (self.n_robots, 3) or not np.all(np.isfinite(p)):
+            bad = "" if p.shape != (self.n_robots, 3) else " with non-finite entries"
+            raise ValueError(f"{name} must be a finite ({self.n_robots}, 3) array of [x, y, θ], got shape "
+                             f"{p.shape}{bad}")
+        return p
 
     def barrier_value(self) -> float:
         """The true ``B(x) = barrier.value(poses)`` at the current poses."""
@@ -315,6 +347,11 @@ class SwarmCommEnv(ParallelEnv):
     def imperfect_channel(self) -> bool:
         """Whether messages can be lost, delayed or noisy (the shield then exchanges via ``deliver``)."""
         return self.config.faults
+
+    @property
+    def message_noise(self) -> float:
+        """The standard deviation of the noise on every received value (the shield sizes a margin for it)."""
+        return self.config.message_noise
 
     @property
     def failed(self) -> np.ndarray:
@@ -346,8 +383,18 @@ class SwarmCommEnv(ParallelEnv):
 
     def _graph_edges(self) -> Edges:
         edges = edges_from_slots(self._nb.slots, self._nb.mask)
-        if self.config.graph == "knn_connected":
-            edges = connect_components(self._poses[:, :2], edges, self.config.neighbour_range)
+        failed = self.faults.failed
+        if not (self._can_fail and failed.any()):
+            if self.config.graph == "knn_connected":
+                edges = connect_components(self._poses[:, :2], edges, self.config.neighbour_range)
+            return edges
+        edges = self.faults.live_edges(edges)            # a failed robot does not communicate
+        if self.config.graph == "knn_connected":         # reconnect the live robots among themselves
+            live = np.flatnonzero(~failed)
+            index = np.full(self.n_robots, -1, dtype=np.intp)
+            index[live] = np.arange(live.size)
+            sub = connect_components(self._poses[live, :2], index[edges], self.config.neighbour_range)
+            edges = live[sub]                             # (live is sorted: i < j and the order are kept)
         return edges
 
     @property
@@ -373,7 +420,7 @@ class SwarmCommEnv(ParallelEnv):
         self._edges = None
         if self._any_faults:
             # links of failed robots leave the graph; the rest may drop this step
-            self._edges = self.faults.live_edges(self._graph_edges())
+            self._edges = self._graph_edges()
             self.faults.sample_links(len(self._edges), self.np_random)
         if not (self._can_fail and self.faults.failed.any()):
             self._b = self.barrier.value_from_sq(self._sq_base)   # = barrier.value(p), from terms at hand
@@ -412,20 +459,14 @@ class SwarmCommEnv(ParallelEnv):
                                  f"live agents are robot_0 … robot_{self.n_robots - 1}")
             missing = [a for a in self.agents if a not in actions]
             raise ValueError(f"{ENV_NAME}: no action for live agent(s) {missing}; every live agent must act")
-        try:  # fast path: one conversion of all rows (float32 → float64 is exact)
-            u = np.array([actions[a] for a in self.agents], dtype=np.float64)
-        except (ValueError, TypeError):
-            u = None
-        if u is None or u.shape != (self.n_robots, 2):
-            for a in self.agents:
-                try:
-                    r = np.asarray(actions[a], dtype=np.float64)
-                except (TypeError, ValueError):
-                    raise ValueError(f"{ENV_NAME}: action of {a} must be numeric, "
-                                     f"got {actions[a]!r}") from None
-                if r.shape != (2,):
-                    raise ValueError(f"{ENV_NAME}: action of {a} must have shape (2,), got shape {r.shape}")
-            raise ValueError(f"{ENV_NAME}: actions must be numeric arrays of shape (2,)")
+        try:  # fast path: one conversion of all rows (float32 → float64 is exact), real numbers only
+            u = as_action_array([actions[a] for a in self.agents], f"{ENV_NAME}: actions",
+                                (self.n_robots, 2))
+        except ValueError as err:
+            for a in self.agents:  # name the first robot whose action is bad
+                as_action_array(actions[a], f"{ENV_NAME}: action of {a}", (2,))
+            raise ValueError(f"{ENV_NAME}: actions must be real numeric arrays of shape (2,): {err}"
+                             ) from None
         self._require_finite(u)
         return u
 
@@ -438,14 +479,21 @@ class SwarmCommEnv(ParallelEnv):
     # -- PettingZoo API ----------------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None
               ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
-        """Start an episode; ``seed`` reseeds the env's generator, ``options`` is ignored."""
+        """Start an episode; ``seed`` reseeds the env's generator. ``options={"poses": (n, 3) array}``
+        starts the robots there instead of at random (the start is still drawn, so the random stream
+        is the same either way); other keys are ignored (PettingZoo's API test passes its own)."""
+        start = None if not options or options.get("poses") is None else self._check_poses(
+            options["poses"], 'reset(options={"poses": ...})')
         if seed is not None or self.np_random is None:
             self.np_random, self.np_random_seed = seeding.np_random(seed)
         self.agents = self.possible_agents[:]
         self._live = set(self.agents)
         self.num_moves = 0
         self.clip_count = 0
+        self.pose_epoch += 1
         self._poses = sample_start(self.np_random, self.config)
+        if start is not None:
+            self._poses = start
         self.faults.reset(self.np_random)
         self._update()
         self._reached = self._d_goal <= self.config.goal_radius
@@ -464,10 +512,11 @@ class SwarmCommEnv(ParallelEnv):
 
         The rest of the tuple is :meth:`step`'s. For wrappers that hold every action as an array
         already (the shield): it skips the per-agent conversions both ways, which at n = 1000 cost more
-        than the physics. Same validation as :meth:`step`: finite, shape ``(n, 2)``, else ValueError.
+        than the physics. Same validation as :meth:`step`: real numbers
+        (:func:`ccbf_marl.validation.as_action_array`), finite, shape ``(n, 2)``, else ValueError.
         """
         self._check_running()
-        u = np.asarray(actions, dtype=np.float64)
+        u = as_action_array(actions, f"{ENV_NAME}: step_array's actions")
         if u.shape != (self.n_robots, 2):
             raise ValueError(f"{ENV_NAME}: step_array needs actions of shape ({self.n_robots}, 2), got "
                              f"{u.shape}")

@@ -30,6 +30,7 @@ OUTPUTS = {
     "soak": lambda d: ["--json", str(d / "soak.json")],
     "bench_speed": lambda d: ["--json", str(d / "speed.json"), "--plot", str(d / "speed.png")],
     "bench_filter": lambda d: ["--json", str(d / "filter.json")],
+    "fault_matrix": lambda d: ["--out", str(d / "faults")],
 }
 
 # (script, the flags the message must name, argv): one representative bad value per flag
@@ -81,6 +82,11 @@ CASES: list[tuple[str, tuple[str, ...], tuple[str, ...]]] = [
     *(("bench_filter", (flag,), (flag, *values)) for flag, *values in [
         ("--sizes", "0"), ("--osqp-subset", "0"), ("--seconds", "-1"), ("--seconds", "nan"),
         ("--rounds", "0"), ("--gamma", "0"), ("--dt", "inf"), ("--seed", "-1")]),
+    *(("fault_matrix", (flag,), (flag, *values)) for flag, *values in [
+        ("--seeds", "0"), ("--n-robots", "1"), ("--steps", "0"), ("--fail-steps", "-1"), ("--doubles", "-1"),
+        ("--noise-levels", "0"), ("--noise-levels", "nan"), ("--first-seed", "-1"), ("--groups", "triple"),
+        ("--graph", "complete")]),
+    ("fault_matrix", ("--fail-steps", "--steps"), ("--steps", "100", "--fail-steps", "150")),
 ]
 
 # the three cases, and one command line per other script, run as real command lines
@@ -93,6 +99,7 @@ CLI_CASES = [
     ("reproduce_paper", ("--horizon",), ("--horizon", "nan")),
     ("demo", ("--max-cycles",), ("--max-cycles", "0")),
     ("soak", ("--steps",), ("--steps", "-1")),
+    ("fault_matrix", ("--doubles",), ("--doubles", "-3")),
     ("bench_speed", ("--pair-rounds",), ("--quick", "--pair-rounds", "0")),
     ("bench_filter", ("--rounds",), ("--quick", "--rounds", "-1")),
 ]

@@ -56,6 +56,25 @@ def test_non_numeric(env):
         env.step(acts)
 
 
+@pytest.mark.parametrize("bad", [np.array([None, 0.0], dtype=object), np.array(["0.05", "0.0"], dtype=object),
+                                 ["0.05", 0.0], np.array([0.05 + 0j, 0.0]), [0.05 + 1j, 0.0],
+                                 np.array([True, False]), [0.05, True], b"ab"])
+def test_objects_strings_complex_and_bools_are_not_actions(env, bad):
+    """numpy's float conversion parsed "0.05", made None NaN and dropped imaginary parts: all once
+    passed with status ok. Each is refused, naming the agent, and nothing reaches the env."""
+    acts = ok_actions(env) | {"robot_2": bad}
+    poses = env.unwrapped.poses.copy()
+    with pytest.raises(ValueError, match="CCBFShield: action of robot_2 must be numeric"):
+        env.step(acts)
+    np.testing.assert_array_equal(env.unwrapped.poses, poses)
+
+
+def test_object_arrays_of_real_numbers_are_actions(env):
+    acts = ok_actions(env) | {"robot_2": np.array([0.05, 0], dtype=object)}
+    _, _, _, _, infos = env.step(acts)
+    assert infos["robot_2"]["shield"]["status"] == "ok"
+
+
 @pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
 def test_non_finite_nominal_is_a_recorded_fault_not_a_crash(env, value):
     acts = ok_actions(env) | {"robot_0": np.array([value, 0.2])}
