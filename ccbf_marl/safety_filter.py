@@ -175,7 +175,7 @@ class SafetyFilter:
                 x, z[:, 0, 0], phi[:, 0, 0], u_nom, self.n, self.rho, self.dt, self.dynamics.v_max,
                 self.dynamics.w_max, self.barrier.radial_params, mode=kernels.MODE_CODES[self.mode],
                 gamma=self.gamma)
-            if self.mode == "sampled":
+            if self.mode != "off":
                 self._verify_compiled(x, z, phi, u, status, intervened)
             return FilterResult(u, status, intervened, clipped, delta, est)
         rows = x.shape[0]
@@ -220,18 +220,33 @@ class SafetyFilter:
         scale = np.abs(lhs) + np.abs(rhs) + np.sum(np.abs(self.barrier.outer_grad(c)) * spread, axis=(-2, -1))
         return lhs >= rhs - ROUNDING * scale
 
-    def _verify_compiled(self, x, w, phi, u, status, intervened) -> None:
-        """Check the compiled kernel's answers on the barrier object (its own ``phi`` and ``outer``); a row
-        that fails gets the fallback, or status ``infeasible`` where that fails too (in place)."""
-        ok = self.condition_holds(x, w, u, phi)
+    def _verify_compiled(self, x, z, phi, u, status, intervened) -> None:
+        """Check the compiled kernel's answers on the barrier object (its own ``phi``, ``outer`` and, in
+        continuous mode, gradients); a row that fails gets the fallback, or status ``infeasible`` where
+        that fails too (in place). Rows the kernel already gave the fallback (an invalid nominal, or no
+        admissible action) keep their status."""
+        ok = self._holds(x, z, u, phi) | (status == INVALID_NOMINAL) | (status == INFEASIBLE)
         if ok.all():
             return
         bad = np.flatnonzero(~ok)
         fallback = self.dynamics.fallback(u[bad])
         u[bad] = fallback
-        zero_ok = self.condition_holds(x[bad], w[bad], fallback, phi[bad])
+        zero_ok = self._holds(x[bad], z[bad], fallback, phi[bad])
         status[bad[~zero_ok]] = INFEASIBLE
         intervened[bad] = True
+
+    def _holds(self, x, z, u, phi) -> BoolArray:
+        """This mode's condition at ``u``, to the rounding of the quantities involved."""
+        if self.mode == "sampled":
+            return self.condition_holds(x, z, u, phi)
+        a, b = self.barrier.continuous_rows(x, z, self.gamma, self.n)
+        return self._holds_rows(np.einsum("id,idc->ic", a, self.dynamics.g(x)), b, u)
+
+    @staticmethod
+    def _holds_rows(A, b, u) -> BoolArray:
+        """``A·u ≥ b`` row by row, to the rounding of the quantities involved (continuous mode)."""
+        size = np.abs(b) + np.einsum("ic,ic->i", np.abs(A), np.abs(u))
+        return np.einsum("ic,ic->i", A, u) >= b - ROUNDING * size
 
     # -- modes -------------------------------------------------------------------------------------
     def _check(self, x, z, u):
@@ -272,8 +287,7 @@ class SafetyFilter:
                 failed = feasible & ~verified
             else:
                 u, ok = project_box_halfspace(u_c, lo, hi, A, b + SHRINK * size)
-        tol = ROUNDING * (np.abs(b) + np.einsum("ic,ic->i", np.abs(A), np.abs(u)))
-        ok &= np.einsum("ic,ic->i", A, u) >= b - tol
+        ok &= self._holds_rows(A, b, u)
         return u, ok, failed
 
     def _sampled(self, x, w, u_c, phi, rho):

@@ -128,7 +128,8 @@ observation, absent from the graph).
 ``graph="knn"``: the communication graph. ``"knn"`` is the k-NN union (the paper's |N_i| = 3), which
 can split the swarm into closed groups: safety holds, but consensus then averages within each group
 and a group can hold back forever. ``"knn_connected"`` adds the fewest shortest links that reconnect
-it (within ``neighbour_range``, if set); the observation's neighbour slots stay the k nearest.
+it (within ``neighbour_range``, if set; after failures, the live robots among themselves, since a failed
+robot does not relay); the observation's neighbour slots stay the k nearest.
 
 ``comm_model="disk"``: ``"disk"`` (the OR constraint, §V-A) or ``"probability"`` (the Gaussian link
 model, §V-B).
@@ -140,7 +141,9 @@ probability (probability model), metres, > 0.
 
 ``min_success=0.1``: q, the required swarm link success probability (probability model), in (0, 1).
 
-``margin=1e-6``: the barrier's margin ε (``Φ(c) = c − ε``), in [0, 0.01).
+``margin=1e-6``: the barrier's margin ε (``Φ(c) = c − ε``), in [``barrier.min_margin(n_robots)``, 0.01):
+the floor (1.1e-13 for the defaults, ``256·n·ε_mach·(r + ‖o‖_∞)²``) is the smallest margin the float
+arithmetic can honour, and a smaller one (0 included) is a ``ConfigError`` naming it.
 
 ``dynamics="unicycle"``: ``"unicycle"`` or ``"single_integrator"``.
 
@@ -187,8 +190,14 @@ direction, chosen at random, is lost).
 ``message_delay=0``: steps (integer ≥ 0) a message takes to arrive.
 
 ``message_noise=0.0``: standard deviation (≥ 0) of Gaussian noise added to every received value.
+``CCBFShield`` raises its filter's margin by ``noise_margin(n, σ) = 6·n·σ/√2`` for it; measured 0
+requirement-broken steps for σ from 1e-5 to 1e-2 (``scripts/fault_matrix.py``). With the defaults the
+shield refuses σ above ≈ 0.026 for the probability model (``ConfigError``: the barrier cannot carry the
+margin) and warns at reset above ≈ 0.04 for the disk model (the start is outside the raised barrier).
 
-``failures=None``: ``{"robot_i": step}``: robot i fails at that env step (before it moves).
+``failures=None``: ``{"robot_i": step}``: robot i fails at that env step (before it moves). The shield
+keeps the requirement while a live robot is in range after each failure (README, Reliability); the
+last robots in range failing breaks it, and the shield warns.
 
 ``failure_rate=0.0``: probability in [0, 1) that a live robot fails on a step.
 
@@ -199,6 +208,10 @@ random stream does not depend on it); other option keys are ignored.
 
 ## Version history
 * v0: initial (dynamics, rewards, spaces, the k-NN graph, and the fault model, which is off by default).
+  Revised without a version bump (dynamics, rewards, spaces and fault-free graphs unchanged): margins
+  below the arithmetic's floor, non-real actions and overflowing configs are refused;
+  ``reset(options={"poses": p})``; ``pose_epoch``; with failures, ``graph="knn_connected"`` reconnects the
+  live robots among themselves.
 """
 
 from __future__ import annotations

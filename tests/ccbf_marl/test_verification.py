@@ -127,3 +127,26 @@ def test_a_subclass_that_changes_phi_gets_its_own_constraint():
     assert default.condition_holds(x, w, a.u).all()
     parent = SafetyFilter(OrBarrier((0.0, 0.0), 0.5), Unicycle(), n, fused=False)(x, w, u)
     assert (np.abs(parent.u - a.u).max(axis=1) > 1e-9).sum() > 10     # the two constraints differ here
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="the compiled kernel needs numba")
+@pytest.mark.parametrize("mode", ["sampled", "continuous"])
+def test_the_compiled_kernels_answers_are_verified_on_the_barrier_object(mode):
+    """Give the kernel a parameter vector that disagrees with the barrier (the disc moved by 0.2 m): its
+    own check passes its answers, the barrier object's check must not, and no returned action may break
+    the barrier's own condition."""
+    n = 300
+    barrier = OrBarrier((0.0, 0.0), 0.5)
+    rng = np.random.default_rng(1)
+    x = swarm_near(rng, n, (0.0, 0.0), radius=0.5)
+    w = (barrier.margin + rng.uniform(0.0, 1e-3, (n, 1, 1))) / n      # estimates near 0: the filter binds
+    u = rng.uniform([0.0, -1.0], [0.1, 1.0], (n, 2))
+    honest = SafetyFilter(barrier, Unicycle(), n, mode=mode, dt=0.05 if mode == "sampled" else 1e-4)
+    assert honest.fused
+    barrier.radial_params = barrier.radial_params.copy()
+    barrier.radial_params[1] += 0.2                         # the kernel's copy of the centre is wrong
+    res = honest(x, w, u)
+    ok = honest._holds(x, w, res.u, barrier.phi(x)) | (res.status == 2)   # (2: infeasible, the fallback)
+    assert ok.all()
+    general = SafetyFilter(barrier, Unicycle(), n, mode=mode, dt=honest.dt, fused=False)(x, w, u)
+    assert (np.abs(general.u - res.u).max(axis=1) > 1e-9).sum() > 0  # the wrong kernel did answer wrongly

@@ -160,22 +160,24 @@ def test_poses_assigned_mid_episode_resynchronise_the_consensus():
     np.testing.assert_allclose(env.core.y.sum(), env.barrier.phi(base.poses).sum(), atol=1e-12)
 
 
-def test_resync_makes_every_estimate_the_true_barrier():
+def _shifted(seed, dx):
+    """A shielded env after reset whose robots were then moved by ``dx`` along x from outside."""
     env = CCBFShield(swarm_comm_v0.parallel_env())
-    env.reset(seed=1)
+    env.reset(seed=seed)
     p = env.unwrapped.poses.copy()
-    p[:, 0] += 0.1
+    p[:, 0] += dx
     env.unwrapped.poses = p
+    return env
+
+
+def test_resync_makes_every_estimate_the_true_barrier():
+    env = _shifted(1, 0.1)
     est = env.core.resync(env.unwrapped.poses)
     np.testing.assert_allclose(est, env.unwrapped.barrier_value(), atol=1e-12)
 
 
 def test_poses_assigned_outside_the_safe_set_warn_at_the_next_step():
-    env = CCBFShield(swarm_comm_v0.parallel_env())
-    env.reset(seed=0)
-    p = env.unwrapped.poses.copy()
-    p[:, 0] += 5.0
-    env.unwrapped.poses = p
+    env = _shifted(0, 5.0)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         env.step({a: np.zeros(2) for a in env.agents})
