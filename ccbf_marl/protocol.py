@@ -28,6 +28,12 @@ returns ``(FilterResult, observations with the shield's fields, estimates after 
 terminations, truncations, infos)``. ``tests/shield/test_fast_paths.py`` holds the shield's results with
 them to its results without them, bit for bit.
 
+Optional, for faults and outside changes: ``deliver(messages)`` with ``imperfect_channel`` (the message
+channel) and ``message_noise`` (its noise's standard deviation: the shield raises its margin by
+:func:`~ccbf_marl.shield_core.noise_margin`); ``failed`` with ``can_fail``; ``requirement_met()`` (the
+requirement itself, which judges violations); ``pose_epoch`` (an int that changes whenever the poses are
+set from outside the dynamics: the shield then re-synchronises its consensus).
+
 Who can talk is physics, so the graph is the env's; the shield only reads it. The message a robot
 sends its neighbours is its consensus value ``y_j`` and its degree ``deg_j`` (for the mixing weights).
 """

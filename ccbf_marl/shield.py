@@ -112,7 +112,8 @@ class CCBFShield(BaseParallelWrapper):
         # noisy messages spread the values: the filter's margin absorbs it (shield_core.noise_margin)
         sigma = float(getattr(base, "message_noise", 0.0)) if self._channel else 0.0
         self.noise_margin = noise_margin(n, sigma) if sigma > 0.0 and mode != "off" else 0.0
-        if self.noise_margin > 0.0 and self.barrier.with_margin(self.barrier.margin) is None:
+        margin = getattr(self.barrier, "margin", None)
+        if self.noise_margin > 0.0 and (margin is None or self.barrier.with_margin(margin) is None):
             warnings.warn(f"CCBFShield: the channel's message_noise = {sigma:g} spreads the robots' values, "
                           f"and {self.barrier!r} has no margin to raise for it "
                           "(ConsensusBarrier.with_margin): "
@@ -304,10 +305,11 @@ class CCBFShield(BaseParallelWrapper):
         est = self.core.resync(base.poses)
         self.stats.resyncs += 1
         live = self.core.live
-        if self.mode != "off" and live.any() and est[live].min() < 0.0:
+        met = getattr(base, "requirement_met", None)
+        outside = (not met()) if callable(met) else bool(live.any() and est[live].min() < 0.0)
+        if self.mode != "off" and outside:
             warnings.warn(f"CCBFShield step {self._t + 1}: the poses assigned from outside the dynamics are "
-                          f"outside the safe set (B(x) = {float(est[live].min()):.3g} < 0); the consensus "
-                          "was "
+                          "outside the safe set (the requirement is broken); the consensus was "
                           "re-synchronised but no action can undo a teleport. Assign safe poses, or start "
                           'there with reset(options={"poses": ...}).', GuaranteeWarning, stacklevel=3)
 

@@ -86,8 +86,9 @@ class ShieldCore:
         if not (noise_margin >= 0.0 and np.isfinite(noise_margin)):
             raise ConfigError(f"noise_margin must be a finite number >= 0, got {noise_margin!r}")
         if noise_margin > 0.0:
+            margin = getattr(barrier, "margin", None)
             try:
-                robust = barrier.with_margin(barrier.margin + noise_margin)
+                robust = None if margin is None else barrier.with_margin(margin + noise_margin)
             except ConfigError as err:
                 raise ConfigError(f"the noise margin μ = {noise_margin:.3g} (shield_core.noise_margin of the "
                                   f"message noise) cannot be carried by {barrier!r}: {err}. The noise is too "
