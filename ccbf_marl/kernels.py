@@ -40,6 +40,26 @@ OFF, SAMPLED, CONTINUOUS = 0, 1, 2
 MODE_CODES = {"off": OFF, "sampled": SAMPLED, "continuous": CONTINUOUS}   # the filter's mode names → codes
 
 
+def _phi_k(x, y, P):
+    """φ at the position ``(x, y)`` of the radial barrier with parameters ``P`` (``OrBarrier.phi``:
+    ``max(r² − ‖p − o‖², 0)``; ``RadialProbabilityBarrier.phi``: ``log(1 − p_max·e^{−‖p − o‖²/R²})``).
+    :func:`formulas_match` holds it to the barrier object's own ``phi``."""
+    px, py = x - P[1], y - P[2]
+    q2 = px * px + py * py
+    if P[0] == 0.0:
+        return max(P[3] - q2, 0.0)
+    return math.log1p(-P[5] * math.exp(-q2 / P[3]))
+
+
+def _outer_k(c, P):
+    """Φ(c) of the radial barrier with parameters ``P`` (``c − ε``, or ``1 − q − ε − e^c``), and |Φ'(c)|.
+    :func:`formulas_match` holds it to the barrier object's own ``outer``."""
+    if P[0] == 0.0:
+        return c - P[4], 1.0
+    e = math.exp(c)
+    return 1.0 - P[6] - P[4] - e, e
+
+
 def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mode):
     """One robot (plain Python floats; compiled by numba when available). Returns (v, ω, status, est,
     |Δv|, clipped, dx, dy). ``mode``: OFF (sanitise and clip only), SAMPLED (``w`` is the mixed value) or
@@ -48,10 +68,7 @@ def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mo
     none was computed."""
     kind, ox, oy, s2, eps = P[0], P[1], P[2], P[3], P[4]
     # estimate Σ_m Φ_m(n·w) and the fallback's verdict (it keeps φ: Φ(nw) ≥ ρΦ(nw) ⟺ Φ(nw) ≥ 0)
-    if kind == 0.0:
-        est = n * w - eps
-    else:
-        est = 1.0 - P[6] - eps - math.exp(n * w)
+    est = _outer_k(n * w, P)[0]
     rhs = rho * est
     zero_ok = _holds(x, y, 0.0, 0.0, 0.0, w, phi, n, rhs, P)   # the fallback keeps φ: Φ(nw) ≥ ρΦ(nw)
     om_ok = math.isfinite(om_raw)
@@ -157,17 +174,8 @@ def _holds(x, y, v, dx, dy, w, phi, n, rhs, P):
     """The sampled condition at speed v, to the rounding of the quantities involved
     (SafetyFilter.condition_holds for one robot; the next value ``w + (φ⁺ − φ)`` as the consensus forms
     it)."""
-    kind, ox, oy, s2, eps = P[0], P[1], P[2], P[3], P[4]
-    px, py = x + v * dx - ox, y + v * dy - oy
-    q2 = px * px + py * py
-    if kind == 0.0:
-        phi1 = max(s2 - q2, 0.0)
-        lhs = n * (w + (phi1 - phi)) - eps
-        grad = 1.0
-    else:
-        phi1 = math.log1p(-P[5] * math.exp(-q2 / s2))
-        grad = math.exp(n * (w + (phi1 - phi)))
-        lhs = 1.0 - P[6] - eps - grad
+    phi1 = _phi_k(x + v * dx, y + v * dy, P)
+    lhs, grad = _outer_k(n * (w + (phi1 - phi)), P)
     scale = abs(lhs) + abs(rhs) + grad * n * (abs(w) + abs(phi1) + abs(phi))
     return lhs >= rhs - ROUNDING * scale
 
@@ -281,6 +289,8 @@ FILTER_PARALLEL_MIN_ROWS = 256
 _FILTER_CHOOSERS: dict = {}
 
 if numba is not None:
+    _phi_k = numba.njit(cache=True)(_phi_k)
+    _outer_k = numba.njit(cache=True)(_outer_k)
     _holds = numba.njit(cache=True)(_holds)          # _robot (compiled or not) calls the compiled ones
     _continuous = numba.njit(cache=True)(_continuous)
     _robot_jit = numba.njit(cache=True, fastmath=False)(_robot)
@@ -328,6 +338,37 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backen
     else:
         _run_jit(*args)
     return out_u, out_status, out_est, out_delta, out_flags[:, 0], out_flags[:, 1]
+
+
+def formulas_match(params, phi, outer) -> bool:
+    """Whether the kernel's φ and Φ for ``params`` (:func:`_phi_k`, :func:`_outer_k`) are those of ``phi``
+    (states ``(m, 3)`` → ``(m, 1, 1)``) and ``outer`` (``(m, 1, 1)`` → ``(m, 1)``), a barrier object's own.
+
+    Checked on a fixed battery: positions uniform in the disc of 3 radii about the centre, on the circle
+    itself, and far away; values of ``c`` of both signs at the scales ``n·y`` takes. Equal to the rounding
+    (numpy's ``exp`` may differ from libm's by an ulp): a barrier whose formulas differ (a subclass that
+    declares the closed form but changes φ, parameters edited after construction) fails by far more.
+    """
+    rng = np.random.default_rng(0)
+    r = math.sqrt(params[3])
+    ang = rng.uniform(-math.pi, math.pi, 320)
+    rad = np.concatenate([3.0 * r * np.sqrt(rng.uniform(0.0, 1.0, 192)), np.full(64, r),
+                          rng.uniform(10.0, 1e3, 64) * r])
+    xs = np.column_stack([params[1] + rad * np.cos(ang), params[2] + rad * np.sin(ang), ang])
+    c = np.concatenate([rng.uniform(-30.0, 1.0, 128), rng.uniform(-1.0, 1.0, 64) * params[3] * 100.0])
+    try:
+        b_phi = np.asarray(phi(xs), dtype=np.float64).reshape(len(xs))
+        b_out = np.asarray(outer(c[:, None, None]), dtype=np.float64).reshape(len(c))
+    except (ValueError, TypeError):          # a shape other than one scalar term: not this kernel's barrier
+        return False
+    k_phi = np.array([_phi_k(float(x), float(y), params) for x, y in xs[:, :2]])
+    k_out = np.array([_outer_k(float(v), params)[0] for v in c])
+    eps = float(np.finfo(np.float64).eps)
+
+    def close(a, b):
+        return bool(np.all(np.abs(a - b) <= 8.0 * eps * (np.abs(a) + np.abs(b)) + 1e-300))
+
+    return close(k_phi, b_phi) and close(k_out, b_out)
 
 
 HAVE_NUMBA = numba is not None

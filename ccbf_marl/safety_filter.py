@@ -20,11 +20,15 @@ Modes:
 * ``"off"`` — no filtering; the nominal is still sanitised (non-finite → fallback, out of bounds →
   clipped) so nothing invalid reaches the env.
 
-Every answer is re-verified against the original condition, on the barrier object itself (its ``phi``
-and ``outer``), and the bounds; a row that fails gets the model's fallback (unicycle: stop and keep
-turning; single integrator: stand still) and a status. The compiled kernel runs only for a barrier
-whose class declares its closed form (:attr:`~ccbf_marl.barriers.ConsensusBarrier.has_closed_form`, not
-inherited by subclasses), and its answers are verified on the barrier object like the others'.
+Every answer is re-verified against the original condition and the bounds; a row that fails gets the
+model's fallback (unicycle: stop and keep turning; single integrator: stand still) and a status. The
+general path verifies on the barrier object itself (its ``phi`` and ``outer``). The compiled kernel runs
+only for a barrier whose class declares its closed form
+(:attr:`~ccbf_marl.barriers.ConsensusBarrier.has_closed_form`, not inherited by subclasses) and whose
+``phi`` and ``outer`` the kernel's formulas are shown to equal (:func:`ccbf_marl.kernels.formulas_match`,
+at construction and again whenever the barrier's parameters change); it verifies every answer inside
+the loop with those formulas. (Verifying each call in numpy instead would cost ~80 µs at n = 8, ten
+times the kernel's whole call.)
 
 Verification slack. The condition is accepted when ``lhs ≥ rhs − tol`` with ``tol`` the rounding of the
 quantities involved, ``ROUNDING·(|lhs| + |rhs| + n·Σ|∇Φ(c)|·(|w| + |φ(x⁺)| + |φ(x)|))``, never an absolute
@@ -44,7 +48,14 @@ import numpy as np
 from ccbf_marl import kernels
 from ccbf_marl.barriers import ConsensusBarrier
 from ccbf_marl.dynamics import Dynamics, SingleIntegrator, Unicycle
-from ccbf_marl.errors import ConfigError, GuaranteeWarning, check_choice, check_positive
+from ccbf_marl.errors import (
+    BarrierError,
+    CCBFWarning,
+    ConfigError,
+    GuaranteeWarning,
+    check_choice,
+    check_positive,
+)
 from ccbf_marl.solvers import (
     CLIPPED,
     INFEASIBLE,
@@ -138,6 +149,12 @@ class SafetyFilter:
         self._fused = bool(fused and kernels.HAVE_NUMBA and solver != "osqp"
                            and isinstance(dynamics, Unicycle)
                            and barrier.has_closed_form and hasattr(barrier, "radial_params"))
+        self._checked_params: bytes | None = None
+        if self._fused and not self._kernel_matches():
+            raise BarrierError(
+                f"{type(barrier).__name__} declares its closed form (CLOSED_FORM = True), but its phi or "
+                "outer differ from the compiled kernel's formulas for its radial_params: a subclass that "
+                "changes φ or Φ must not declare it (it then gets the general filter on its own formulas).")
 
     @property
     def fused(self) -> bool:
@@ -169,14 +186,12 @@ class SafetyFilter:
         held = hold is not None and bool(np.any(hold))
         rho = np.where(hold, 1.0, self.rho) if held else self.rho
         gamma = np.where(hold, 0.0, self.gamma) if held else self.gamma
-        if self._fused and not held:   # (a hold is rare: after a fault; the general path takes it)
+        if self._fused and not held and not self._kernel_stale():   # (a hold is rare: after a fault)
             phi = self.barrier.phi(x) if phi is None else phi
             u, status, est, delta, clipped, intervened = kernels.sampled_unicycle_radial(
                 x, z[:, 0, 0], phi[:, 0, 0], u_nom, self.n, self.rho, self.dt, self.dynamics.v_max,
                 self.dynamics.w_max, self.barrier.radial_params, mode=kernels.MODE_CODES[self.mode],
                 gamma=self.gamma)
-            if self.mode != "off":
-                self._verify_compiled(x, z, phi, u, status, intervened)
             return FilterResult(u, status, intervened, clipped, delta, est)
         rows = x.shape[0]
         valid = np.all(np.isfinite(u_nom), axis=1)
@@ -220,27 +235,25 @@ class SafetyFilter:
         scale = np.abs(lhs) + np.abs(rhs) + np.sum(np.abs(self.barrier.outer_grad(c)) * spread, axis=(-2, -1))
         return lhs >= rhs - ROUNDING * scale
 
-    def _verify_compiled(self, x, z, phi, u, status, intervened) -> None:
-        """Check the compiled kernel's answers on the barrier object (its own ``phi``, ``outer`` and, in
-        continuous mode, gradients); a row that fails gets the fallback, or status ``infeasible`` where
-        that fails too (in place). Rows the kernel already gave the fallback (an invalid nominal, or no
-        admissible action) keep their status."""
-        ok = self._holds(x, z, u, phi) | (status == INVALID_NOMINAL) | (status == INFEASIBLE)
-        if ok.all():
-            return
-        bad = np.flatnonzero(~ok)
-        fallback = self.dynamics.fallback(u[bad])
-        u[bad] = fallback
-        zero_ok = self._holds(x[bad], z[bad], fallback, phi[bad])
-        status[bad[~zero_ok]] = INFEASIBLE
-        intervened[bad] = True
+    def _kernel_matches(self) -> bool:
+        """Whether the compiled kernel's φ and Φ for the barrier's ``radial_params`` are the barrier object's
+        own ``phi`` and ``outer`` (:func:`ccbf_marl.kernels.formulas_match`); remembers the parameters."""
+        params = self.barrier.radial_params
+        self._checked_params = np.asarray(params, dtype=np.float64).tobytes()
+        return kernels.formulas_match(params, self.barrier.phi, self.barrier.outer)
 
-    def _holds(self, x, z, u, phi) -> BoolArray:
-        """This mode's condition at ``u``, to the rounding of the quantities involved."""
-        if self.mode == "sampled":
-            return self.condition_holds(x, z, u, phi)
-        a, b = self.barrier.continuous_rows(x, z, self.gamma, self.n)
-        return self._holds_rows(np.einsum("id,idc->ic", a, self.dynamics.g(x)), b, u)
+    def _kernel_stale(self) -> bool:
+        """True (and the general path from now on, with a warning) if the barrier's parameters changed
+        since they were checked and the kernel's formulas no longer match the barrier object's."""
+        if np.asarray(self.barrier.radial_params, dtype=np.float64).tobytes() == self._checked_params:
+            return False
+        if self._kernel_matches():
+            return False
+        self._fused = False
+        warnings.warn(f"{self.barrier!r}: its radial_params changed and the compiled kernel's formulas no "
+                      "longer match its phi and outer; the general filter runs from now on.", CCBFWarning,
+                      stacklevel=3)
+        return True
 
     @staticmethod
     def _holds_rows(A, b, u) -> BoolArray:

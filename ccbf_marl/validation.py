@@ -32,6 +32,7 @@ REAL_KINDS = "iuf"   # numpy dtype kinds of real numbers: signed and unsigned in
 EXPECTED = "real numbers (int or float; not bool, complex, str, bytes or None)"
 
 _DTYPE = operator.attrgetter("dtype")
+_F64 = np.dtype(np.float64)
 # the native-order real dtypes of at most 8 bytes (the fast path's set test; anything else, e.g. a
 # big-endian '>f8' or a long double, takes the general path, which accepts it too where it is real)
 _FAST_DTYPES = frozenset(np.dtype(c) for c in "bhilqpBHILQPefd")
@@ -73,6 +74,8 @@ def as_action_array(value: Any, name: str = "actions", shape: Sequence[int] | No
     ``np.array(rows, dtype=np.float64)``. Only other input (Python numbers, lists of them, object arrays)
     looks at its elements one by one.
     """
+    if type(value) is np.ndarray and value.dtype is _F64 and shape is None:
+        return value                                   # the usual case, first and cheapest
     if type(value) is np.ndarray:
         out = _from_ndarray(value, name, value)
     else:

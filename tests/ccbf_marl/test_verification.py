@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ccbf_marl import ConfigError, Unicycle, or_constraint, probability_constraint
+from ccbf_marl import BarrierError, CCBFWarning, ConfigError, Unicycle, or_constraint, probability_constraint
 from ccbf_marl.barriers import GaussianLink, OrBarrier
 from ccbf_marl.kernels import HAVE_NUMBA
 from ccbf_marl.safety_filter import SafetyFilter
@@ -129,24 +129,45 @@ def test_a_subclass_that_changes_phi_gets_its_own_constraint():
     assert (np.abs(parent.u - a.u).max(axis=1) > 1e-9).sum() > 10     # the two constraints differ here
 
 
+class LyingDisc(SmallerDisc):
+    """Changes φ and still declares the parent's closed form."""
+
+    CLOSED_FORM = True
+
+
+def test_a_class_that_declares_the_closed_form_with_other_formulas_is_refused():
+    with pytest.raises(BarrierError, match=r"declares its closed form.*differ from the compiled kernel"):
+        SafetyFilter(LyingDisc((0.0, 0.0), 0.5), Unicycle(), 8)
+
+
 @pytest.mark.skipif(not HAVE_NUMBA, reason="the compiled kernel needs numba")
 @pytest.mark.parametrize("mode", ["sampled", "continuous"])
-def test_the_compiled_kernels_answers_are_verified_on_the_barrier_object(mode):
-    """Give the kernel a parameter vector that disagrees with the barrier (the disc moved by 0.2 m): its
-    own check passes its answers, the barrier object's check must not, and no returned action may break
-    the barrier's own condition."""
+def test_the_kernel_is_dropped_when_the_barrier_no_longer_matches_it(mode):
+    """Parameters edited after construction (the disc's centre moved 0.2 m in the kernel's copy): the
+    next call notices, warns and runs the general filter, whose answers meet the barrier's own condition."""
     n = 300
     barrier = OrBarrier((0.0, 0.0), 0.5)
     rng = np.random.default_rng(1)
     x = swarm_near(rng, n, (0.0, 0.0), radius=0.5)
     w = (barrier.margin + rng.uniform(0.0, 1e-3, (n, 1, 1))) / n      # estimates near 0: the filter binds
     u = rng.uniform([0.0, -1.0], [0.1, 1.0], (n, 2))
-    honest = SafetyFilter(barrier, Unicycle(), n, mode=mode, dt=0.05 if mode == "sampled" else 1e-4)
-    assert honest.fused
+    dt = 0.05 if mode == "sampled" else 1e-4
+    f = SafetyFilter(barrier, Unicycle(), n, mode=mode, dt=dt)
+    assert f.fused
+    right = f(x, w, u)
     barrier.radial_params = barrier.radial_params.copy()
-    barrier.radial_params[1] += 0.2                         # the kernel's copy of the centre is wrong
-    res = honest(x, w, u)
-    ok = honest._holds(x, w, res.u, barrier.phi(x)) | (res.status == 2)   # (2: infeasible, the fallback)
-    assert ok.all()
-    general = SafetyFilter(barrier, Unicycle(), n, mode=mode, dt=honest.dt, fused=False)(x, w, u)
-    assert (np.abs(general.u - res.u).max(axis=1) > 1e-9).sum() > 0  # the wrong kernel did answer wrongly
+    barrier.radial_params[1] += 0.2
+    with pytest.warns(CCBFWarning, match="no longer match its phi and outer"):
+        res = f(x, w, u)
+    assert not f.fused
+    np.testing.assert_allclose(res.u, right.u, atol=1e-9)  # the general filter on the true barrier
+    wrong = SafetyFilter(OrBarrier((0.2, 0.0), 0.5), Unicycle(), n, mode=mode, dt=dt)(x, w, u)
+    assert (np.abs(wrong.u - res.u).max(axis=1) > 1e-9).sum() > 0  # the stale kernel would have differed
+
+
+def test_the_kernels_formulas_match_both_built_in_barriers():
+    from ccbf_marl.kernels import formulas_match
+    link = GaussianLink((1.0, 2.0), 0.7, 0.8)
+    for b in (or_constraint((0.3, -0.2), 0.5, 1e-6), probability_constraint(link, 0.2)):
+        assert formulas_match(b.radial_params, b.phi, b.outer)
+        assert not formulas_match(b.radial_params, SmallerDisc((0.3, -0.2), 0.5).phi, b.outer)
