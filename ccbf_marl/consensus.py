@@ -71,7 +71,15 @@ def apply_flows(flat: FloatArray, edges: Edges, into_i: FloatArray, into_j: Floa
 
 
 EXCHANGES = ("handshake", "naive")
-MAX_AGE = 64  # longest message delay (steps) the handshake remembers its own past values for
+MAX_AGE = 64  # the message delay (steps) the handshake's history starts sized for; it grows beyond (grow)
+
+
+def grow(history: deque, age: int) -> deque:
+    """``history`` with room for the values of ``age + 1`` steps ago (its length grows with the messages'
+    age, one step at a time, so no value a later message needs has been dropped)."""
+    if history.maxlen is not None and history.maxlen < age + 2:
+        return deque(history, maxlen=age + 2)
+    return history
 MAX_TRACKED = 4096  # largest swarm whose per-neighbour flows are tracked (dense n² floats)
 
 
@@ -196,6 +204,7 @@ class ConsensusFilter:
         flat = self.y.reshape(n, -1)
         values = np.asarray(values, dtype=float).reshape(len(e), 2, flat.shape[1])   # (E may be 0)
         ok = np.asarray(ok, dtype=bool).reshape(len(e), 2)
+        self._history = grow(self._history, int(age))
         self._history.append(flat.copy())
         if exchange == "handshake":
             both = ok[:, 0] & ok[:, 1]

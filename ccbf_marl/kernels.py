@@ -327,7 +327,8 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backen
     out_flags = np.empty((N, 2), dtype=np.bool_)
     if backend == "numba" and _run_jit is None:
         raise ImportError("backend='numba' needs numba: pip install 'ccbf-marl[fast]'")
-    args = (np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(w, dtype=np.float64),
+    # (writable: an env's poses may come as a read-only view, a type of its own to numba, compiled again)
+    args = (np.require(x, np.float64, ("C", "W")), np.ascontiguousarray(w, dtype=np.float64),
             np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
             float(n), float(rho), float(gamma), float(dt), float(vmax), float(wmax), params, int(mode), out_u,
             out_status, out_est, out_delta, out_flags)

@@ -111,23 +111,18 @@ class CCBFShield(BaseParallelWrapper):
         # faults can leave estimates negative (a repair, stale or noisy messages): hold then (ShieldCore);
         # noisy messages spread the values: the filter's margin absorbs it (shield_core.noise_margin)
         sigma = float(getattr(base, "message_noise", 0.0)) if self._channel else 0.0
-        self.noise_margin = noise_margin(n, sigma) if sigma > 0.0 and mode != "off" else 0.0
-        margin = getattr(self.barrier, "margin", None)
-        if self.noise_margin > 0.0 and (margin is None or self.barrier.with_margin(margin) is None):
-            warnings.warn(f"CCBFShield: the channel's message_noise = {sigma:g} spreads the robots' values, "
-                          f"and {self.barrier!r} has no margin to raise for it "
-                          "(ConsensusBarrier.with_margin): "
-                          "the requirement may break on noise.", GuaranteeWarning, stacklevel=2)
-            self.noise_margin = 0.0
-        hold = n if (self._channel or self._can_fail) and mode != "off" else None
+        mu = noise_margin(n, sigma) if sigma > 0.0 and mode != "off" else 0.0
+        hold = 2 * n if (self._channel or self._can_fail) and mode != "off" else None
         self.core = ShieldCore(self.barrier, base.dynamics, n, base.dt, gamma=gamma, k_L=k_L, mode=mode,
                                solver=solver, exchange=exchange, track_flows=self._can_fail, hold_steps=hold,
-                               noise_margin=self.noise_margin)
+                               noise_margin=mu)
+        self.noise_margin = self.core.noise_margin   # 0 where the barrier has no margin to raise (warned)
         self.mode, self.gamma, self.k_L = mode, gamma, k_L
         self.log = ViolationLog(log_all=log_all)
         self.stats = EpisodeStats()
         self.episode = -1
         self._t = 0
+        self._pose_epoch = None
         self._K = self.barrier.n_terms * self.barrier.width
         self._k = int(base.neighbours)
         extra = self._K * (1 + self._k) + 1

@@ -15,13 +15,15 @@ Faults (all optional, set by the shield when its env can have them):
   a robot failure, a delayed or a noisy message can leave some robot's estimate negative while another
   robot's overstates B, and that robot would then lower its φ on a budget the swarm does not have. So a
   robot whose mixed estimate is negative, or that has just handed back a failed neighbour's flows,
-  *holds* until step ``t + H``: it keeps its own contribution (its condition with ``ρ = 1``, which the
-  fallback always meets, so it is never infeasible). The expiry step travels in every message (a small
-  integer field beside ``y``, over the same links and with the same delay), and a robot holds while any
-  expiry it heard is in the future: the hold spreads one hop per step, in the same messages that carry the
-  distorted values, so a robot whose mixed value a fault touched has heard of it. While everyone holds,
-  ``Σ_m Φ_m`` of every robot never decreases, so B(x) never decreases (monotone Φ); once every estimate is
-  ``≥ 0`` again, it stays so, and the holds expire. ``H = n`` covers a connected graph's diameter.
+  *holds* until step ``t + H·(1 + a)`` (``a`` the age of this step's messages): it keeps its own
+  contribution (its condition with ``ρ = 1``, which the fallback always meets, so it is never
+  infeasible). The expiry step travels in every message (a small integer field beside ``y``, over the
+  same links and with the same delay), and a robot holds while any expiry it heard is in the future: the
+  hold spreads one hop per ``1 + a`` steps, in the same messages that carry the distorted values, so a
+  robot whose mixed value a fault touched has heard of it. While everyone holds, ``Σ_m Φ_m`` of every
+  robot never decreases, so B(x) never decreases (monotone Φ); once every estimate is ``≥ 0`` again, it
+  stays so, and the holds expire. The shield takes ``H = 2n`` hops: a connected graph's diameter is
+  below n, and the factor 2 leaves room for dropped links (measured: README, Reliability).
 * **Noise margin** (``noise_margin=μ``). The filter enforces the barrier with its margin raised by μ
   (:meth:`~ccbf_marl.barriers.ConsensusBarrier.with_margin`), so that the spread that noisy messages
   leave between the robots' values (``n·|y_i − ȳ|``) cannot carry the last robot in range out:
@@ -37,9 +39,9 @@ import numpy as np
 
 from ccbf_marl import consensus_kernels
 from ccbf_marl.barriers import ConsensusBarrier
-from ccbf_marl.consensus import EXCHANGES, MAX_AGE, ConsensusFilter
+from ccbf_marl.consensus import EXCHANGES, MAX_AGE, ConsensusFilter, grow
 from ccbf_marl.dynamics import Dynamics
-from ccbf_marl.errors import ConfigError, GuaranteeWarning, check_choice
+from ccbf_marl.errors import BarrierError, ConfigError, GuaranteeWarning, check_choice
 from ccbf_marl.safety_filter import FilterResult, SafetyFilter
 from ccbf_marl.types import BoolArray, Controls, Edges, FloatArray, Locals, States
 
@@ -84,19 +86,23 @@ class ShieldCore:
                  exchange: str = "handshake", track_flows: bool = False, hold_steps: int | None = None,
                  noise_margin: float = 0.0) -> None:
         if not (noise_margin >= 0.0 and np.isfinite(noise_margin)):
-            raise ConfigError(f"noise_margin must be a finite number >= 0, got {noise_margin!r}")
+            raise ConfigError(f"noise_margin (the margin for the message noise, shield_core.noise_margin) "
+                              f"must be a finite number >= 0, got {noise_margin!r}: lower message_noise")
         if noise_margin > 0.0:
             margin = getattr(barrier, "margin", None)
             try:
                 robust = None if margin is None else barrier.with_margin(margin + noise_margin)
-            except ConfigError as err:
+            except (ConfigError, BarrierError) as err:
                 raise ConfigError(f"the noise margin μ = {noise_margin:.3g} (shield_core.noise_margin of the "
                                   f"message noise) cannot be carried by {barrier!r}: {err}. The noise is too "
                                   "large for this barrier; lower message_noise.") from None
             if robust is None:
-                raise ConfigError(f"noise_margin={noise_margin!r} needs a barrier with a margin to raise; "
-                                  f"{barrier!r} has none (ConsensusBarrier.with_margin)")
-            barrier = robust
+                warnings.warn(f"noisy messages spread the robots' values, and {barrier!r} has no margin to "
+                              "raise for it (no with_margin of its own class): the requirement may break on "
+                              "noise.", GuaranteeWarning, stacklevel=3)
+                noise_margin = 0.0
+            else:
+                barrier = robust
         if hold_steps is not None and (int(hold_steps) != hold_steps or hold_steps < 1):
             raise ConfigError(f"hold_steps must be an integer >= 1 or None, got {hold_steps!r}")
         self.barrier = barrier
@@ -112,6 +118,7 @@ class ShieldCore:
         self.hold_until: np.ndarray | None = None        # (n,) int: the latest hold expiry each robot heard
         self.held: np.ndarray | None = None              # (n,) bool: who held at the last decision
         self._sent_holds: deque = deque(maxlen=MAX_AGE + 1)   # past hold_until, for delayed messages
+        #                                                    (grows with the messages' age, see _hold)
 
     def reset(self, x: States) -> Locals:
         """Start the consensus at ``y(0) = φ(x(0))``; warns if the start voids the guarantee.
@@ -124,6 +131,7 @@ class ShieldCore:
         self.hold_until = np.zeros(len(y), dtype=np.int64)
         self.held = np.zeros(len(y), dtype=bool)
         self._sent_holds.clear()
+        self._age = 0
         self.n = self._n0
         self.filter.set_swarm_size(self.n)
         self._check_start(self.estimates)
@@ -173,7 +181,6 @@ class ShieldCore:
         """This step's holds (module docstring): each robot takes the latest expiry it heard, sent with the
         messages (same links, same age), and a robot whose own estimate is negative sets ``t + H``."""
         sent_now = self.hold_until.copy()
-        self._sent_holds.append(sent_now)
         e = np.asarray(edges, dtype=np.intp).reshape(-1, 2)
         if delivery is None:
             ok = np.ones((len(e), 2), dtype=bool) if edge_mask is None else np.repeat(
@@ -181,12 +188,15 @@ class ShieldCore:
             age = 0
         else:
             ok, age = np.asarray(delivery[1], dtype=bool).reshape(len(e), 2), int(delivery[2])
+        self._sent_holds = grow(self._sent_holds, age)
+        self._sent_holds.append(sent_now)
         sent = self._sent_holds[-1 - min(age, len(self._sent_holds) - 1)]
         heard = sent_now.copy()
         np.maximum.at(heard, e[ok[:, 0], 0], sent[e[ok[:, 0], 1]])     # i heard j
         np.maximum.at(heard, e[ok[:, 1], 1], sent[e[ok[:, 1], 0]])     # j heard i
         negative = self.live & (self.barrier.estimates(z, self.n) < 0.0)
-        heard[negative] = np.maximum(heard[negative], self.t + self.hold_steps)
+        heard[negative] = np.maximum(heard[negative], self.t + self.hold_steps * (1 + age))
+        self._age = age
         self.hold_until = heard
         self.held = self.live & (heard >= self.t)
         return self.held
@@ -200,7 +210,8 @@ class ShieldCore:
         if self.hold_steps is not None and self.consensus.flows is not None:
             # the robots that hand back a failed neighbour's flows hold (module docstring)
             touched = np.any(self.consensus.flows[:, robots] != 0.0, axis=(1, 2))
-            self.hold_until[touched] = np.maximum(self.hold_until[touched], self.t + self.hold_steps)
+            until = self.t + self.hold_steps * (1 + self._age)
+            self.hold_until[touched] = np.maximum(self.hold_until[touched], until)
         self.consensus.remove(robots)
         self.live[robots] = False
         self.n = int(self.live.sum())

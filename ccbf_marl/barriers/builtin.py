@@ -121,7 +121,25 @@ def _rounding_floor(n: int, scale: float) -> float:
     return MARGIN_ULPS * max(int(n), 1) * float(np.finfo(float).eps) * scale
 
 
-class OrBarrier(ConsensusBarrier):
+class _Frozen:
+    """Refuses to rebind the parameters once built (φ, Φ, the closed forms and the compiled kernel's
+    ``radial_params`` are all derived from them: build a new barrier, or use ``with_margin``)."""
+
+    _PARAMETERS = ("center", "radius", "margin", "link", "q", "radial_params")
+
+    def __setattr__(self, name, value):
+        if name in self._PARAMETERS and getattr(self, "_built", False):
+            raise AttributeError(f"{type(self).__name__}.{name} cannot be changed after construction: "
+                                 "build a new barrier (or with_margin for another margin)")
+        object.__setattr__(self, name, value)
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+class OrBarrier(_Frozen, ConsensusBarrier):
     """At least one robot within ``radius`` of ``center`` (eqs. 17–21), with a margin.
 
     ``φ_i = max(r² − ‖p_i − o‖², 0)``, generalised derivative ``d_φ = −2(p_i − o)`` inside the disc and
@@ -134,7 +152,7 @@ class OrBarrier(ConsensusBarrier):
     CLOSED_FORM = True   # sampled_sq_radius and radial_params are this class's φ and Φ (not inherited)
 
     def __init__(self, center, radius: float, margin: float = 1e-6, max_margin: float = MAX_MARGIN) -> None:
-        self.center = _center(center)
+        self.center = _read_only(_center(center))
         self.radius = check_positive("radius", radius)
         self.margin = _margin(margin, max_margin)
         o, r2, eps = self.center, self.radius * self.radius, self.margin
@@ -148,15 +166,20 @@ class OrBarrier(ConsensusBarrier):
                     sample_range=(-10.0 * r2, 10.0 * r2), name="or")
         super().__init__([term], name="or_constraint")
         # (kind, ox, oy, r², ε, unused…): the fused kernels of ccbf_marl.kernels evaluate φ and Φ from these
-        self.radial_params = np.array([0.0, o[0], o[1], r2, eps, 0.0, 0.0])
+        self.radial_params = _read_only(np.array([0.0, o[0], o[1], r2, eps, 0.0, 0.0]))
+        self._built = True
 
     def min_margin(self, n: int) -> float:
-        """``MARGIN_ULPS·n·ε_mach·(r + ‖o‖_∞)²``: φ is computed from coordinates of size ``r + ‖o‖_∞`` to a
-        few rounding units of their square, and the n robots' values are summed (Σy = Σφ)."""
-        scale = self.radius + float(np.max(np.abs(self.center)))
-        return _rounding_floor(n, scale * scale)
+        """``MARGIN_ULPS·n·ε_mach·r·(r + 2‖o‖_∞)``: near the disc's edge, φ = r² − ‖p − o‖² carries the
+        rounding of coordinates of size ``‖o‖_∞ + r`` times the distance r, plus that of r², and the n robots'
+        values are summed (Σy = Σφ)."""
+        return _rounding_floor(n, self.radius * (self.radius + 2.0 * float(np.max(np.abs(self.center)))))
 
-    def with_margin(self, margin: float) -> OrBarrier:
+    def with_margin(self, margin: float) -> OrBarrier | None:
+        """This barrier with another margin; ``None`` for a subclass without a ``with_margin`` of its own (a
+        subclass may have changed φ or Φ, and the parent's copy would enforce the parent's constraint)."""
+        if type(self) is not OrBarrier:
+            return None
         return OrBarrier(self.center, self.radius, margin, max_margin=np.inf)
 
     # Direct formulas for the two hottest calls (same values as the Term-based ones, fewer numpy calls;
@@ -182,19 +205,22 @@ class OrBarrier(ConsensusBarrier):
         return self.center, d2
 
 
-class ProbabilityBarrier(ConsensusBarrier):
+class ProbabilityBarrier(_Frozen, ConsensusBarrier):
     """``1 − Π_i(1 − p(x_i)) − q − margin ≥ 0`` (eqs. 22–25) for any success-probability model p.
 
     ``Φ(c) = 1 − q − margin − e^c`` and ``φ_i = log(1 − p(x_i))``: Φ is monotone decreasing (Theorem 2)
     and concave (Theorem 1). The filter searches the sampled condition numerically.
     """
 
-    def __init__(self, link: ProbabilityModel, q: float, margin: float) -> None:
-        self.link, self.q, self.margin = link, q, margin
+    def __init__(self, link: ProbabilityModel, q: float, margin: float,
+                 max_margin: float = MAX_MARGIN) -> None:
+        q = check_open_unit("q", q)
+        self.link, self.q, self.margin = link, q, _margin(margin, min(max_margin, 1.0 - q))
         term = Term(outer=_TopMinusExp(1.0 - q - margin), outer_grad=_minus_exp, inner=_LogFailure(link),
                     inner_jac=_LogFailureJacobian(link), concave=True, monotone="decreasing",
                     sample_range=(-30.0, 1.0), name="probability")
         super().__init__([term], name="probability_constraint")
+        self._built = type(self) is ProbabilityBarrier   # (the radial subclass adds its parameters first)
 
     def min_margin(self, n: int) -> float:
         """``MARGIN_ULPS·n·ε_mach·s`` with ``s = max(1, |log(1 − p_max)|, p_max/(1 − p_max))``, the size of φ
@@ -202,8 +228,12 @@ class ProbabilityBarrier(ConsensusBarrier):
         p_max = float(getattr(self.link, "p_max", 0.9))
         return _rounding_floor(n, max(1.0, abs(np.log1p(-p_max)), p_max / (1.0 - p_max)))
 
-    def with_margin(self, margin: float) -> ProbabilityBarrier:
-        return type(self)(self.link, self.q, _margin(margin, cap=1.0 - self.q))
+    def with_margin(self, margin: float) -> ProbabilityBarrier | None:
+        """This barrier with another margin (below ``1 − q``); ``None`` for a subclass without a
+        ``with_margin`` of its own (see :meth:`OrBarrier.with_margin`)."""
+        if type(self) not in (ProbabilityBarrier, RadialProbabilityBarrier):
+            return None
+        return type(self)(self.link, self.q, margin, max_margin=1.0)
 
 
 class RadialProbabilityBarrier(ProbabilityBarrier):
@@ -212,11 +242,13 @@ class RadialProbabilityBarrier(ProbabilityBarrier):
 
     CLOSED_FORM = True   # sampled_sq_radius and radial_params are this class's φ and Φ (not inherited)
 
-    def __init__(self, link: GaussianLink, q: float, margin: float) -> None:
-        super().__init__(link, q, margin)
-        self.center = np.asarray(link.center)
+    def __init__(self, link: GaussianLink, q: float, margin: float, max_margin: float = MAX_MARGIN) -> None:
+        super().__init__(link, q, margin, max_margin)
+        self.center = _read_only(np.array(link.center, dtype=float))
         # (kind, ox, oy, R², ε, p_max, q): see OrBarrier.radial_params
-        self.radial_params = np.array([1.0, *self.center, link.radius**2, margin, link.p_max, q])
+        self.radial_params = _read_only(np.array([1.0, *self.center, link.radius**2, self.margin, link.p_max,
+                                                  self.q]))
+        self._built = True
 
     def phi(self, x: States) -> Locals:
         dx, dy = x[:, 0] - self.center[0], x[:, 1] - self.center[1]

@@ -320,10 +320,13 @@ class SwarmCommEnv(ParallelEnv):
     # -- the protocol the shield reads --------------------------------------------------------------
     @property
     def poses(self) -> States:
-        """``(n, 3)`` float64 ``[x, y, θ]`` in agent order; assigning it recomputes graph, links and B."""
+        """``(n, 3)`` float64 ``[x, y, θ]`` in agent order, a read-only view (writing into it would leave
+        the graph, the links, B and a shield's consensus stale); assigning it recomputes them all."""
         if self._poses is None:
             raise RuntimeError(f"{ENV_NAME}: no poses before reset(); call reset() first")
-        return self._poses
+        view = self._poses.view()
+        view.flags.writeable = False
+        return view
 
     @poses.setter
     def poses(self, value: States) -> None:
@@ -332,11 +335,7 @@ class SwarmCommEnv(ParallelEnv):
         self._update()
 
     def _check_poses(self, value: Any, name: str) -> np.ndarray:
-        try:
-            p = np.array(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name} must be a finite ({self.n_robots}, 3) array of [x, y, θ], got "
-                             f"{value!r}") from None
+        p = np.array(as_action_array(value, name), dtype=np.float64)    # real numbers only, a fresh copy
         if p.shape != (self.n_robots, 3) or not np.all(np.isfinite(p)):
             bad = "" if p.shape != (self.n_robots, 3) else " with non-finite entries"
             raise ValueError(f"{name} must be a finite ({self.n_robots}, 3) array of [x, y, θ], got shape "

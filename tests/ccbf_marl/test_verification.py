@@ -143,8 +143,9 @@ def test_a_class_that_declares_the_closed_form_with_other_formulas_is_refused():
 @pytest.mark.skipif(not HAVE_NUMBA, reason="the compiled kernel needs numba")
 @pytest.mark.parametrize("mode", ["sampled", "continuous"])
 def test_the_kernel_is_dropped_when_the_barrier_no_longer_matches_it(mode):
-    """Parameters edited after construction (the disc's centre moved 0.2 m in the kernel's copy): the
-    next call notices, warns and runs the general filter, whose answers meet the barrier's own condition."""
+    """Parameters changed behind the kernel's back (the disc's centre moved 0.2 m in the kernel's copy;
+    the built-ins refuse that, a user's own class may not): the next call notices, warns and runs the
+    general filter on the barrier's own formulas."""
     n = 300
     barrier = OrBarrier((0.0, 0.0), 0.5)
     rng = np.random.default_rng(1)
@@ -155,8 +156,9 @@ def test_the_kernel_is_dropped_when_the_barrier_no_longer_matches_it(mode):
     f = SafetyFilter(barrier, Unicycle(), n, mode=mode, dt=dt)
     assert f.fused
     right = f(x, w, u)
-    barrier.radial_params = barrier.radial_params.copy()
-    barrier.radial_params[1] += 0.2
+    moved = barrier.radial_params.copy()
+    moved[1] += 0.2
+    object.__setattr__(barrier, "radial_params", moved)
     with pytest.warns(CCBFWarning, match="no longer match its phi and outer"):
         res = f(x, w, u)
     assert not f.fused
@@ -171,3 +173,18 @@ def test_the_kernels_formulas_match_both_built_in_barriers():
     for b in (or_constraint((0.3, -0.2), 0.5, 1e-6), probability_constraint(link, 0.2)):
         assert formulas_match(b.radial_params, b.phi, b.outer)
         assert not formulas_match(b.radial_params, SmallerDisc((0.3, -0.2), 0.5).phi, b.outer)
+
+
+def test_the_built_in_barriers_parameters_cannot_change_after_construction():
+    """φ, Φ, the closed forms and the kernel's radial_params all derive from them (a writable centre let
+    the kernel and the barrier object disagree in review)."""
+    b = or_constraint((0.0, 0.0), 0.5)
+    for name, value in (("radius", 0.3), ("margin", 1e-3), ("center", np.zeros(2))):
+        with pytest.raises(AttributeError, match=f"OrBarrier.{name} cannot be changed"):
+            setattr(b, name, value)
+    for arr in (b.center, b.radial_params):
+        with pytest.raises(ValueError, match="read-only"):
+            arr[0] = 1.0
+    p = probability_constraint(GaussianLink((0.0, 0.0), 0.5, 0.9), 0.1)
+    with pytest.raises(AttributeError, match="cannot be changed"):
+        p.q = 0.5

@@ -51,6 +51,23 @@ def test_a_failure_out_of_range_does_not_make_the_robot_in_range_leave(policy, s
                                atol=1e-12)
 
 
+@pytest.mark.parametrize("kw", [dict(message_delay=5, failures={"robot_2": 350}),
+                                dict(message_delay=2, link_drop=0.3, failures={"robot_2": 250})])
+def test_a_failure_with_delayed_messages_holds(kw):
+    """A hold that lasted n steps reached only n/(1 + delay) hops: the robot in range let it lapse and
+    drove out (34 and 122 broken steps in review). It now lasts 2n hops of 1 + delay steps each."""
+    broken, env = episode("adversarial", 1, steps=400, **kw)
+    assert broken == 0 and env.stats.holds > 0
+
+
+def test_delays_longer_than_the_history_it_started_with_keep_the_guarantee():
+    """The handshake's history held 65 steps: at delay 200 a neighbour's 200-step-old value was paired
+    with the robot's own 64-step-old one (925 broken steps in review). The history grows with the age."""
+    broken, env = episode("goto", 0, steps=700, message_delay=200)
+    assert broken == 0
+    np.testing.assert_allclose(env.core.y.sum(), env.barrier.phi(env.unwrapped.poses).sum(), atol=1e-12)
+
+
 @pytest.mark.parametrize("failures, seed", [({"robot_5": 138, "robot_4": 154}, 3),
                                             ({"robot_2": 154, "robot_1": 156}, 4)])
 def test_double_failures_hold_on_the_connected_graph(failures, seed):
@@ -78,7 +95,8 @@ def test_the_last_robot_in_range_failing_is_reported_not_hidden():
 
 
 def test_the_hold_travels_one_hop_per_step_in_the_messages():
-    """A chain 0-1-2-3-4: robot 0's negative estimate holds robot k from step k on (ShieldCore._hold)."""
+    """A chain 0-1-2-3-4: robot 0's negative estimate holds robot k from step k on, and not before
+    (ShieldCore._hold: the expiry travels in the messages, one hop per step without delay)."""
     n = 5
     barrier = or_constraint((0.0, 0.0), 1.0)
     core = ShieldCore(barrier, Unicycle(), n, 0.05, hold_steps=n)
@@ -102,7 +120,7 @@ def test_the_hold_travels_one_hop_per_step_in_the_messages():
         core.consensus.w = None
         seen.append(core.held.copy())
     for t, held in enumerate(seen):
-        assert held[: t + 1].all()                              # robot k holds from step k (0-based) on
+        assert held.tolist() == [k <= t for k in range(n)]     # robot k holds from step k (0-based) on
 
 
 # -- 4. message noise --------------------------------------------------------------------------------------
@@ -115,6 +133,24 @@ def test_message_noise_does_not_break_the_requirement(comm_model, policy, sigma)
     assert broken == 0
     assert env.noise_margin == pytest.approx(noise_margin(8, sigma))
     assert env.core.barrier.margin == pytest.approx(env.barrier.margin + env.noise_margin)
+
+
+def test_a_subclass_keeps_its_own_barrier_on_a_noisy_channel():
+    """The noise margin's copy of the barrier was the built-in parent: a subclass's own constraint was then
+    replaced by the parent's (332 of 400 steps broke its barrier in review). Now it keeps its class, warned
+    that no margin could be raised for it."""
+    from ccbf_marl.barriers import OrBarrier
+
+    class SmallDisc(OrBarrier):
+        def phi(self, x):
+            d2 = (x[:, 0] - self.center[0]) ** 2 + (x[:, 1] - self.center[1]) ** 2
+            return np.maximum(0.3**2 - d2, 0.0)[:, None, None]
+
+    env = swarm_comm_v0.parallel_env(message_noise=1e-4)
+    with pytest.warns(GuaranteeWarning, match="no margin to raise"):
+        shield = CCBFShield(env, barrier=SmallDisc((0.0, 0.0), 0.5))
+    assert type(shield.core.barrier) is SmallDisc and shield.noise_margin == 0.0
+    assert not shield.core.filter.fused
 
 
 def test_the_noise_margin_keeps_the_heuristic_moving():
@@ -168,6 +204,25 @@ def _shifted(seed, dx):
     p[:, 0] += dx
     env.unwrapped.poses = p
     return env
+
+
+def test_writing_into_the_poses_array_is_refused():
+    """An in-place write bypassed pose_epoch and left the env's graph, links and requirement stale (145
+    broken steps in review): the array the env hands out is read-only."""
+    env = CCBFShield(swarm_comm_v0.parallel_env())
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="read-only"):
+        env.unwrapped.poses[0, 0] = 5.0
+
+
+@pytest.mark.parametrize("bad", [[["0.1", "0", "0"]] * 8, np.ones((8, 3), dtype=bool), np.full((8, 3), 1j)])
+def test_poses_must_be_real_numbers(bad):
+    env = swarm_comm_v0.parallel_env()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="poses must be numeric"):
+        env.poses = bad
+    with pytest.raises(ValueError, match=r"reset\(options=\{\"poses\": \.\.\.\}\) must be numeric"):
+        env.reset(options={"poses": bad})
 
 
 def test_resync_makes_every_estimate_the_true_barrier():
