@@ -152,12 +152,17 @@ def check_choices(args: Args) -> str | None:
     return None
 
 
+MAX_SWEEP_STEPS = 10**7   # an episode of the sweep is at most this many steps (the env's max_cycles)
+
+
 def check_sweep(args: Args) -> str | None:
-    """Each point of the sweep has a finite step count ``ceil(--sweep-horizon / dt)``."""
-    bad = [dt for dt in args.sweep_dts if not math.isfinite(args.sweep_horizon / dt)]
+    """Each point of the sweep has a step count ``ceil(--sweep-horizon / dt)`` of at most
+    ``MAX_SWEEP_STEPS`` (finite, and an episode that ends)."""
+    bad = [dt for dt in args.sweep_dts
+           if not (math.isfinite(args.sweep_horizon / dt) and args.sweep_horizon / dt <= MAX_SWEEP_STEPS)]
     if args.dt_sweep and bad:
-        return (f"arguments --sweep-horizon, --sweep-dts: --sweep-horizon / dt must be a finite number of "
-                f"steps, got {args.sweep_horizon:g} / {bad[0]:g}")
+        return (f"arguments --sweep-horizon, --sweep-dts: --sweep-horizon / dt must be at most "
+                f"{MAX_SWEEP_STEPS:.0e} steps, got {args.sweep_horizon:g} / {bad[0]:g}")
     return None
 
 

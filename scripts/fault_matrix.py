@@ -5,13 +5,15 @@ Every trial is one shielded episode, judged from the true poses (``env.unwrapped
 * ``single``: each robot fails at each of ``--fail-steps``, under each policy, for each seed;
 * ``double``: ``--doubles`` random pairs (seeded), the first failure in [30, 350), the second 0–40 steps
   later;
+* ``delayed``: each robot fails at 150 or 350 with delayed messages (``--delays``), with and without
+  one-sided link drops (p = 0.3), adversarial policy, first seed only;
 * ``noise``: each ``--noise-levels`` σ of ``message_noise``, each comm model, each policy, each seed.
 
 A failure trial counts as *recoverable* when, right after each failure, some live robot is in range: then
 the shield must keep the requirement. When the last robots in range fail, no shield can restore it at
 once (the shield warns, README, Reliability); those trials are counted apart.
 
-    python scripts/fault_matrix.py                 # 192 single + 200 double + 48 noise trials, ~4 min
+    python scripts/fault_matrix.py                 # 192 single + 200 double + 64 delayed + 48 noise, ~5 min
     python scripts/fault_matrix.py --quick         # a smaller matrix, ~40 s
     python scripts/fault_matrix.py --graph knn_connected
 
@@ -40,7 +42,7 @@ from scripts._common import (
     save_json,
 )
 
-GROUPS = ("single", "double", "noise")
+GROUPS = ("single", "double", "delayed", "noise")
 
 
 @dataclass
@@ -59,6 +61,8 @@ class Args:
     """failure steps of the single-failure trials"""
     doubles: int = 200
     """number of double-failure trials"""
+    delays: list[int] = field(default_factory=lambda: [2, 5])
+    """message_delay (steps) of the delayed trials"""
     noise_levels: list[float] = field(default_factory=lambda: [1e-5, 1e-4, 1e-3, 1e-2])
     """message_noise σ of the noise trials"""
     graph: str = "knn"
@@ -66,22 +70,40 @@ class Args:
     first_seed: int = 0
     """seed of the double-failure draw"""
     quick: bool = False
-    """a smaller matrix: 1 seed, failure steps 150 and 350, 40 doubles, noise 1e-4 and 1e-2"""
+    """a smaller matrix: 1 seed, failure steps 150 and 350, 40 doubles, delay 5, noise 1e-4 and 1e-2"""
     out: str = "outputs/fault_matrix"
     """output directory"""
 
 
 TYPES = {"seeds": positive_int, "n_robots": int_at_least(2), "steps": positive_int, "fail_steps": nonneg_int,
-         "doubles": nonneg_int, "noise_levels": positive_float, "first_seed": nonneg_int}
+         "doubles": nonneg_int, "delays": positive_int, "noise_levels": positive_float,
+         "first_seed": nonneg_int}
 CHOICES = {"groups": GROUPS, "graph": ("knn", "knn_connected")}
 
 
 def _check_steps(a: Args) -> str | None:
     late = [s for s in a.fail_steps if s >= a.steps]
-    if late:
+    if "single" in a.groups and late:
         return f"argument --fail-steps: every step must be < --steps {a.steps}, got {late}"
-    if "double" in a.groups and a.steps < 72:
-        return f"argument --steps: the double failures need --steps >= 72, got {a.steps}"
+    if ("double" in a.groups or "delayed" in a.groups) and a.steps < 360:
+        return f"argument --steps: the double and delayed failures need --steps >= 360, got {a.steps}"
+    return None
+
+
+def _check_noise(a: Args) -> str | None:
+    """Every noise level must be one the shield can carry for both comm models (a ConfigError otherwise)."""
+    if "noise" not in a.groups:
+        return None
+    from ccbf_marl import CCBFShield, ConfigError
+    from envs import swarm_comm_v0
+
+    for sigma in a.noise_levels:
+        for model in ("disk", "probability"):
+            try:
+                CCBFShield(swarm_comm_v0.parallel_env(n_robots=a.n_robots, comm_model=model,
+                                                      message_noise=sigma))
+            except ConfigError as err:
+                return f"argument --noise-levels: {sigma:g} is refused for comm_model={model!r}: {err}"
     return None
 
 
@@ -131,6 +153,10 @@ def cases(args: Args) -> list[dict]:
             t = int(rng.integers(30, min(350, args.steps - 41)))
             out.append(dict(group="double", policy=pols[k % 2], seed=int(rng.integers(0, 5)),
                             fail={f"robot_{a}": t, f"robot_{b}": t + int(rng.integers(0, 41))}))
+    if "delayed" in args.groups:
+        out += [dict(group=f"delayed {a} steps" + (", drops 0.3" if p else ""), policy="adversarial", seed=0,
+                     fail={f"robot_{r}": t}, message_delay=a, link_drop=p, link_drop_mode="one_sided")
+                for a in args.delays for p in (0.0, 0.3) for r in range(args.n_robots) for t in (150, 350)]
     if "noise" in args.groups:
         out += [dict(group=f"noise {sigma:g} {m}", policy=p, seed=s, message_noise=sigma, comm_model=m)
                 for sigma in args.noise_levels for m in ("disk", "probability") for p in pols for s in seeds]
@@ -162,9 +188,11 @@ def table(rows: list[dict]) -> str:
 
 
 def main(argv=None) -> dict:
-    args = parse_dataclass(Args, argv, __doc__, choices=CHOICES, types=TYPES, checks=(_check_steps,))
+    args = parse_dataclass(Args, argv, __doc__, choices=CHOICES, types=TYPES,
+                           checks=(_check_steps, _check_noise))
     if args.quick:
         args.seeds, args.fail_steps, args.doubles, args.noise_levels = 1, [150, 350], 40, [1e-4, 1e-2]
+        args.delays = [5]
     t0 = time.perf_counter()
     trials = []
     for c in cases(args):

@@ -84,9 +84,11 @@ CASES: list[tuple[str, tuple[str, ...], tuple[str, ...]]] = [
         ("--rounds", "0"), ("--gamma", "0"), ("--dt", "inf"), ("--seed", "-1")]),
     *(("fault_matrix", (flag,), (flag, *values)) for flag, *values in [
         ("--seeds", "0"), ("--n-robots", "1"), ("--steps", "0"), ("--fail-steps", "-1"), ("--doubles", "-1"),
-        ("--noise-levels", "0"), ("--noise-levels", "nan"), ("--first-seed", "-1"), ("--groups", "triple"),
-        ("--graph", "complete")]),
-    ("fault_matrix", ("--fail-steps", "--steps"), ("--steps", "100", "--fail-steps", "150")),
+        ("--noise-levels", "0"), ("--noise-levels", "nan"), ("--noise-levels", "0.05"),
+        ("--first-seed", "-1"), ("--groups", "triple"), ("--graph", "complete"), ("--delays", "0")]),
+    ("fault_matrix", ("--fail-steps", "--steps"),
+     ("--groups", "single", "--steps", "100", "--fail-steps", "150")),
+    ("fault_matrix", ("--steps",), ("--groups", "double", "--steps", "100")),
 ]
 
 # the three cases, and one command line per other script, run as real command lines
@@ -95,6 +97,8 @@ CLI_CASES = [
                                       "--max-cycles", "10")),
     ("benchmark", ("--sweep-dts",), ("--dt-sweep", "--sweep-dts", "0", "--sweep-seeds", "1")),
     ("benchmark", ("--sweep-horizon",), ("--dt-sweep", "--sweep-horizon", "-1", "--sweep-seeds", "1")),
+    ("benchmark", ("--sweep-horizon", "--sweep-dts"),
+     ("--dt-sweep", "--sweep-dts", "1e-300", "--sweep-seeds", "1")),
     ("train", ("--n-steps",), ("--timesteps", "64", "--n-steps", "0")),
     ("reproduce_paper", ("--horizon",), ("--horizon", "nan")),
     ("demo", ("--max-cycles",), ("--max-cycles", "0")),
