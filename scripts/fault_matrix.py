@@ -7,7 +7,10 @@ Every trial is one shielded episode, judged from the true poses (``env.unwrapped
   later;
 * ``delayed``: each robot fails at 150 or 350 with delayed messages (``--delays``), with and without
   one-sided link drops (p = 0.3), adversarial policy, first seed only;
-* ``noise``: each ``--noise-levels`` σ of ``message_noise``, each comm model, each policy, each seed.
+* ``noise``: each ``--noise-levels`` σ of ``message_noise``, each comm model, each policy, each seed;
+* ``delay``: each ``--delays`` message delay alone (no failure), each comm model, each policy, each seed;
+* ``swap``: GoToGoal, seeds 0–9: once a single robot is in range, it swaps poses with the farthest robot
+  (``env.unwrapped.poses = …``, mid-episode), and the episode goes on.
 
 A failure trial counts as *recoverable* when, right after each failure, some live robot is in range: then
 the shield must keep the requirement. When the last robots in range fail, no shield can restore it at
@@ -42,7 +45,7 @@ from scripts._common import (
     save_json,
 )
 
-GROUPS = ("single", "double", "delayed", "noise")
+GROUPS = ("single", "double", "delayed", "noise", "delay", "swap")
 
 
 @dataclass
@@ -107,9 +110,24 @@ def _check_noise(a: Args) -> str | None:
     return None
 
 
-def episode(policy: str, seed: int, steps: int, fail: dict | None = None, **env_kw) -> dict:
+def _swap_last_in_range(base) -> bool:
+    """Swap the poses of the only robot in range with the farthest robot's; False if not one in range."""
+    d = np.hypot(*(base.poses[:, :2] - base.base_station).T)
+    inside = np.flatnonzero(d <= base.comm_radius)
+    if len(inside) != 1:
+        return False
+    p = base.poses.copy()
+    i, j = int(inside[0]), int(np.argmax(d))
+    p[[i, j]] = p[[j, i]]
+    base.poses = p
+    return True
+
+
+def episode(policy: str, seed: int, steps: int, fail: dict | None = None, swap: bool = False,
+            **env_kw) -> dict:
     """One shielded episode; returns the broken steps, whether a live robot was in range right after
-    every failure, the fallbacks and the success (robots at the goal at the end)."""
+    every failure, the fallbacks and the success (robots at the goal at the end). ``swap``: the swap of
+    the ``swap`` group, once (from step 100 on)."""
     from agents import AdversarialPolicy, GoToGoal
     from ccbf_marl import CCBFShield
     from envs import swarm_comm_v0
@@ -124,6 +142,8 @@ def episode(policy: str, seed: int, steps: int, fail: dict | None = None, **env_
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")      # the shield's warnings are counted in its summary instead
         while env.agents:
+            if swap and env._t >= 100 and _swap_last_in_range(base):
+                swap = False
             obs, _, _, _, infos = env.step(pol.act(obs))
             if env._t - 1 in at:             # the step right after a failure
                 live = ~base.failed
@@ -134,6 +154,7 @@ def episode(policy: str, seed: int, steps: int, fail: dict | None = None, **env_
                     recoverable &= base.requirement_met()
             broken += not base.requirement_met()
     summary = env.stats.summary()
+    recoverable &= not swap                  # a swap group trial that never swapped does not count
     return {"broken": broken, "recoverable": recoverable, "fallbacks": summary["fallbacks"],
             "holds": summary["holds"], "success": float(np.mean([i["at_goal"] for i in infos.values()]))}
 
@@ -157,6 +178,11 @@ def cases(args: Args) -> list[dict]:
         out += [dict(group=f"delayed {a} steps" + (", drops 0.3" if p else ""), policy="adversarial", seed=0,
                      fail={f"robot_{r}": t}, message_delay=a, link_drop=p, link_drop_mode="one_sided")
                 for a in args.delays for p in (0.0, 0.3) for r in range(args.n_robots) for t in (150, 350)]
+    if "delay" in args.groups:
+        out += [dict(group=f"delay {a} steps {m}", policy=p, seed=s, message_delay=a, comm_model=m)
+                for a in args.delays for m in ("disk", "probability") for p in pols for s in seeds]
+    if "swap" in args.groups:
+        out += [dict(group="swap", policy="goto", seed=s, swap=True) for s in range(10)]
     if "noise" in args.groups:
         out += [dict(group=f"noise {sigma:g} {m}", policy=p, seed=s, message_noise=sigma, comm_model=m)
                 for sigma in args.noise_levels for m in ("disk", "probability") for p in pols for s in seeds]
@@ -177,7 +203,7 @@ def summarise(trials: list[dict]) -> list[dict]:
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| trials | n | broken | recoverable (a live robot in range after each failure) | "
+    lines = ["| trials | n | broken | recoverable (a live robot in range after each failure; swapped) | "
              "of those broken | broken steps | fallbacks | success |",
              "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
@@ -197,6 +223,7 @@ def main(argv=None) -> dict:
     trials = []
     for c in cases(args):
         kw = {k: v for k, v in c.items() if k not in ("group", "policy", "seed")}
+        kw.setdefault("swap", False)
         res = episode(c["policy"], c["seed"], args.steps, n_robots=args.n_robots, graph=args.graph, **kw)
         trials.append({**c, **res})
     rows = summarise(trials)
