@@ -135,7 +135,7 @@ def _slow(value: Any, name: str) -> np.ndarray:
                          f"{_show(value)}")
     try:
         a = np.asarray(value)
-    except (TypeError, ValueError, OverflowError) as err:
+    except (TypeError, ValueError, OverflowError, RuntimeError) as err:   # (a torch tensor needing grad)
         raise ValueError(f"{name} must be a rectangular (non-ragged) array of {EXPECTED}, got "
                          f"{_show(value)} ({err})") from None
     if a.dtype.kind in REAL_KINDS and isinstance(value, list | tuple):

@@ -417,3 +417,10 @@ def test_every_accepted_config_steps_with_finite_numbers(d):
         assert all(math.isfinite(v) for v in rew.values())
         assert np.isfinite(env.poses).all() and np.isfinite(env.state()).all()
         assert not math.isnan(env.barrier_value())
+
+
+def test_a_tensor_that_needs_grad_is_a_value_error_not_a_runtime_error():
+    torch = pytest.importorskip("torch")
+    with pytest.raises(ValueError, match="u must be"):
+        as_action_array(torch.zeros(2, requires_grad=True), "u")
+    np.testing.assert_array_equal(as_action_array(torch.zeros(2), "u"), np.zeros(2))
