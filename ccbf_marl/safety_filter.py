@@ -27,8 +27,8 @@ only for a barrier whose class declares its closed form
 (:attr:`~ccbf_marl.barriers.ConsensusBarrier.has_closed_form`, not inherited by subclasses) and whose
 ``phi`` and ``outer`` the kernel's formulas are shown to equal (:func:`ccbf_marl.kernels.formulas_match`,
 at construction and again whenever the barrier's parameters change); it verifies every answer inside
-the loop with those formulas. (Verifying each call in numpy instead would cost ~80 µs at n = 8, ten
-times the kernel's whole call.)
+the loop with those formulas. (Verifying each call in numpy instead, as commit ef01c42 did, cost 88–90 µs
+per n = 8 call against 9–11 µs: ``scripts/bench_filter.py --sizes 8 1000``.)
 
 Verification slack. The condition is accepted when ``lhs ≥ rhs − tol`` with ``tol`` the rounding of the
 quantities involved, ``ROUNDING·(|lhs| + |rhs| + n·Σ|∇Φ(c)|·(|w| + |φ(x⁺)| + |φ(x)|))``, never an absolute
