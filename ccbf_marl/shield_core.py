@@ -23,7 +23,11 @@ Faults (all optional, set by the shield when its env can have them):
   robot whose mixed value a fault touched has heard of it. While everyone holds, ``Σ_m Φ_m`` of every
   robot never decreases, so B(x) never decreases (monotone Φ); once every estimate is ``≥ 0`` again, it
   stays so, and the holds expire. The shield takes ``H = 2n`` hops: a connected graph's diameter is
-  below n, and the factor 2 leaves room for dropped links (measured: README, Reliability).
+  below n, and the factor 2 leaves room for dropped links (measured: README, Reliability). Up to
+  ``ALL_CLEAR_MAX`` robots, a hold also lasts until the all-clear: messages carry, for every robot, the
+  last step it reported a non-negative estimate, and a robot holds until every live robot has reported
+  after the latest fault event it heard of. So a group that a failure cut off from a robot still
+  carrying a deficit keeps holding until the graph joins them again and the deficit has mixed away.
 * **Noise margin** (``noise_margin=μ``). The filter enforces the barrier with its margin raised by μ
   (:meth:`~ccbf_marl.barriers.ConsensusBarrier.with_margin`), so that the spread that noisy messages
   leave between the robots' values (``n·|y_i − ȳ|``) cannot carry the last robot in range out:
@@ -47,6 +51,7 @@ from ccbf_marl.types import BoolArray, Controls, Edges, FloatArray, Locals, Stat
 
 OBS_CLIP = 1e3  # bound of the appended observation fields (the built-in barriers stay far inside)
 NOISE_SIGMAS = 6.0  # noise_margin covers this many standard deviations of the values' spread
+ALL_CLEAR_MAX = 1024  # largest swarm whose robots keep the (n, n) all-clear reports of the hold (4 MB)
 
 
 def noise_margin(n: int, sigma: float) -> float:
@@ -130,6 +135,10 @@ class ShieldCore:
         self.t = 0
         self.hold_until = np.zeros(len(y), dtype=np.int64)
         self.held = np.zeros(len(y), dtype=bool)
+        # the all-clear reports, (n, n): only where faults can occur, and up to ALL_CLEAR_MAX robots
+        m = len(y) if self.hold_steps is not None and len(y) <= ALL_CLEAR_MAX else 0
+        self.event = np.full(m, -1, dtype=np.int64)                 # latest fault event each robot heard of
+        self.reported = np.full((m, m), -1, dtype=np.int32)         # [i, k]: k's latest all-clear, as i knows
         self._sent_holds.clear()
         self._age = 0
         self.n = self._n0
@@ -178,9 +187,12 @@ class ShieldCore:
         return self.filter(x, z, u_nominal, phi=self.consensus.phi, hold=hold)
 
     def _hold(self, edges: Edges, edge_mask, delivery, z: Locals) -> BoolArray:
-        """This step's holds (module docstring): each robot takes the latest expiry it heard, sent with the
-        messages (same links, same age), and a robot whose own estimate is negative sets ``t + H``."""
-        sent_now = self.hold_until.copy()
+        """This step's holds (module docstring): each robot takes the latest expiry, fault event and
+        all-clear reports it heard, sent with the messages (same links, same age); a robot whose own
+        estimate is negative sets ``t + H`` and records the event, one whose estimate is ``≥ 0`` reports
+        it."""
+        clear = len(self.event) > 0
+        sent_now = (self.hold_until.copy(), self.event.copy(), self.reported.copy())
         e = np.asarray(edges, dtype=np.intp).reshape(-1, 2)
         if delivery is None:
             ok = np.ones((len(e), 2), dtype=bool) if edge_mask is None else np.repeat(
@@ -190,15 +202,26 @@ class ShieldCore:
             ok, age = np.asarray(delivery[1], dtype=bool).reshape(len(e), 2), int(delivery[2])
         self._sent_holds = grow(self._sent_holds, age)
         self._sent_holds.append(sent_now)
-        sent = self._sent_holds[-1 - min(age, len(self._sent_holds) - 1)]
-        heard = sent_now.copy()
-        np.maximum.at(heard, e[ok[:, 0], 0], sent[e[ok[:, 0], 1]])     # i heard j
-        np.maximum.at(heard, e[ok[:, 1], 1], sent[e[ok[:, 1], 0]])     # j heard i
+        sent_until, sent_event, sent_reported = self._sent_holds[-1 - min(age, len(self._sent_holds) - 1)]
+        into = np.concatenate([e[ok[:, 0], 0], e[ok[:, 1], 1]])           # i heard j, and j heard i
+        src = np.concatenate([e[ok[:, 0], 1], e[ok[:, 1], 0]])
+        heard = sent_now[0]
+        np.maximum.at(heard, into, sent_until[src])
         negative = self.live & (self.barrier.estimates(z, self.n) < 0.0)
         heard[negative] = np.maximum(heard[negative], self.t + self.hold_steps * (1 + age))
         self._age = age
         self.hold_until = heard
         self.held = self.live & (heard >= self.t)
+        if clear:
+            np.maximum.at(self.event, into, sent_event[src])
+            np.maximum.at(self.reported, into, sent_reported[src])        # row by row: who reported when
+            self.event[negative] = self.t
+            fine = np.flatnonzero(self.live & ~negative)
+            self.reported[fine, fine] = self.t                             # "my estimate is ≥ 0 now"
+            # all clear for robot i: after the latest fault event it heard of, every live robot has reported
+            # a non-negative estimate (a group cut off from the rest therefore keeps holding)
+            cleared = (self.event < 0) | np.all(self.reported[:, self.live] > self.event[:, None], axis=1)
+            self.held |= self.live & ~cleared
         return self.held
 
     def fail(self, robots) -> None:
@@ -212,6 +235,8 @@ class ShieldCore:
             touched = np.any(self.consensus.flows[:, robots] != 0.0, axis=(1, 2))
             until = self.t + self.hold_steps * (1 + self._age)
             self.hold_until[touched] = np.maximum(self.hold_until[touched], until)
+            if len(self.event):
+                self.event[touched] = self.t
         self.consensus.remove(robots)
         self.live[robots] = False
         self.n = int(self.live.sum())

@@ -68,12 +68,16 @@ def test_delays_longer_than_the_history_it_started_with_keep_the_guarantee():
     np.testing.assert_allclose(env.core.y.sum(), env.barrier.phi(env.unwrapped.poses).sum(), atol=1e-12)
 
 
+@pytest.mark.parametrize("graph", ["knn", "knn_connected"])
 @pytest.mark.parametrize("failures, seed", [({"robot_5": 138, "robot_4": 154}, 3),
-                                            ({"robot_2": 154, "robot_1": 156}, 4)])
-def test_double_failures_hold_on_the_connected_graph(failures, seed):
-    """These two split the 3-NN graph once the failed robots fall silent (README, Reliability); with
-    graph="knn_connected" the live robots are reconnected among themselves and the hold reaches all."""
-    broken, _ = episode("goto", seed, steps=500, failures=failures, graph="knn_connected")
+                                            ({"robot_2": 154, "robot_1": 156}, 4),
+                                            ({"robot_0": 216, "robot_1": 246}, 4)])
+def test_double_failures_that_split_the_graph_hold(failures, seed, graph):
+    """These split the 3-NN graph once the failed robots fall silent: the group with the robot in range
+    stopped hearing the group carrying the deficit, its holds expired and it drove out. Now a hold lasts
+    until every live robot has reported a non-negative estimate (the all-clear); with
+    graph="knn_connected" the live robots are also reconnected among themselves."""
+    broken, _ = episode("goto", seed, steps=500, failures=failures, graph=graph)
     assert broken == 0
 
 
