@@ -78,7 +78,8 @@ this step; False at reset).
 ## Protocol for the shield (``env.unwrapped``)
 ``poses`` ``(n, 3)`` float64 ``[x, y, θ]`` in agent order (assigning it updates the derived quantities and
 ``pose_epoch``, a counter of the times poses were set from outside the dynamics: ``CCBFShield`` then
-re-synchronises its consensus before its next step; assign, never write into the array);
+re-synchronises its consensus before its next step; the array handed out is a read-only view: assign a
+whole array);
 ``base_station``, ``goal`` ``(2,)`` float64; ``comm_radius``, ``min_success``, ``dt``, ``n_robots``,
 ``neighbours``; ``dynamics``; ``barrier``; ``config``; ``communication_edges()`` → ``(E, 2)`` intp edges
 ``i < j``, unique, sorted, for the current poses; ``neighbour_slots`` ``(n, k)`` intp (the observation's
