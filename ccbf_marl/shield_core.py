@@ -51,7 +51,7 @@ from ccbf_marl.types import BoolArray, Controls, Edges, FloatArray, Locals, Stat
 
 OBS_CLIP = 1e3  # bound of the appended observation fields (the built-in barriers stay far inside)
 NOISE_SIGMAS = 6.0  # noise_margin covers this many standard deviations of the values' spread
-ALL_CLEAR_MAX = 1024  # largest swarm whose robots keep the (n, n) all-clear reports of the hold (4 MB)
+ALL_CLEAR_MAX = 256  # largest swarm whose robots keep the (n, n) all-clear reports (their cost grows as E·n)
 
 
 def noise_margin(n: int, sigma: float) -> float:
@@ -212,9 +212,17 @@ class ShieldCore:
         self._age = age
         self.hold_until = heard
         self.held = self.live & (heard >= self.t)
+        if clear and len(into):
+            # each receiver's row-wise maximum over its senders, by one sort and reduceat (ufunc.at over
+            # (2E, n) rows cost 90 ms a step at n = 1024)
+            order = np.argsort(into, kind="stable")
+            rec, snd = into[order], src[order]
+            starts = np.flatnonzero(np.r_[True, rec[1:] != rec[:-1]])
+            who = rec[starts]
+            self.event[who] = np.maximum(self.event[who], np.maximum.reduceat(sent_event[snd], starts))
+            self.reported[who] = np.maximum(self.reported[who],
+                                            np.maximum.reduceat(sent_reported[snd], starts, axis=0))
         if clear:
-            np.maximum.at(self.event, into, sent_event[src])
-            np.maximum.at(self.reported, into, sent_reported[src])        # row by row: who reported when
             self.event[negative] = self.t
             fine = np.flatnonzero(self.live & ~negative)
             self.reported[fine, fine] = self.t                             # "my estimate is ≥ 0 now"
