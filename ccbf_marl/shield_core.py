@@ -205,7 +205,7 @@ class ShieldCore:
         sent_until, sent_event, sent_reported = self._sent_holds[-1 - min(age, len(self._sent_holds) - 1)]
         into = np.concatenate([e[ok[:, 0], 0], e[ok[:, 1], 1]])           # i heard j, and j heard i
         src = np.concatenate([e[ok[:, 0], 1], e[ok[:, 1], 0]])
-        heard = sent_now[0]
+        heard = self.hold_until.copy()            # (not sent_now's: that one stays as it was sent)
         np.maximum.at(heard, into, sent_until[src])
         negative = self.live & (self.barrier.estimates(z, self.n) < 0.0)
         heard[negative] = np.maximum(heard[negative], self.t + self.hold_steps * (1 + age))
