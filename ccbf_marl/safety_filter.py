@@ -150,7 +150,9 @@ class SafetyFilter:
                            and isinstance(dynamics, Unicycle)
                            and barrier.has_closed_form and hasattr(barrier, "radial_params"))
         self._checked_params: bytes | None = None
-        if self._fused and not self._kernel_matches():
+        # with or without numba: a declared closed form must be this barrier's (the numpy path uses its
+        # sampled_sq_radius too)
+        if barrier.has_closed_form and hasattr(barrier, "radial_params") and not self._kernel_matches():
             raise BarrierError(
                 f"{type(barrier).__name__} declares its closed form (CLOSED_FORM = True), but its phi or "
                 "outer differ from the compiled kernel's formulas for its radial_params: a subclass that "
