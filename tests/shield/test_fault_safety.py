@@ -273,3 +273,21 @@ def test_every_robot_failing_does_not_crash():
                               failures={"robot_0": 3, "robot_1": 3, "robot_2": 3})
     assert broken == 27 and not env.core.live.any()
     assert env.stats.summary()["failures"] == 3
+
+
+def test_the_hold_record_of_a_step_is_what_was_sent_not_what_was_heard():
+    """Delayed messages must carry the expiries as they were sent (an aliasing once stored what the robot
+    heard that step in the record its neighbours read a step later)."""
+    n = 3
+    core = ShieldCore(or_constraint((0.0, 0.0), 1.0), Unicycle(), n, 0.05, hold_steps=n)
+    x = np.column_stack([np.linspace(0.5, 0.7, n), np.zeros(n), np.zeros(n)])
+    core.reset(x)
+    core.consensus.y[0] = -1.0
+    core.consensus.y[1:] += 0.5
+    edges = np.array([[0, 1], [1, 2]], dtype=np.intp)
+    values = np.zeros((2, 2, 1))
+    ok = np.ones((2, 2), dtype=bool)
+    before = core.hold_until.copy()
+    core.decide(x, edges, np.zeros((n, 2)), delivery=(values, ok, 1))
+    np.testing.assert_array_equal(core._sent_holds[-1][0], before)     # as sent: no expiry yet
+    assert core.hold_until[0] > 0                                       # robot 0 set one this step
