@@ -65,14 +65,17 @@ class SwarmVecEnv(VecEnv):
         gamma, k_L: the shield's γ and consensus gain.
         intervention_penalty: λ ≥ 0 of the reward term ``−λ·‖Δu‖``.
         seed: seeds the copies' shared generator at the first reset.
-        fused: step through the one compiled pass of :mod:`envs.swarm_comm.shielded_kernels` where it
-            applies (the same values bit for bit); ``False`` forces the composed step.
+        fused: with the numba backend, step through the one compiled pass of
+            :mod:`envs.swarm_comm.shielded_kernels` where it applies (the compiled mirror of the composed
+            step); ``False`` forces the composed step.
+        backend: ``"numpy"``, ``"numba"``, ``"auto"`` or ``None`` (``$CCBF_BACKEND``, else auto;
+            :mod:`ccbf_marl.backend`); ``str(venv)`` names the one running.
         **env_config: keywords of ``swarm_comm_v0`` (``n_robots``, ``comm_model``, …).
     """
 
     def __init__(self, n_envs: int = 8, shield: str = "sampled", gamma: float = 5.0, k_L: float = 5.0,
                  intervention_penalty: float = 0.0, seed: int | None = None, fused: bool = True,
-                 **env_config: Any) -> None:
+                 backend: str | None = None, **env_config: Any) -> None:
         penalty = real_number(intervention_penalty)
         if penalty is None or not penalty < np.inf:   # (an infinite λ makes λ·0 = NaN rewards)
             raise ConfigError("intervention_penalty must be a finite number >= 0, got "
@@ -80,11 +83,13 @@ class SwarmVecEnv(VecEnv):
         if not penalty >= 0.0:
             raise ConfigError(f"intervention_penalty must be >= 0, got {intervention_penalty!r}")
         seed = None if seed is None else check_int("seed", seed, 0)   # numpy integers too
-        self.world = BatchedSwarmComm(n_envs, **env_config)
+        self.world = BatchedSwarmComm(n_envs, backend=backend, **env_config)
         w = self.world
+        self.backend = w.backend
         self.n_robots, self.n_copies = w.n_robots, w.n_envs
         self.shield_mode, self.penalty = shield, penalty
-        self.core = ShieldCore(w.barrier, w.dynamics, w.n_robots, w.dt, gamma=gamma, k_L=k_L, mode=shield)
+        self.core = ShieldCore(w.barrier, w.dynamics, w.n_robots, w.dt, gamma=gamma, k_L=k_L, mode=shield,
+                               backend=self.backend)
         extra = w.barrier.n_terms * w.barrier.width * (1 + w.neighbours) + 1
         inner = w.observation_space
         self._extra, self._inner_dim = extra, inner.shape[0]
@@ -101,6 +106,10 @@ class SwarmVecEnv(VecEnv):
         self.shield_totals = dict.fromkeys(("slot_steps", "intervened", "cost", "fallback", "delta_u"), 0.0)
         self.fused = bool(fused) and self._fused_applies()
         self._width = self._inner_dim + extra
+
+    def __str__(self) -> str:
+        return (f"SwarmVecEnv<{self.n_copies} × {self.n_robots} robots, shield={self.shield_mode}, "
+                f"backend={self.backend}{', fused' if self.fused else ''}>")
 
     # -- SB3 API -----------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
@@ -127,7 +136,7 @@ class SwarmVecEnv(VecEnv):
     def _fused_applies(self) -> bool:
         """Where :mod:`envs.swarm_comm.shielded_kernels` computes exactly the composed step (its module
         docstring)."""
-        return vk.applies(self.world.config, self.core, self.world.barrier)
+        return self.backend.compiled and vk.applies(self.world.config, self.core, self.world.barrier)
 
     def step_wait(self):
         self._require_started("step_wait()")

@@ -25,6 +25,8 @@ from collections import deque
 import numpy as np
 
 from ccbf_marl import consensus_kernels
+from ccbf_marl.backend import Backend
+from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.barriers import ConsensusBarrier
 from ccbf_marl.errors import ConfigError, check_positive
 from ccbf_marl.types import BoolArray, Edges, FloatArray, Locals, States
@@ -90,9 +92,14 @@ class ConsensusFilter:
         barrier: gives ``φ``.
         k_L: consensus gain of eq. (15), ``> 0``.
         dt: control period in seconds, ``> 0``.
+        track_flows: keep each robot's net flow per neighbour (for failure recovery, :meth:`remove`).
+        backend: ``"numpy"``, ``"numba"``, ``"auto"`` or ``None`` (:mod:`ccbf_marl.backend`): numba mixes
+            on a perfect channel with the compiled mirror :func:`ccbf_marl.consensus_kernels.mix`.
     """
 
-    def __init__(self, barrier: ConsensusBarrier, k_L: float, dt: float, track_flows: bool = False) -> None:
+    def __init__(self, barrier: ConsensusBarrier, k_L: float, dt: float, track_flows: bool = False,
+                 backend: str | Backend | None = None) -> None:
+        self.backend = resolve_backend(backend)
         self.barrier = barrier
         self.k_L = check_positive("k_L", k_L)
         self.dt = check_positive("dt", dt)
@@ -157,10 +164,10 @@ class ConsensusFilter:
         if self.y is None:
             raise RuntimeError("ConsensusFilter.mix before reset(x)")
         n = self.y.shape[0]
-        if (edge_mask is None and self.flows is None and consensus_kernels.HAVE_NUMBA
+        if (edge_mask is None and self.flows is None and self.backend.compiled
                 and isinstance(edges, np.ndarray) and edges.ndim == 2 and edges.shape[1] == 2
                 and edges.dtype == np.intp):
-            # the compiled loop: the same arithmetic in the same order, so the same w bit for bit
+            # the compiled mirror of mixing_weights + mix (numba backend)
             w, bad = consensus_kernels.mix(np.ascontiguousarray(self.y.reshape(n, -1)), edges,
                                            self.k_L * self.dt)
             if bad < 0:

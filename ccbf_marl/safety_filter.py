@@ -46,6 +46,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ccbf_marl import kernels
+from ccbf_marl.backend import Backend
+from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.barriers import ConsensusBarrier
 from ccbf_marl.dynamics import Dynamics, SingleIntegrator, Unicycle
 from ccbf_marl.errors import (
@@ -111,12 +113,14 @@ class SafetyFilter:
         mode: ``"sampled"``, ``"continuous"`` or ``"off"``.
         solver: ``"auto"`` (closed forms), ``"closed_form"``, or ``"osqp"`` (continuous mode with a
             box-bounded model only: the sampled condition is not a QP).
-        fused: use the compiled kernel of :mod:`ccbf_marl.kernels` where it applies (sampled mode,
-            unicycle, a built-in radial barrier, numba installed); ``False`` forces the general path.
+        backend: ``"numpy"``, ``"numba"``, ``"auto"`` or ``None`` (``$CCBF_BACKEND``, else auto;
+            :mod:`ccbf_marl.backend`): numba runs the compiled mirror :mod:`ccbf_marl.kernels` where it
+            applies (unicycle, a barrier whose own class declares the closed form, not OSQP).
     """
 
     def __init__(self, barrier: ConsensusBarrier, dynamics: Dynamics, n_robots: int, gamma: float = 5.0,
-                 dt: float = 0.05, mode: str = "sampled", solver: str = "auto", fused: bool = True) -> None:
+                 dt: float = 0.05, mode: str = "sampled", solver: str = "auto",
+                 backend: str | Backend | None = None) -> None:
         if not isinstance(barrier, ConsensusBarrier):
             raise ConfigError(f"barrier must be a ConsensusBarrier, got {type(barrier).__name__}")
         if not isinstance(dynamics, (Unicycle, SingleIntegrator)):
@@ -146,7 +150,8 @@ class SafetyFilter:
         self._osqp: OSQPBoxHalfspace | None = None
         # the compiled fused path (ccbf_marl.kernels) where it applies: a barrier whose own class declares
         # the closed form (a subclass may have changed φ or Φ); fused=False forces the general one
-        self._fused = bool(fused and kernels.HAVE_NUMBA and solver != "osqp"
+        self.backend = resolve_backend(backend)
+        self._fused = bool(self.backend.compiled and solver != "osqp"
                            and isinstance(dynamics, Unicycle)
                            and barrier.has_closed_form and hasattr(barrier, "radial_params"))
         self._checked_params: bytes | None = None
@@ -160,7 +165,7 @@ class SafetyFilter:
 
     @property
     def fused(self) -> bool:
-        """Whether calls run the compiled kernel of :mod:`ccbf_marl.kernels` (see ``fused`` above)."""
+        """Whether calls run the compiled mirror :mod:`ccbf_marl.kernels` (see ``backend`` above)."""
         return self._fused
 
     def set_swarm_size(self, n: int) -> None:

@@ -49,6 +49,8 @@ from gymnasium import spaces
 from pettingzoo.utils.env import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
+from ccbf_marl.backend import Backend
+from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.barriers import ConsensusBarrier
 from ccbf_marl.errors import GuaranteeWarning
 from ccbf_marl.log import EpisodeStats, ViolationLog
@@ -73,6 +75,9 @@ class CCBFShield(BaseParallelWrapper):
         exchange: how robots use imperfect links, ``"handshake"`` (default: a link counts only when both
             ends heard each other, and both apply the same flow, so ``Σ y = Σ φ`` survives any loss,
             delay or noise) or ``"naive"`` (each robot mixes whatever it received; for comparison).
+        backend: ``"numpy"``, ``"numba"`` or ``"auto"`` (:mod:`ccbf_marl.backend`); ``None`` takes the
+            env's (``env.unwrapped.backend``), else ``$CCBF_BACKEND``, else auto. ``str(shield)`` names
+            the one running.
 
     Faults. If ``env.unwrapped`` offers ``deliver(messages)`` and ``imperfect_channel`` is true, the
     robots' y-messages go through it (link drops, delays, noise of the env). If it offers ``failed`` and
@@ -94,7 +99,8 @@ class CCBFShield(BaseParallelWrapper):
 
     def __init__(self, env: ParallelEnv, barrier: ConsensusBarrier | None = None, gamma: float = 5.0,
                  k_L: float = 5.0, mode: str = "sampled", solver: str = "auto",
-                 log_all: bool = False, exchange: str = "handshake") -> None:
+                 log_all: bool = False, exchange: str = "handshake",
+                 backend: str | Backend | None = None) -> None:
         super().__init__(env)
         base = env.unwrapped
         missing = missing_members(base)
@@ -113,9 +119,10 @@ class CCBFShield(BaseParallelWrapper):
         sigma = float(getattr(base, "message_noise", 0.0)) if self._channel else 0.0
         mu = noise_margin(n, sigma) if sigma > 0.0 and mode != "off" else 0.0
         hold = 2 * n if (self._channel or self._can_fail) and mode != "off" else None
+        self.backend = resolve_backend(getattr(base, "backend", None) if backend is None else backend)
         self.core = ShieldCore(self.barrier, base.dynamics, n, base.dt, gamma=gamma, k_L=k_L, mode=mode,
                                solver=solver, exchange=exchange, track_flows=self._can_fail, hold_steps=hold,
-                               noise_margin=mu)
+                               noise_margin=mu, backend=self.backend)
         self.noise_margin = self.core.noise_margin   # 0 where the barrier has no margin to raise (warned)
         self.mode, self.gamma, self.k_L = mode, gamma, k_L
         self.log = ViolationLog(log_all=log_all)
@@ -350,4 +357,4 @@ class CCBFShield(BaseParallelWrapper):
         return res, obs, rewards, terms, truncs, infos, lost, age
 
     def __str__(self) -> str:
-        return f"CCBFShield<{self.mode}, γ={self.gamma}, k_L={self.k_L}>({self.env})"
+        return f"CCBFShield<{self.mode}, γ={self.gamma}, k_L={self.k_L}, backend={self.backend}>({self.env})"

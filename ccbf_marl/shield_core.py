@@ -42,6 +42,8 @@ from collections import deque
 import numpy as np
 
 from ccbf_marl import consensus_kernels
+from ccbf_marl.backend import Backend
+from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.barriers import ConsensusBarrier
 from ccbf_marl.consensus import EXCHANGES, MAX_AGE, ConsensusFilter, grow
 from ccbf_marl.dynamics import Dynamics
@@ -84,12 +86,15 @@ class ShieldCore:
             and no failures keep every estimate ``≥ 0`` on their own).
         noise_margin: μ ≥ 0 added to the barrier's margin for the filter (module docstring); needs a
             barrier with :meth:`~ccbf_marl.barriers.ConsensusBarrier.with_margin`.
+        backend: ``"numpy"``, ``"numba"``, ``"auto"`` or ``None`` (:mod:`ccbf_marl.backend`), for the
+            filter, the mixing and the observation fields.
     """
 
     def __init__(self, barrier: ConsensusBarrier, dynamics: Dynamics, n_robots: int, dt: float,
                  gamma: float = 5.0, k_L: float = 5.0, mode: str = "sampled", solver: str = "auto",
                  exchange: str = "handshake", track_flows: bool = False, hold_steps: int | None = None,
-                 noise_margin: float = 0.0) -> None:
+                 noise_margin: float = 0.0, backend: str | Backend | None = None) -> None:
+        self.backend = resolve_backend(backend)
         if not (noise_margin >= 0.0 and np.isfinite(noise_margin)):
             raise ConfigError(f"noise_margin (the margin for the message noise, shield_core.noise_margin) "
                               f"must be a finite number >= 0, got {noise_margin!r}: lower message_noise")
@@ -113,8 +118,10 @@ class ShieldCore:
         self.barrier = barrier
         self.noise_margin = float(noise_margin)
         self.hold_steps = None if hold_steps is None else int(hold_steps)
-        self.filter = SafetyFilter(barrier, dynamics, n_robots, gamma=gamma, dt=dt, mode=mode, solver=solver)
-        self.consensus = ConsensusFilter(barrier, k_L=k_L, dt=dt, track_flows=track_flows)
+        self.filter = SafetyFilter(barrier, dynamics, n_robots, gamma=gamma, dt=dt, mode=mode, solver=solver,
+                                   backend=self.backend)
+        self.consensus = ConsensusFilter(barrier, k_L=k_L, dt=dt, track_flows=track_flows,
+                                         backend=self.backend)
         self.n = self._n0 = n_robots
         self.mode = mode
         self.exchange = check_choice("exchange", exchange, EXCHANGES)
@@ -265,7 +272,7 @@ class ShieldCore:
         """
         y = self.consensus.y.reshape(len(slots), -1)
         est = self.estimates if estimates is None else estimates
-        if consensus_kernels.HAVE_NUMBA:  # the same values, one compiled pass
+        if self.backend.compiled:  # the compiled mirror of the numpy lines below
             if out is None:
                 out, col0 = np.empty((len(slots), y.shape[1] * (1 + slots.shape[1]) + 1), np.float32), 0
             return consensus_kernels.features(np.ascontiguousarray(y), est, slots, mask, OBS_CLIP, out, col0)

@@ -16,6 +16,7 @@ from hypothesis.extra.numpy import arrays
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
 
 from ccbf_marl import CCBFShield, GuaranteeWarning, Unicycle, or_constraint, probability_constraint
+from ccbf_marl.backend import numba_available
 from ccbf_marl.barriers import GaussianLink
 from ccbf_marl.safety_filter import SafetyFilter
 from ccbf_marl.solvers import INFEASIBLE, INVALID_NOMINAL
@@ -46,10 +47,14 @@ def filter_problems(draw):
     return barrier, pos, (c / n)[:, None, None], u, dt, fused
 
 
+def _backend(fused: bool) -> str:
+    return "numba" if fused and numba_available() else "numpy"
+
+
 @given(filter_problems())
 def test_filter_satisfies_its_condition_or_says_why(problem):
     barrier, x, w, u, dt, fused = problem
-    f = SafetyFilter(barrier, Unicycle(), len(x), dt=dt, fused=fused)
+    f = SafetyFilter(barrier, Unicycle(), len(x), dt=dt, backend=_backend(fused))
     res = f(x, w, u)
     assert np.all(np.isfinite(res.u))
     assert not Unicycle().clip(res.u)[1].any()
@@ -63,7 +68,7 @@ def test_filter_satisfies_its_condition_or_says_why(problem):
 @given(filter_problems())
 def test_filter_is_idempotent_and_keeps_safe_nominals(problem):
     barrier, x, w, u, dt, fused = problem
-    f = SafetyFilter(barrier, Unicycle(), len(x), dt=dt, fused=fused)
+    f = SafetyFilter(barrier, Unicycle(), len(x), dt=dt, backend=_backend(fused))
     first = f(x, w, u)
     second = f(x, w, first.u)
     ok = first.status != INFEASIBLE

@@ -2,8 +2,18 @@
 
 from __future__ import annotations
 
+from ccbf_marl import backend as _backend
 from envs.swarm_comm.config import SwarmCommConfig, make_config
 from envs.swarm_comm.env import SwarmCommEnv, env, parallel_env, raw_env
 from envs.swarm_comm.observations import ObsLayout
+
+# the env's reference modules that its compiled mirrors (*_kernels.py) mirror (ccbf_marl.backend)
+_backend.register_mirrored({
+    "envs.swarm_comm.rewards": ("total", "progress", "arrival", "effort"),
+    "envs.swarm_comm.observations": ("observe_all",),
+    "envs.swarm_comm.world": ("pose_terms", "link_status", "requirement_met"),
+    "envs.swarm_comm.graph": ("k_nearest", "k_nearest_batched", "edges_from_slots",
+                              "edges_from_slots_batched"),
+})
 
 __all__ = ["ObsLayout", "SwarmCommConfig", "SwarmCommEnv", "env", "make_config", "parallel_env", "raw_env"]

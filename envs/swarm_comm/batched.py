@@ -14,6 +14,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 
+from ccbf_marl.backend import resolve as resolve_backend
+from ccbf_marl.dynamics import Unicycle
 from ccbf_marl.errors import check_int
 from ccbf_marl.types import Edges, FloatArray, States
 from ccbf_marl.validation import as_action_array
@@ -61,8 +63,10 @@ class BatchedSwarmComm:
         self.np_random, _ = seeding.np_random(None)
         self.poses: States = np.zeros((self.rows, 3))
         self.t = np.zeros(self.n_envs, dtype=np.int64)
-        # the compiled step of world_kernels (same values as the numpy one, bit for bit); unicycle only
-        self._compiled = world_kernels.HAVE_NUMBA and cfg.dynamics == "unicycle"
+        self.backend = resolve_backend(cfg.backend)     # (ccbf_marl.backend)
+        self._fast = self.backend.compiled              # the compiled mirror for the graph and observations
+        # the compiled step of world_kernels (its mirror of dynamics + rewards); unicycle only
+        self._compiled = self._fast and cfg.dynamics == "unicycle"
         self._frozen = np.zeros(self.rows, dtype=bool)   # no failures in the batch: nobody is frozen
         self._advance_params = world_kernels.advance_params(cfg, self.goal, self.base_station)
         self.render_mode = None  # SB3 asks; the batch does not render (use the dict env for that)
@@ -123,7 +127,8 @@ class BatchedSwarmComm:
         t = pose_terms(p, self.goal, self.base_station, cfg) if terms is None else terms
         self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = t
         self._nb = neighbours if neighbours is not None else k_nearest_batched(
-            p[:, :2].reshape(self.n_envs, self.n_robots, 2), cfg.neighbours, cfg.neighbour_range)
+            p[:, :2].reshape(self.n_envs, self.n_robots, 2), cfg.neighbours, cfg.neighbour_range,
+            compiled=self._fast)
         self._edges = None
 
     def moved(self, poses: States, terms: tuple, neighbours: Neighbours) -> None:
@@ -137,7 +142,7 @@ class BatchedSwarmComm:
 
     def _observations(self, out: np.ndarray | None = None) -> np.ndarray:
         return obs_mod.observe_all(self.poses, self._cos_sin, self.goal, self.base_station, self._link,
-                                   self._nb, self.config.obs_clip, out=out)
+                                   self._nb, self.config.obs_clip, out=out, compiled=self._fast)
 
     def observe(self, extra: int = 0) -> np.ndarray:
         """``(E·n, D + extra)`` float32: the current observations in the first ``D`` columns, ``extra``
@@ -151,7 +156,8 @@ class BatchedSwarmComm:
         """Undirected edges of all copies, indices into the stacked rows (copies never connect)."""
         self._require_started("communication_edges()")
         if self._edges is None:
-            edges = edges_from_slots_batched(self._nb.slots, self._nb.mask, self.n_robots)
+            edges = edges_from_slots_batched(self._nb.slots, self._nb.mask, self.n_robots,
+                                             compiled=self._fast)
             if self.config.graph == "knn_connected":  # per copy (copies never connect)
                 n = self.n_robots
                 parts = []
@@ -210,7 +216,8 @@ class BatchedSwarmComm:
             raise ValueError(f"action of row {bad} (env {bad // self.n_robots}, robot "
                              f"{bad % self.n_robots}) is not finite: {u[bad].tolist()}")
         cfg = self.config
-        if self._compiled:  # one compiled pass: clip, move, pose terms, rewards (world_kernels)
+        if self._compiled and type(self.dynamics) is Unicycle:
+            # the compiled mirror of dynamics.step + rewards.total (world_kernels), in one pass
             terms = world_kernels.advance(self.poses, u, self._frozen, cfg, self._advance_params,
                                           self._d_goal, self._reached)
             clipped, r = terms.clipped, terms.reward

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from ccbf_marl.backend import BACKENDS
 from ccbf_marl.errors import (
     ConfigError,
     check_choice,
@@ -119,6 +120,7 @@ class SwarmCommConfig:
     message_noise: float = 0.0
     failures: Any = None
     failure_rate: float = 0.0
+    backend: str | None = None
 
     def __post_init__(self) -> None:
         def put(name: str, value: Any) -> None:
@@ -146,6 +148,8 @@ class SwarmCommConfig:
         if self.margin >= 1e-2:
             raise ConfigError(f"margin must lie in [0, 0.01), got {self.margin!r}")
         self._check_faults(put)
+        if self.backend is not None:
+            check_choice("backend", self.backend, BACKENDS)
         put("base_station", _check_point("base_station", self.base_station))
         put("goal", _check_point("goal", self.goal))
         self._check_scales()

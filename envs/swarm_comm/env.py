@@ -202,6 +202,13 @@ last robots in range failing breaks it, and the shield warns.
 
 ``failure_rate=0.0``: probability in [0, 1) that a live robot fails on a step.
 
+## Backend
+``backend=None``: ``"numpy"`` (the readable reference), ``"numba"`` (its compiled mirror where it
+applies: the unicycle's step, the k-NN graph, the observations) or ``"auto"`` (numba where it can run and
+is current, else numpy, saying why); ``None`` reads ``$CCBF_BACKEND``, else ``"auto"``. The two agree to
+1e-10 in the states (``tests/test_backends.py``); ``env.backend`` says which runs
+(:mod:`ccbf_marl.backend`).
+
 ## Seeding and starts
 Only through ``reset(seed=...)`` (``gymnasium.utils.seeding.np_random``). ``reset(options={"poses": p})``
 starts the robots at ``p`` (``(n, 3)``, finite) instead of the random start (which is still drawn, so the
@@ -225,6 +232,8 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from ccbf_marl.backend import resolve as resolve_backend
+from ccbf_marl.dynamics import Unicycle
 from ccbf_marl.types import Edges, States
 from ccbf_marl.validation import as_action_array
 from envs.swarm_comm import observations as obs_mod
@@ -243,6 +252,15 @@ def _float32_inside(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.n
     lo = np.where(lo.astype(np.float64) < low, np.nextafter(lo, np.float32(np.inf)), lo)
     hi = np.where(hi.astype(np.float64) > high, np.nextafter(hi, np.float32(-np.inf)), hi)
     return lo.astype(np.float32), hi.astype(np.float32)
+
+
+# the methods that make up a step: a subclass that overrides one (a reward or observation of its own) is
+# stepped by them, never by the compiled fused step that would bypass them
+_STEP_METHODS = ("_step", "_update", "_observation_array", "_finish", "_infos", "step_array")
+
+
+def _overrides_step(cls: type) -> bool:
+    return any(getattr(cls, m) is not getattr(SwarmCommEnv, m) for m in _STEP_METHODS)
 
 
 class SwarmCommEnv(ParallelEnv):
@@ -287,8 +305,10 @@ class SwarmCommEnv(ParallelEnv):
         self._box = cfg.dynamics == "unicycle"
         self._low, self._high = self.dynamics.control_low, self.dynamics.control_high
         self._no_clip = np.zeros(cfg.n_robots, dtype=bool)
-        # the compiled step of world_kernels (same values as the numpy one, bit for bit); unicycle only
-        self._compiled = world_kernels.HAVE_NUMBA and cfg.dynamics == "unicycle"
+        self.backend = resolve_backend(cfg.backend)     # (ccbf_marl.backend)
+        self._fast = self.backend.compiled              # the compiled mirror for the graph and observations
+        # the compiled step of world_kernels (its mirror of dynamics + rewards); unicycle only
+        self._compiled = self._fast and cfg.dynamics == "unicycle"
         self._any_faults, self._can_fail = cfg.faults, cfg.failure_model   # config is frozen: read once
         self._advance_params = world_kernels.advance_params(cfg, self.goal, self.base_station)
         if cfg.dynamics == "single_integrator":
@@ -395,7 +415,7 @@ class SwarmCommEnv(ParallelEnv):
         return self._edges
 
     def _graph_edges(self) -> Edges:
-        edges = edges_from_slots(self._nb.slots, self._nb.mask)
+        edges = edges_from_slots(self._nb.slots, self._nb.mask, compiled=self._fast)
         failed = self.faults.failed
         if not (self._can_fail and failed.any()):
             if self.config.graph == "knn_connected":
@@ -429,7 +449,7 @@ class SwarmCommEnv(ParallelEnv):
         t = pose_terms(p, self.goal, self.base_station, cfg) if terms is None else terms
         self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = t
         self._nb: Neighbours = neighbours if neighbours is not None else k_nearest(
-            p[:, :2], cfg.neighbours, cfg.neighbour_range)
+            p[:, :2], cfg.neighbours, cfg.neighbour_range, compiled=self._fast)
         self._edges = None
         if self._any_faults:
             # links of failed robots leave the graph; the rest may drop this step
@@ -446,7 +466,7 @@ class SwarmCommEnv(ParallelEnv):
 
     def _observation_array(self) -> np.ndarray:
         o = obs_mod.observe_all(self._poses, self._cos_sin, self.goal, self.base_station, self._link,
-                                self._nb, self.config.obs_clip)
+                                self._nb, self.config.obs_clip, compiled=self._fast)
         if self._can_fail:
             o = np.concatenate([o, self.faults.failed[:, None].astype(np.float32)], axis=1)
         self.observation_array = o
@@ -539,7 +559,8 @@ class SwarmCommEnv(ParallelEnv):
     def shielded_step_applies(self, core) -> bool:
         """Whether :meth:`step_shielded` can run ``core`` (a :class:`ccbf_marl.shield_core.ShieldCore` of
         this env's own barrier) exactly: the cases of :mod:`envs.swarm_comm.shielded_kernels`, no faults."""
-        return shielded_kernels.applies(self.config, core, self.barrier)
+        return (self._compiled and not _overrides_step(type(self))
+                and shielded_kernels.applies(self.config, core, self.barrier))
 
     def step_shielded(self, u_nominal: np.ndarray, core):
         """One step of the env and of the shield's ``core`` together, in one compiled pass
@@ -587,7 +608,8 @@ class SwarmCommEnv(ParallelEnv):
         cfg = self.config
         if self._can_fail:
             self.faults.fail(self.num_moves, self.np_random)
-        if self._compiled:  # one compiled pass: clip, move, pose terms, rewards (world_kernels)
+        if self._compiled and type(self.dynamics) is Unicycle:
+            # the compiled mirror of dynamics.step + rewards.total (world_kernels), in one pass
             terms = world_kernels.advance(self._poses, u, self.faults.failed, cfg, self._advance_params,
                                           self._d_goal, self._reached)
             clipped, r = terms.clipped, terms.reward

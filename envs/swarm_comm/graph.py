@@ -5,12 +5,12 @@ feed the observation. The communication graph is the union of both directions: `
 j is among i's k nearest or i among j's (and, with ``neighbour_range``, ``‖p_i − p_j‖ ≤ range``). Without
 a range cut every robot has degree ≥ ``min(k, n − 1)``.
 
-Search paths: brute-force squared distances for ``n ≤ BRUTE_MAX`` (faster there), and above it an
-exact cell-grid search (numba, :mod:`envs.swarm_comm.graph_kernels`; ~9× faster than the KD-tree at
-n = 1000–10000, ~3× for a swarm gathered in a clump) or, without numba, :class:`scipy.spatial.cKDTree`.
-All paths equal the numpy brute force bit for bit, ties included: the tree path queries a few spare
-neighbours, selects among them by ``(distance, index)`` with the brute force's distance formula, and
-redoes by brute force any row it cannot certify (:func:`envs.swarm_comm.graph_kernels.tree_exact`).
+The reference searches by brute-force squared distances for ``n ≤ BRUTE_MAX`` and with
+:class:`scipy.spatial.cKDTree` above. The compiled mirror (the numba backend,
+:mod:`envs.swarm_comm.graph_kernels`) runs the same brute force compiled and, above ``BRUTE_MAX``, an exact
+cell-grid search: 5.8× faster than the KD-tree at n = 1000, which makes the shielded n = 1000 step 2.4×
+faster (``scripts/bench_speed.py``). The paths agree except at exact distance ties, which the reference
+breaks by index in the brute force and as the tree finds them above it.
 """
 
 from __future__ import annotations
@@ -56,42 +56,44 @@ def _brute(p: Positions, k_eff: int) -> tuple[IntArray, FloatArray, FloatArray]:
 
 
 def k_nearest(positions: Positions, k: int, neighbour_range: float | None = None,
-              method: str = "auto") -> Neighbours:
+              method: str = "auto", compiled: bool = False) -> Neighbours:
     """Each robot's k nearest other robots.
 
     Args:
         positions: ``(n, 2)`` robot positions.
         k: slots per robot; with ``n − 1 < k`` the extra slots are masked.
         neighbour_range: if given, neighbours farther than this are masked.
-        method: ``"auto"`` (with numba the compiled brute force for ``n ≤ BRUTE_MAX``, else the cell
-            grid; without numba brute force, else KD-tree), ``"brute"``, ``"kdtree"`` or ``"grid"``.
+        method: ``"auto"`` (brute force for ``n ≤ BRUTE_MAX``, else the KD-tree, or compiled the cell
+            grid), ``"brute"``, ``"kdtree"`` or ``"grid"`` (compiled only).
+        compiled: run the compiled mirror (:mod:`envs.swarm_comm.graph_kernels`; the numba backend).
     """
     p = np.asarray(positions, dtype=np.float64)
     n = p.shape[0]
     k_eff = min(k, n - 1)
     own = np.arange(n, dtype=np.intp)[:, None]
+    if method not in ("auto", "brute", "kdtree", "grid"):
+        raise ValueError(f"method must be 'auto', 'brute', 'kdtree' or 'grid', got {method!r}")
     if k_eff <= 0:
         return Neighbours(np.repeat(own, k, axis=1), np.zeros((n, k), dtype=bool), np.zeros((n, k, 2)))
     if method == "auto":
-        if graph_kernels.HAVE_NUMBA:  # the compiled twins of "brute", bit-identical
-            if n <= BRUTE_MAX:
-                slots, mask, rel = graph_kernels.knn_small(p[None], k, neighbour_range)
-                return Neighbours(slots[0].astype(np.intp, copy=False), mask[0], rel[0])
-            method = "grid"
-        else:
-            method = "brute" if n <= BRUTE_MAX else "kdtree"
+        method = "brute" if n <= BRUTE_MAX else ("grid" if compiled else "kdtree")
+    if compiled and method == "brute":   # the compiled brute force (its mirror)
+        slots, mask, rel = graph_kernels.knn_small(p[None], k, neighbour_range)
+        return Neighbours(slots[0].astype(np.intp, copy=False), mask[0], rel[0])
     if method == "grid":
+        if not compiled:
+            raise ValueError("method='grid' is the compiled mirror's search; it needs compiled=True")
         slots, mask, rel = graph_kernels.knn_grid(p, k, neighbour_range)
         return Neighbours(slots.astype(np.intp, copy=False), mask, rel)
     if method == "kdtree":
-        slots, mask, rel = np.empty((n, k), dtype=np.int64), np.empty((n, k), dtype=bool), np.empty((n, k, 2))
-        r2 = -1.0 if neighbour_range is None else float(neighbour_range) ** 2
-        graph_kernels.tree_exact(p, k, r2, slots, mask, rel)
-        return Neighbours(slots.astype(np.intp, copy=False), mask, rel)
-    if method == "brute":
-        cand, d2, rel = _brute(p, k_eff)
+        _, found = cKDTree(p).query(p, k=k_eff + 1)
+        keep = found != own                       # the robot itself (not always first: coincident robots)
+        keep[keep.all(axis=1), -1] = False        # where it is not among them, the farthest goes
+        cand = found[keep].reshape(n, k_eff)
+        rel = p[cand] - p[:, None, :]
+        d2 = _sq(rel)
     else:
-        raise ValueError(f"method must be 'auto', 'brute', 'kdtree' or 'grid', got {method!r}")
+        cand, d2, rel = _brute(p, k_eff)
     if neighbour_range is None:
         ok = np.ones((n, k_eff), dtype=bool)
     else:
@@ -106,12 +108,13 @@ def k_nearest(positions: Positions, k: int, neighbour_range: float | None = None
     return Neighbours(cand.astype(np.intp, copy=False), ok, rel)
 
 
-def edges_from_slots(slots: IntArray, mask: BoolArray) -> Edges:
-    """``(E, 2)`` intp undirected edges ``(i, j)``, ``i < j``, unique, sorted lexicographically."""
+def edges_from_slots(slots: IntArray, mask: BoolArray, compiled: bool = False) -> Edges:
+    """``(E, 2)`` intp undirected edges ``(i, j)``, ``i < j``, unique, sorted lexicographically;
+    ``compiled``: the compiled mirror (:mod:`envs.swarm_comm.graph_kernels`)."""
     n = slots.shape[0]
-    if n <= BRUTE_MAX and graph_kernels.HAVE_NUMBA:
+    if compiled and n <= BRUTE_MAX:
         return graph_kernels.edges_small(slots[None], mask[None])
-    if graph_kernels.HAVE_NUMBA:    # bucketed by the lower end: the np.unique result below, in O(n·k)
+    if compiled:    # bucketed by the lower end: the np.unique result below, in O(n·k)
         return graph_kernels.edges_large(slots, mask)
     if n <= BRUTE_MAX:  # small swarms: a symmetric adjacency matrix beats sorting the pair codes
         adj = np.zeros((n, n), dtype=bool)
@@ -126,7 +129,8 @@ def edges_from_slots(slots: IntArray, mask: BoolArray) -> Edges:
     return np.stack([code // n, code % n], axis=1).astype(np.intp)
 
 
-def k_nearest_batched(positions: FloatArray, k: int, neighbour_range: float | None = None) -> Neighbours:
+def k_nearest_batched(positions: FloatArray, k: int, neighbour_range: float | None = None,
+                      compiled: bool = False) -> Neighbours:
     """:func:`k_nearest` for ``E`` swarms at once: ``positions`` ``(E, n, 2)``.
 
     Returns slots that index the *stacked* rows ``e·n + i`` (so one edge list serves the whole batch),
@@ -137,14 +141,14 @@ def k_nearest_batched(positions: FloatArray, k: int, neighbour_range: float | No
     E, n, _ = p.shape
     k_eff = min(k, n - 1)
     offset = (np.arange(E, dtype=np.intp) * n)[:, None, None]
-    if 0 < k_eff and n <= BRUTE_MAX and graph_kernels.HAVE_NUMBA:
+    if 0 < k_eff and n <= BRUTE_MAX and compiled:
         slots, mask, rel = graph_kernels.knn_small(p, k, neighbour_range)
         return Neighbours((slots + offset).astype(np.intp).reshape(E * n, k), mask.reshape(E * n, k),
                           rel.reshape(E * n, k, 2))
     if k_eff <= 0 or n > BRUTE_MAX:
         if E == 1:  # one swarm: its local rows are the stacked rows (no stacking copies)
-            return k_nearest(p[0], k, neighbour_range)
-        parts = [k_nearest(p[e], k, neighbour_range) for e in range(E)]
+            return k_nearest(p[0], k, neighbour_range, compiled=compiled)
+        parts = [k_nearest(p[e], k, neighbour_range, compiled=compiled) for e in range(E)]
         slots = np.stack([q.slots for q in parts]) + offset
         return Neighbours(slots.reshape(E * n, k), np.concatenate([q.mask for q in parts]),
                           np.concatenate([q.rel for q in parts]))
@@ -172,7 +176,7 @@ def k_nearest_batched(positions: FloatArray, k: int, neighbour_range: float | No
     return Neighbours(slots, ok.reshape(E * n, k), relc.reshape(E * n, k, 2))
 
 
-def edges_from_slots_batched(slots: IntArray, mask: BoolArray, n: int) -> Edges:
+def edges_from_slots_batched(slots: IntArray, mask: BoolArray, n: int, compiled: bool = False) -> Edges:
     """:func:`edges_from_slots` for ``E`` stacked swarms of ``n`` robots (``slots`` index stacked rows).
 
     One ``(E, n, n)`` adjacency pass instead of sorting ``E·n·k`` pair codes; the result is the same:
@@ -181,8 +185,8 @@ def edges_from_slots_batched(slots: IntArray, mask: BoolArray, n: int) -> Edges:
     rows = slots.shape[0]
     E = rows // n
     if n > BRUTE_MAX:
-        return edges_from_slots(slots, mask)
-    if graph_kernels.HAVE_NUMBA:
+        return edges_from_slots(slots, mask, compiled=compiled)
+    if compiled:
         local = slots - (np.arange(rows, dtype=np.intp) // n * n)[:, None]
         return graph_kernels.edges_small(local.reshape(E, n, -1), mask.reshape(E, n, -1))
     local = (slots - (np.arange(rows, dtype=np.intp) // n * n)[:, None]).reshape(E, n, -1)

@@ -83,11 +83,11 @@ def state_space(n: int, obs_clip: float) -> spaces.Box:
 
 def observe_all(poses: States, cos_sin: tuple[FloatArray, FloatArray], goal: FloatArray,
                 base: FloatArray, link: FloatArray, nb: Neighbours, obs_clip: float,
-                out: np.ndarray | None = None, backend: str = "auto") -> np.ndarray:
+                out: np.ndarray | None = None, compiled: bool = False) -> np.ndarray:
     """``(n, 7 + 3k)`` float32 observations of all robots (layout in the module docstring).
 
-    With numba the compiled loop of :mod:`envs.swarm_comm.world_kernels` fills the rows (the same values,
-    bit for bit); ``backend="numpy"`` forces the array code below.
+    ``compiled=True`` (the env's numba backend) runs the compiled mirror
+    :func:`envs.swarm_comm.world_kernels.observe` instead of the array code below.
 
     Args:
         poses: ``(n, 3)`` robot poses.
@@ -103,7 +103,7 @@ def observe_all(poses: States, cos_sin: tuple[FloatArray, FloatArray], goal: Flo
     n, k = nb.slots.shape
     if out is None:
         out = np.empty((n, HEAD + 3 * k), dtype=np.float32)
-    if backend == "auto" and world_kernels.HAVE_NUMBA:
+    if compiled:
         return world_kernels.observe(poses, cos_sin, goal, base, link, nb, obs_clip, out)
     c, s = cos_sin
     # World-frame offsets of goal, base and the k neighbours as complex numbers dx + i·dy, rotated by −θ

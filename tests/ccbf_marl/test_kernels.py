@@ -40,7 +40,7 @@ def test_kernel_matches_the_general_filter(name, dt, backend):
     rng = np.random.default_rng(0)
     n = 400
     x, w, u = boundary_case(rng, barrier, n)
-    general = SafetyFilter(barrier, Unicycle(), n, gamma=5.0, dt=dt, fused=False)(x, w, u)
+    general = SafetyFilter(barrier, Unicycle(), n, gamma=5.0, dt=dt, backend="numpy")(x, w, u)
     uk, status, est, delta, clipped, intervened = sampled_unicycle_radial(
         x, w[:, 0, 0], barrier.phi(x)[:, 0, 0], u, n, general_rho(n, dt), dt, 0.1, 1.0,
         barrier.radial_params, backend=backend)
@@ -64,8 +64,9 @@ def test_continuous_mode_kernel_matches_the_general_path(name, gamma):
     barrier = BARRIERS[name]
     rng = np.random.default_rng(3)
     x, y, u = boundary_case(rng, barrier, 400)
-    a = SafetyFilter(barrier, Unicycle(), 400, gamma=gamma, dt=1e-4, mode="continuous")(x, y, u)
-    b = SafetyFilter(barrier, Unicycle(), 400, gamma=gamma, dt=1e-4, mode="continuous", fused=False)(x, y, u)
+    kw = dict(gamma=gamma, dt=1e-4, mode="continuous")
+    a = SafetyFilter(barrier, Unicycle(), 400, backend="numba", **kw)(x, y, u)
+    b = SafetyFilter(barrier, Unicycle(), 400, backend="numpy", **kw)(x, y, u)
     assert b.intervened.sum() > 10
     np.testing.assert_allclose(a.u, b.u, atol=1e-12, rtol=0)
     np.testing.assert_array_equal(a.status, b.status)
@@ -124,8 +125,8 @@ def test_off_mode_kernel_matches_the_general_path(name):
     barrier = BARRIERS[name]
     rng = np.random.default_rng(2)
     x, w, u = boundary_case(rng, barrier, 300)
-    a = SafetyFilter(barrier, Unicycle(), 300, mode="off")(x, w, u)
-    b = SafetyFilter(barrier, Unicycle(), 300, mode="off", fused=False)(x, w, u)
+    a = SafetyFilter(barrier, Unicycle(), 300, mode="off", backend="numba")(x, w, u)
+    b = SafetyFilter(barrier, Unicycle(), 300, mode="off", backend="numpy")(x, w, u)
     np.testing.assert_array_equal(a.u, b.u)
     np.testing.assert_array_equal(a.status, b.status)
     np.testing.assert_array_equal(a.clipped, b.clipped)
@@ -138,8 +139,8 @@ def test_filter_uses_the_kernel_and_agrees():
     barrier = BARRIERS["or"]
     rng = np.random.default_rng(1)
     x, w, u = boundary_case(rng, barrier, 100)
-    fused = SafetyFilter(barrier, Unicycle(), 100, dt=0.05)
-    plain = SafetyFilter(barrier, Unicycle(), 100, dt=0.05, fused=False)
+    fused = SafetyFilter(barrier, Unicycle(), 100, dt=0.05, backend="numba")
+    plain = SafetyFilter(barrier, Unicycle(), 100, dt=0.05, backend="numpy")
     assert fused._fused and not plain._fused
     a, b = fused(x, w, u), plain(x, w, u)
     np.testing.assert_allclose(a.u, b.u, atol=1e-12)

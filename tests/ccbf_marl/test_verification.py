@@ -41,7 +41,7 @@ def test_an_action_that_fails_the_condition_by_a_tiny_amount_is_refused(fused):
     n = 8
     barrier = or_constraint((0.0, 0.0), 0.5, margin=1e-12)
     x, w, u = _edge_case(barrier, n, inside=1e-14, excess=1e-15)
-    f = SafetyFilter(barrier, Unicycle(), n, gamma=5.0, dt=0.05, fused=fused)
+    f = SafetyFilter(barrier, Unicycle(), n, gamma=5.0, dt=0.05, backend=("numba" if fused else "numpy"))
     assert f.fused == fused
     res = f(x, w, u)
     assert res.u[0, 0] < 1e-9                               # stopped (it may creep along the edge)
@@ -54,7 +54,7 @@ def test_an_action_that_fails_the_condition_by_a_tiny_amount_is_refused(fused):
 def test_the_fallback_is_admissible_exactly_when_the_estimate_is_non_negative(fused):
     n = 8
     barrier = or_constraint((0.0, 0.0), 0.5, margin=1e-12)
-    f = SafetyFilter(barrier, Unicycle(), n, gamma=5.0, dt=0.05, fused=fused)
+    f = SafetyFilter(barrier, Unicycle(), n, gamma=5.0, dt=0.05, backend=("numba" if fused else "numpy"))
     for excess, status in ((0.0, 0), (1e-20, 0), (-1e-20, 2)):   # ok, ok, infeasible
         x, w, u = _edge_case(barrier, n, inside=1e-14, excess=excess)
         res = f(x, w, u)
@@ -120,12 +120,12 @@ def test_a_subclass_that_changes_phi_gets_its_own_constraint():
     x = swarm_near(rng, n, (0.0, 0.0), radius=0.45)
     w = sub.phi(x) * rng.uniform(0.0, 1.2, (n, 1, 1)) + sub.margin / n    # every estimate ≥ 0
     u = rng.uniform([0.0, -1.0], [0.1, 1.0], (n, 2))
-    default = SafetyFilter(sub, Unicycle(), n)
-    general = SafetyFilter(sub, Unicycle(), n, fused=False)
+    default = SafetyFilter(sub, Unicycle(), n, backend="numba" if HAVE_NUMBA else "numpy")
+    general = SafetyFilter(sub, Unicycle(), n, backend="numpy")
     a, b = default(x, w, u), general(x, w, u)
     np.testing.assert_array_equal(a.u, b.u)
     assert default.condition_holds(x, w, a.u).all()
-    parent = SafetyFilter(OrBarrier((0.0, 0.0), 0.5), Unicycle(), n, fused=False)(x, w, u)
+    parent = SafetyFilter(OrBarrier((0.0, 0.0), 0.5), Unicycle(), n, backend="numpy")(x, w, u)
     assert (np.abs(parent.u - a.u).max(axis=1) > 1e-9).sum() > 10     # the two constraints differ here
 
 
@@ -153,7 +153,7 @@ def test_the_kernel_is_dropped_when_the_barrier_no_longer_matches_it(mode):
     w = (barrier.margin + rng.uniform(0.0, 1e-3, (n, 1, 1))) / n      # estimates near 0: the filter binds
     u = rng.uniform([0.0, -1.0], [0.1, 1.0], (n, 2))
     dt = 0.05 if mode == "sampled" else 1e-4
-    f = SafetyFilter(barrier, Unicycle(), n, mode=mode, dt=dt)
+    f = SafetyFilter(barrier, Unicycle(), n, mode=mode, dt=dt, backend="numba")
     assert f.fused
     right = f(x, w, u)
     moved = barrier.radial_params.copy()

@@ -64,7 +64,7 @@ def test_observe_equals_the_numpy_layout(backend):
     nb = k_nearest(p[:, :2], cfg.neighbours, cfg.neighbour_range)
     assert not nb.mask.all() and nb.mask.any()
     goal, base = np.array(cfg.goal), np.array(cfg.base_station)
-    want = obs_mod.observe_all(p, cos_sin, goal, base, link, nb, cfg.obs_clip, backend="numpy")
+    want = obs_mod.observe_all(p, cos_sin, goal, base, link, nb, cfg.obs_clip)
     wide = np.full((60, want.shape[1] + 4), 7.0, dtype=np.float32)
     got = wk.observe(p, cos_sin, goal, base, link, nb, cfg.obs_clip, wide, backend=backend)
     np.testing.assert_array_equal(got[:, :want.shape[1]], want)

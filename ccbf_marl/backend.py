@@ -1,0 +1,191 @@
+"""Which code computes the method: the numpy reference, or its compiled mirror (numba).
+
+The method is written once, in readable numpy (``ccbf_marl/``, ``envs/swarm_comm/``). The numba
+modules (``*_kernels.py``) mirror part of it for the built-in components, and each names what it mirrors.
+A run uses one of two backends, chosen explicitly:
+
+* ``backend="numpy"``: the reference everywhere.
+* ``backend="numba"``: the compiled mirror where it applies (built-in barrier, unicycle, ...); the
+  reference elsewhere. Refused (``ConfigError``) where numba is missing or a mirror is stale.
+* ``backend="auto"`` (the default): ``numba`` where it can run, else ``numpy``, and it says why once
+  (a :class:`~ccbf_marl.errors.CCBFWarning` when the cause is a stale mirror).
+
+The environment variable ``CCBF_BACKEND`` sets the default (CI runs the suite once with
+``CCBF_BACKEND=numpy``).
+
+**Stale mirrors.** A compiled mirror computes what its reference computed when the mirror was written.
+:data:`FINGERPRINTS` records, for every reference module, a hash of its code (its AST, docstrings left
+out, so comments and docs do not count), and :data:`MIRRORED` lists the functions the compiled code
+mirrors. When a reference module's code no longer has its recorded hash (a reader edited the reference),
+or a mirrored function was replaced at run time (a monkeypatch), the mirror is stale: ``auto`` runs numpy
+and warns once, naming what changed; ``numba`` refuses. So an edit of the reference always changes the
+run. After editing a reference *and* its mirror, run the equality test
+(``tests/test_backends.py``) and record the new hashes: ``python -m ccbf_marl.refresh_mirrors``.
+"""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import importlib
+import importlib.util
+import os
+import sys
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+from ccbf_marl.errors import CCBFWarning, ConfigError, check_choice
+
+BACKENDS = ("auto", "numpy", "numba")
+ENV_VAR = "CCBF_BACKEND"
+
+# The functions the compiled code mirrors, by reference module: replacing one at run time (a monkeypatch)
+# makes the mirror stale. (An edit of any code in these modules does too, through FINGERPRINTS.) The
+# env package adds its own modules (register_mirrored), so that this package imports nothing above it.
+MIRRORED: dict[str, tuple[str, ...]] = {
+    "ccbf_marl.consensus": ("mixing_weights", "mix", "ConsensusFilter.mix", "ConsensusFilter.update"),
+    "ccbf_marl.safety_filter": ("SafetyFilter.__call__", "SafetyFilter.condition_holds",
+                                "SafetyFilter._sampled", "SafetyFilter._continuous"),
+    "ccbf_marl.solvers": ("line_disc_interval", "project_box_halfspace"),
+    "ccbf_marl.dynamics": ("Unicycle.step", "Unicycle.displacement", "Unicycle.clip", "wrap_angle", "_chord"),
+    "ccbf_marl.barriers.builtin": ("OrBarrier.phi", "OrBarrier.sampled_sq_radius",
+                                   "RadialProbabilityBarrier.phi",
+                                   "RadialProbabilityBarrier.sampled_sq_radius"),
+    "ccbf_marl.shield_core": ("ShieldCore.decide", "ShieldCore.observe", "ShieldCore.features"),
+}
+
+
+def register_mirrored(modules: dict[str, tuple[str, ...]]) -> None:
+    """Add reference modules (and their mirrored functions) of another package, e.g. the env's."""
+    MIRRORED.update(modules)
+
+from ccbf_marl.backend_fingerprints import FINGERPRINTS  # noqa: E402  (written by ccbf_marl.refresh_mirrors)
+
+
+def _code_hash(source: str) -> str:
+    """A hash of the code of ``source`` (a module or a function): its AST with docstrings removed."""
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef) and body
+                and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+                and isinstance(body[0].value.value, str)):
+            node.body = body[1:] or [ast.Pass()]
+    return hashlib.sha256(ast.dump(tree).encode()).hexdigest()[:16]
+
+
+def _module_path(module: str) -> Path:
+    spec = importlib.util.find_spec(module)
+    if spec is None or spec.origin is None:
+        raise ConfigError(f"backend: reference module {module} not found")
+    return Path(spec.origin)
+
+
+_FILE_HASHES: dict[tuple[str, int, int], str] = {}
+
+
+def module_hash(module: str) -> str:
+    """:func:`_code_hash` of a reference module's file (cached by path, size and modification time)."""
+    path = _module_path(module)
+    st = path.stat()
+    key = (str(path), st.st_size, st.st_mtime_ns)
+    if key not in _FILE_HASHES:
+        _FILE_HASHES[key] = _code_hash(path.read_text(encoding="utf-8"))
+    return _FILE_HASHES[key]
+
+
+def _resolve_attr(module: str, qualname: str):
+    obj = sys.modules.get(module) or importlib.import_module(module)
+    for part in qualname.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def stale_mirrors() -> list[str]:
+    """What makes the compiled mirror stale (module docstring), one line per cause; empty if none."""
+    causes = []
+    for module, names in MIRRORED.items():
+        if FINGERPRINTS.get(module) != module_hash(module):
+            causes.append(f"{module} was edited since its compiled mirror was written")
+            continue
+        path = _module_path(module)
+        for name in names:
+            fn = getattr(_resolve_attr(module, name), "__func__", _resolve_attr(module, name))
+            code = getattr(fn, "__code__", None)
+            if code is None or Path(code.co_filename) != path or fn.__qualname__ != name:
+                causes.append(f"{module}.{name} was replaced at run time")
+    return causes
+
+
+def numba_available() -> bool:
+    """Whether numba imports here."""
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@dataclass(frozen=True)
+class Backend:
+    """A resolved choice: ``name`` is what runs (``"numpy"`` or ``"numba"``), ``requested`` what was asked
+    for, ``reason`` why ``auto`` chose numpy (empty otherwise)."""
+
+    name: str
+    requested: str
+    reason: str = ""
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the compiled mirror runs (where it applies)."""
+        return self.name == "numba"
+
+    def __str__(self) -> str:
+        return self.name if not self.reason else f"{self.name} ({self.reason})"
+
+
+_WARNED: set[str] = set()
+
+
+def resolve(backend: str | Backend | None = None) -> Backend:
+    """The backend to run for ``backend`` (``None``: the ``CCBF_BACKEND`` environment variable, else
+    ``"auto"``); see the module docstring."""
+    if isinstance(backend, Backend):
+        return backend
+    requested = os.environ.get(ENV_VAR, "auto") if backend is None else backend
+    where = f" (from ${ENV_VAR})" if backend is None else ""
+    check_choice(f"backend{where}", requested, BACKENDS)
+    if requested == "numpy":
+        return Backend("numpy", requested)
+    if not numba_available():
+        if requested == "numba":
+            raise ConfigError("backend='numba' needs numba, which does not import here: "
+                              "pip install 'ccbf-marl[fast]', or use backend='numpy'")
+        return Backend("numpy", requested, "auto: numba is not installed")
+    stale = stale_mirrors()
+    if stale:
+        why = "; ".join(stale)
+        if requested == "numba":
+            raise ConfigError(f"backend='numba': the compiled mirror is stale ({why}), so it would not "
+                              "compute what the reference computes. Use backend='numpy' (or 'auto'), or "
+                              "update the mirror and run python -m ccbf_marl.refresh_mirrors (CONTRIBUTING).")
+        if why not in _WARNED:
+            _WARNED.add(why)
+            warnings.warn(f"backend='auto' runs numpy: {why}, so its compiled mirror would not compute what "
+                          "the reference computes now (ccbf_marl.backend).", CCBFWarning, stacklevel=3)
+        return Backend("numpy", requested, "auto: the compiled mirror is stale")
+    return Backend("numba", requested)
+
+
+def refresh(path: Path | None = None) -> dict[str, str]:
+    """Record the reference modules' current hashes in ``backend_fingerprints.py``."""
+    hashes = {m: module_hash(m) for m in MIRRORED}
+    path = path or Path(__file__).with_name("backend_fingerprints.py")
+    lines = ['"""Hashes of the reference modules the compiled mirror was written for (ccbf_marl.backend).',
+             "", "Written by ``python -m ccbf_marl.refresh_mirrors``; do not edit by hand.", '"""', "",
+             "FINGERPRINTS = {"]
+    lines += [f'    "{m}": "{h}",' for m, h in hashes.items()]
+    lines += ["}", ""]
+    path.write_text("\n".join(lines), encoding="utf-8")
+    return hashes
