@@ -35,9 +35,7 @@ from ccbf_marl.errors import ConfigError, check_int, real_number
 from ccbf_marl.shield_core import OBS_CLIP, ShieldCore
 from ccbf_marl.solvers import is_fallback
 from ccbf_marl.validation import as_action_array
-from envs.swarm_comm import shielded_kernels as vk
 from envs.swarm_comm.batched import BatchedSwarmComm
-from envs.swarm_comm.graph import Neighbours
 
 
 class _SharedInfo(dict):
@@ -65,17 +63,14 @@ class SwarmVecEnv(VecEnv):
         gamma, k_L: the shield's γ and consensus gain.
         intervention_penalty: λ ≥ 0 of the reward term ``−λ·‖Δu‖``.
         seed: seeds the copies' shared generator at the first reset.
-        fused: with the numba backend, step through the one compiled pass of
-            :mod:`envs.swarm_comm.shielded_kernels` where it applies (the compiled mirror of the composed
-            step); ``False`` forces the composed step.
         backend: ``"numpy"``, ``"numba"``, ``"auto"`` or ``None`` (``$CCBF_BACKEND``, else auto;
             :mod:`ccbf_marl.backend`); ``str(venv)`` names the one running.
         **env_config: keywords of ``swarm_comm_v0`` (``n_robots``, ``comm_model``, …).
     """
 
     def __init__(self, n_envs: int = 8, shield: str = "sampled", gamma: float = 5.0, k_L: float = 5.0,
-                 intervention_penalty: float = 0.0, seed: int | None = None, fused: bool = True,
-                 backend: str | None = None, **env_config: Any) -> None:
+                 intervention_penalty: float = 0.0, seed: int | None = None, backend: str | None = None,
+                 **env_config: Any) -> None:
         penalty = real_number(intervention_penalty)
         if penalty is None or not penalty < np.inf:   # (an infinite λ makes λ·0 = NaN rewards)
             raise ConfigError("intervention_penalty must be a finite number >= 0, got "
@@ -104,12 +99,10 @@ class SwarmVecEnv(VecEnv):
                               f"copies × {w.n_robots} robots)")
         self.last = None  # the last step's FilterResult, for callbacks and tests
         self.shield_totals = dict.fromkeys(("slot_steps", "intervened", "cost", "fallback", "delta_u"), 0.0)
-        self.fused = bool(fused) and self._fused_applies()
-        self._width = self._inner_dim + extra
 
     def __str__(self) -> str:
         return (f"SwarmVecEnv<{self.n_copies} × {self.n_robots} robots, shield={self.shield_mode}, "
-                f"backend={self.backend}{', fused' if self.fused else ''}>")
+                f"backend={self.backend}>")
 
     # -- SB3 API -----------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
@@ -133,28 +126,19 @@ class SwarmVecEnv(VecEnv):
         self._require_started("step()")
         self._actions = as_action_array(actions, self._actions_name, self._actions_shape)
 
-    def _fused_applies(self) -> bool:
-        """Where :mod:`envs.swarm_comm.shielded_kernels` computes exactly the composed step (its module
-        docstring)."""
-        return self.backend.compiled and vk.applies(self.world.config, self.core, self.world.barrier)
-
     def step_wait(self):
         self._require_started("step_wait()")
         if self._actions is None:
             raise RuntimeError("SwarmVecEnv.step_wait() called without step_async(actions) first; call "
                                "step(actions)")
-        if self.fused:
-            res, reward, cost, truncated, full, n_intervened, n_fallback = self._step_fused()
-        else:
-            w = self.world
-            res = self.core.decide(w.poses, w.communication_edges(), self._actions)
-            _, reward, cost, truncated, _ = w.step(res.u, observe=False)
-            self.core.observe(w.poses)
-            if self.penalty:
-                reward = reward - self.penalty * res.delta
-            full = self._full()
-            n_intervened = int(np.count_nonzero(res.intervened))
-            n_fallback = int(np.count_nonzero(is_fallback(res.status)))
+        w = self.world
+        res, _, (reward, cost, truncated) = self.core.step(w.poses, w.communication_edges(), self._actions,
+                                                           self._move)
+        if self.penalty:
+            reward = reward - self.penalty * res.delta
+        full = self._full()
+        n_intervened = int(np.count_nonzero(res.intervened))
+        n_fallback = int(np.count_nonzero(is_fallback(res.status)))
         self.last = res
         n = self.n_robots
         dones = np.repeat(truncated, n)
@@ -184,23 +168,11 @@ class SwarmVecEnv(VecEnv):
             full[rows] = self._full()[rows]
         return full, reward.astype(np.float32), dones, infos
 
-    def _step_fused(self):
-        """The composed step's ``(FilterResult, reward, cost, truncated, observations)`` and the counts of
-        robots the filter intervened on and of robots in fallback, from one compiled pass
-        (:mod:`envs.swarm_comm.shielded_kernels`); the world's and the consensus' state move with it."""
-        w, core = self.world, self.core
-        cons = core.consensus
-        u = self._actions   # (rows, 2) float64: step_async checked it
-        out = vk.step(w.n_robots, w.poses, cons.y.reshape(-1), cons.phi.reshape(-1), w._d_goal, w._reached,
-                      w._nb.slots, w._nb.mask, np.ascontiguousarray(u), w.barrier.radial_params,
-                      w._advance_params, w.goal, w.base_station, vk.scalars_of(core, w.config, self.penalty),
-                      w.n_envs, self._width)
-        res, terms = vk.results(out, core.filter.dynamics)
-        w.moved(out.poses, terms, Neighbours(out.slots, out.mask, out.rel))
-        cons.set_state(out.y.reshape(-1, 1, 1), out.phi.reshape(-1, 1, 1))
-        cost = 1.0 - out.met.astype(np.float64)
-        n_intervened, n_fallback = int(out.count[0]), int(out.count[1])
-        return res, out.f[vk.F_REWARD], cost, w.t >= w.max_cycles, out.obs, n_intervened, n_fallback
+    def _move(self, u: np.ndarray):
+        """The batched world's step on the filtered actions (``ShieldCore.step``'s ``move``; the copies
+        have no failures)."""
+        _, reward, cost, truncated, _ = self.world.step(u, observe=False)
+        return self.world.poses, None, (reward, cost, truncated)
 
     def set_poses(self, poses: np.ndarray) -> np.ndarray:
         """Place every robot (``(E·n, 3)`` rows ``[x, y, θ]``, copy-major) as if an episode started there:

@@ -1,6 +1,6 @@
 """ccbf_marl: consensus-based control barrier functions (CCBF) for robot swarms.
 
-Public names only; see DESIGN.md §2 and the README.
+Public names only; see docs/design.md §2 and the README.
 """
 
 from ccbf_marl import barriers

@@ -1,4 +1,4 @@
-"""The consensus filter of eq. (15), exact in sampled time (DESIGN.md §3).
+"""The consensus filter of eq. (15), exact in sampled time (docs/design.md §3).
 
 Each robot i holds ``y_i`` (``(M, l)``), starting at ``φ_i(x_i(0))``. One control step:
 
@@ -265,11 +265,6 @@ class ConsensusFilter:
         self._phi = phi_next
         self.w = None
         return self.y
-
-    def set_state(self, y: Locals, phi: Locals) -> None:
-        """Take ``y`` and ``φ(x)`` after a step computed elsewhere (a fused kernel that did :meth:`mix` and
-        :meth:`update` in one pass, e.g. ``envs.swarm_comm.shielded_kernels``)."""
-        self.y, self._phi, self.w = y, phi, None
 
     @property
     def phi(self) -> Locals:

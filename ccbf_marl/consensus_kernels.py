@@ -2,23 +2,20 @@
 
 :meth:`ccbf_marl.consensus.ConsensusFilter.mix` is a dozen numpy calls (validation, degrees, weights, the
 flows, one ``bincount`` pair per component); at n = 8 their overhead is ~40 µs of a ~100 µs shielded
-step, and at E·n = 8192 stacked rows each pass re-reads the arrays. These loops do the same arithmetic in
-the same order — per-edge flows accumulated into the two ends in edge order, as ``np.bincount`` does,
-then added to ``y`` — so they return the numpy result bit for bit
-(``tests/ccbf_marl/test_consensus_kernels.py``); the numpy code stays the path without numba.
+step, and at E·n = 8192 stacked rows each pass re-reads the arrays. These loops do the same arithmetic: the
+numba backend's mirror (docs/design.md §4) of :func:`ccbf_marl.consensus.mixing_weights` and
+:func:`ccbf_marl.consensus.mix` and of :meth:`ccbf_marl.shield_core.ShieldCore.features`
+(``tests/ccbf_marl/test_consensus_kernels.py``, ``tests/test_backends.py``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ccbf_marl import kernels as filter_kernels
-
 try:
     import numba
-    from numba import prange  # plain range outside a parallel compile
 except ImportError:  # pragma: no cover - exercised where numba is absent
-    numba, prange = None, range
+    numba = None
 
 HAVE_NUMBA = numba is not None
 
@@ -53,7 +50,7 @@ def _features(y, est, slots, mask, clip, out, col0):
     """``ShieldCore.features`` into ``out[:, col0:]``: own y, own estimate, neighbours' y (0 if masked)."""
     rows, K = y.shape
     k = slots.shape[1]
-    for i in prange(rows):
+    for i in range(rows):
         for c in range(K):
             out[i, col0 + c] = min(max(y[i, c], -clip), clip)
         out[i, col0 + K] = min(max(est[i], -clip), clip)
@@ -66,25 +63,19 @@ def _features(y, est, slots, mask, clip, out, col0):
 
 
 if HAVE_NUMBA:
-    _mix_jit = numba.njit(cache=True)(_mix)
-    # (serial, threaded): rows are independent, so both give the same bits
-    _FEATURES = (numba.njit(cache=True)(_features), numba.njit(cache=True, parallel=True)(_features))
+    _mix = numba.njit(cache=True)(_mix)
+    _features = numba.njit(cache=True)(_features)
 
 
-def mix(flat: np.ndarray, edges: np.ndarray, kdt: float, backend: str = "auto") -> tuple[np.ndarray, int]:
+def mix(flat: np.ndarray, edges: np.ndarray, kdt: float) -> tuple[np.ndarray, int]:
     """``(w (n, K), bad)``: the mixed values, and −1 or the index of the first edge not ``0 ≤ i < j < n``
     (then ``w`` is undefined and the caller raises). ``edges`` must be an ``(E, 2)`` integer array."""
     out = np.empty_like(flat)
-    run = _mix_jit if (HAVE_NUMBA and backend == "auto") else _mix
-    bad = run(flat, edges, float(kdt), out)
+    bad = _mix(flat, edges, float(kdt), out)
     return out, int(bad)
 
 
-def features(y, est, slots, mask, clip, out, col0=0, backend: str = "auto") -> np.ndarray:
+def features(y, est, slots, mask, clip, out, col0=0) -> np.ndarray:
     """Fill ``out[:, col0:col0 + K(1 + k) + 1]`` (float32) with the shield's fields; returns ``out``."""
-    if HAVE_NUMBA and backend == "auto":
-        run = _FEATURES[len(y) >= filter_kernels.PARALLEL_MIN_ROWS and filter_kernels.threads_ok()]
-    else:
-        run = _features
-    run(y, est, slots, mask, float(clip), out, int(col0))
+    _features(y, est, slots, mask, float(clip), out, int(col0))
     return out

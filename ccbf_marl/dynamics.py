@@ -1,7 +1,7 @@
 """Robot models shared by the environment and the shield.
 
 The environment integrates with :meth:`step`; the sampled-time shield predicts the next state with the
-same :meth:`step`, so the shield's prediction is exactly what the env does (DESIGN.md §3). The continuous
+same :meth:`step`, so the shield's prediction is exactly what the env does (docs/design.md §3). The continuous
 mode uses the control-affine form ``ẋ = f(x) + g(x) u`` of eq. (6) with ``f = 0``.
 
 Both models keep the state ``[x, y, θ]`` so that the env, the renderer and the barriers (which depend on

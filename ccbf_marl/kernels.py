@@ -9,18 +9,16 @@ computation robot by robot in one pass:
     [v_lo, v_hi] ← {v : ‖p − o + v·d‖² ≤ D²} ∩ [0, v_max];  v ← clip(v_nom, v_lo, v_hi);
     verify the exact condition at v; else fall back to v = 0 if that verifies, else report infeasible.
 
-Two implementations with identical semantics: a numba kernel (``pip install ccbf-marl[fast]``), used
-when numba imports, and a numpy one otherwise; ``tests/ccbf_marl/test_kernels.py`` holds both to the
-general filter. Why numba: at n = 8 numpy's ~1 µs per call alone exceeds the 10 µs budget of a whole
-call; a compiled loop costs ~10 ns per robot.
+It is the numba backend's mirror (docs/design.md §4) of :class:`ccbf_marl.safety_filter.SafetyFilter`
+(``_sampled``, ``_continuous``, ``condition_holds``), :func:`ccbf_marl.solvers.line_disc_interval` and the
+built-in barriers' ``phi`` and ``sampled_sq_radius``; ``tests/ccbf_marl/test_kernels.py`` and
+``tests/test_backends.py`` hold it to them. Why compiled: at n = 8 numpy's ~1 µs per call alone exceeds
+the 10 µs budget of a whole call; a compiled loop costs ~10 ns per robot.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import time
-import types
 
 import numpy as np
 
@@ -64,8 +62,7 @@ def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mo
     """One robot (plain Python floats; compiled by numba when available). Returns (v, ω, status, est,
     |Δv|, clipped, dx, dy). ``mode``: OFF (sanitise and clip only), SAMPLED (``w`` is the mixed value) or
     CONTINUOUS (eq. 16; ``w`` is the robot's y). ``(dx, dy)`` is the unit-speed arc ``d(θ, ω)`` the
-    sampled mode predicted with (``envs.swarm_comm.shielded_kernels`` moves the robot along it), NaN where
-    none was computed."""
+    sampled mode predicted with, NaN where none was computed."""
     kind, ox, oy, s2, eps = P[0], P[1], P[2], P[3], P[4]
     # estimate Σ_m Φ_m(n·w) and the fallback's verdict (it keeps φ: Φ(nw) ≥ ρΦ(nw) ⟺ Φ(nw) ≥ 0)
     est = _outer_k(n * w, P)[0]
@@ -182,11 +179,10 @@ def _holds(x, y, v, dx, dy, w, phi, n, rhs, P):
 
 def _run(x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status, out_est, out_delta,
          out_flags):
-    """Every row through ``_row`` (the compiled ``_robot`` in the builds below; the plain one in
-    ``_run_py``), over ``prange`` (threaded in the threaded build)."""
-    for i in prange(x.shape[0]):
-        v, om, st, est, dv, cl, _, _ = _row(x[i, 0], x[i, 1], x[i, 2], w[i], phi[i], u[i, 0], u[i, 1], n,
-                                            rho, gamma, dt, vmax, wmax, P, mode)
+    """Every row through :func:`_robot`."""
+    for i in range(x.shape[0]):
+        v, om, st, est, dv, cl, _, _ = _robot(x[i, 0], x[i, 1], x[i, 2], w[i], phi[i], u[i, 0], u[i, 1], n,
+                                              rho, gamma, dt, vmax, wmax, P, mode)
         out_u[i, 0] = v
         out_u[i, 1] = om
         out_status[i] = st
@@ -196,116 +192,18 @@ def _run(x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status
         out_flags[i, 1] = dv > 0.0 and st != INVALID_NOMINAL   # intervened
 
 
-def copy_function(fn, name: str, **globals_):
-    """A copy of ``fn`` named ``name``, with ``globals_`` replacing some of its globals.
-
-    Numba keys its on-disk cache by a function's qualified name, so each build of one source (serial,
-    threaded) needs a name of its own, or each overwrites the other's cache and every new process compiles
-    again. And a closure over numba dispatchers cannot be cached at all (a dispatcher's pickle holds a
-    per-process id), hence module-level loops whose pieces are globals, swapped here for the plain build."""
-    g = types.FunctionType(fn.__code__, {**fn.__globals__, **globals_}, name, fn.__defaults__, fn.__closure__)
-    g.__qualname__ = name
-    return g
-
-
-class BuildChooser:
-    """Runs the faster of two builds that give the same bits, a serial one (0) and a threaded one (1),
-    by timing them as they run.
-
-    Threads pay only where the other cores are free. On this project's 2-core machine two runs of
-    ``scripts/bench_speed.py`` ten minutes apart timed the threaded fused step at 1024 × 8 at 1376 and
-    5642 µs, and the threaded filter at n = 1000 at 88 and 248 µs, while their serial rows agreed
-    (58 µs at 1 × 8): the host had the second core busy elsewhere, and the loop's end waits for its
-    slowest thread. So each build's first call (compile or cache load) is left untimed, each is timed
-    once more, then the faster one runs, its time a moving average, and every ``probe_every``-th call
-    runs the other one, whose time is that latest call, so that a change of conditions switches back."""
-
-    def __init__(self, probe_every: int = 50) -> None:
-        self.probe_every = probe_every
-        self.calls, self.seen, self.time = 0, [0, 0], [math.inf, math.inf]
-
-    def pick(self) -> int:
-        """The build to run next (0 serial, 1 threaded)."""
-        self.calls += 1
-        for b in (0, 1):
-            if self.seen[b] < 2:
-                return b
-        best = int(self.time[1] < self.time[0])
-        return 1 - best if self.calls % self.probe_every == 0 else best
-
-    def record(self, build: int, seconds: float) -> None:
-        """The wall time of a call of ``build`` (0 or 1)."""
-        self.seen[build] += 1
-        if self.seen[build] == 1:                # compile or cache load: not the loop's speed
-            return
-        faster = int(self.time[1] < self.time[0])
-        if build == faster and math.isfinite(self.time[build]):
-            self.time[build] = 0.8 * self.time[build] + 0.2 * seconds
-        else:                                    # a probe, or a build's first timed call
-            self.time[build] = seconds
-
-
-_THREADS_PID: int | None = None   # the process that has run a threaded build
-
-
-def threads_ok() -> bool:
-    """Whether a threaded build may run in this process; if so, the process is noted as one that has
-    run threads (ask only where one is about to run).
-
-    Numba's threads run on GNU OpenMP here (its ``omp`` layer), and GNU OpenMP is not fork-safe: a
-    process forked from one that has run a threaded loop is terminated by numba at its first threaded
-    loop ("fork() called from a process already using GNU OpenMP"). So a fork of a process that has run
-    threads (``multiprocessing``'s default start on Linux, ``SubprocVecEnv(start_method="fork")``)
-    runs every loop serial: the same bits. Spawned processes start afresh."""
-    global _THREADS_PID
-    pid = os.getpid()
-    if _THREADS_PID is None:
-        _THREADS_PID = pid
-    return _THREADS_PID == pid
-
-
-def run_chosen(choosers: dict, key, builds, *args) -> None:
-    """``builds[c](*args)`` with ``c`` the choice of ``choosers[key]`` (a :class:`BuildChooser`, made on
-    first use), timed for it; the serial build where threads may not run (:func:`threads_ok`)."""
-    if not threads_ok():
-        builds[0](*args)
-        return
-    chooser = choosers.get(key)
-    if chooser is None:
-        if len(choosers) > 256:                  # many batch shapes: start over rather than grow
-            choosers.clear()
-        chooser = choosers[key] = BuildChooser()
-    b = chooser.pick()
-    t0 = time.perf_counter()
-    builds[b](*args)
-    chooser.record(b, time.perf_counter() - t0)
-
-
-PARALLEL_MIN_ROWS = 20_000   # below this numba's thread pool costs more than it saves (the light loops)
-# the filter's threaded build is a candidate from this many rows (BuildChooser picks): its rows are heavy
-# enough (sin, sincos, sqrt, division) for two threads to pay on 2 cores with the second core free: 1.2×
-# the serial speed at 100 rows, 1.6× at 300, 1.8× at 1000
-FILTER_PARALLEL_MIN_ROWS = 256
-_FILTER_CHOOSERS: dict = {}
-
 if numba is not None:
     _phi_k = numba.njit(cache=True)(_phi_k)
     _outer_k = numba.njit(cache=True)(_outer_k)
-    _holds = numba.njit(cache=True)(_holds)          # _robot (compiled or not) calls the compiled ones
+    _holds = numba.njit(cache=True)(_holds)
     _continuous = numba.njit(cache=True)(_continuous)
-    _robot_jit = numba.njit(cache=True, fastmath=False)(_robot)
-    _row, prange = _robot_jit, numba.prange
-    _run_jit = numba.njit(cache=True, fastmath=False)(_run)
-    # rows are independent, so the parallel loop gives bit-identical results
-    _run_par = numba.njit(cache=True, fastmath=False, parallel=True)(copy_function(_run, "_run_threaded"))
-else:  # pragma: no cover
-    _run_jit = _run_par = None
-_run_py = copy_function(_run, "_run_py", _row=_robot, prange=range)   # the plain loop (tests, no numba)
+    _robot = numba.njit(cache=True)(_robot)
+    _run = numba.njit(cache=True)(_run)
 
 
-def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backend="auto", mode=SAMPLED,
-                            gamma=0.0):
-    """The fused filter for all rows.
+def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, mode=SAMPLED, gamma=0.0):
+    """The compiled filter for all rows (the numba backend's mirror of :class:`~ccbf_marl.safety_filter.
+    SafetyFilter` for the unicycle under the built-in radial barriers).
 
     Returns ``u (N, 2)``, ``status (N,) int8``, ``estimate (N,)``, ``delta (N,)`` (``|v − v_nom|``: ω is
     never changed beyond its clip), ``clipped (N,) bool`` and ``intervened (N,) bool`` (``delta > 0`` on
@@ -314,30 +212,22 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, backen
     Args:
         x: ``(N, 3)`` poses; w: ``(N,)`` mixed consensus values; phi: ``(N,)`` φ at x; u: ``(N, 2)`` nominals.
         n: swarm size; rho: ``exp(−nγdt)``; params: the barrier's ``radial_params``.
-        backend: ``"auto"`` (numba if installed), ``"numba"`` or ``"python"`` (the same loop uncompiled,
-            for tests).
         mode: ``SAMPLED`` (``w`` the mixed values), ``CONTINUOUS`` (eq. 16 with ``gamma``; ``w`` the
             robots' y) or ``OFF`` (the same sanitising, clipping and telemetry, no filtering).
     """
+    if numba is None:
+        raise ImportError("the compiled filter needs numba: pip install 'ccbf-marl[fast]'")
     N = x.shape[0]
     out_u = np.empty((N, 2))
     out_status = np.empty(N, dtype=np.int8)
     out_est = np.empty(N)
     out_delta = np.empty(N)
     out_flags = np.empty((N, 2), dtype=np.bool_)
-    if backend == "numba" and _run_jit is None:
-        raise ImportError("backend='numba' needs numba: pip install 'ccbf-marl[fast]'")
     # (writable: an env's poses may come as a read-only view, a type of its own to numba, compiled again)
-    args = (np.require(x, np.float64, ("C", "W")), np.ascontiguousarray(w, dtype=np.float64),
-            np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
-            float(n), float(rho), float(gamma), float(dt), float(vmax), float(wmax), params, int(mode), out_u,
-            out_status, out_est, out_delta, out_flags)
-    if backend not in ("auto", "numba") or _run_jit is None:
-        _run_py(*args)
-    elif backend == "auto" and N >= FILTER_PARALLEL_MIN_ROWS and numba.get_num_threads() > 1:
-        run_chosen(_FILTER_CHOOSERS, N, (_run_jit, _run_par), *args)
-    else:
-        _run_jit(*args)
+    _run(np.require(x, np.float64, ("C", "W")), np.ascontiguousarray(w, dtype=np.float64),
+         np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
+         float(n), float(rho), float(gamma), float(dt), float(vmax), float(wmax), params, int(mode), out_u,
+         out_status, out_est, out_delta, out_flags)
     return out_u, out_status, out_est, out_delta, out_flags[:, 0], out_flags[:, 1]
 
 
@@ -372,4 +262,4 @@ def formulas_match(params, phi, outer) -> bool:
     return close(k_phi, b_phi) and close(k_out, b_out)
 
 
-HAVE_NUMBA = numba is not None
+HAVE_NUMBA = numba is not None   # whether the compiled mirror can run here (ccbf_marl.backend decides)

@@ -20,13 +20,8 @@ member                   meaning
 Optional, for speed (the shield uses them only when it wraps the env directly, with no wrapper between):
 ``step_array(u)`` — ``step`` with the actions as one ``(n, c)`` array and the observations returned as one
 ``(n, D)`` array (the rest of the tuple as ``step``'s); ``observation_array`` — the last observations as
-that array, whose rows are the observation dict's values; ``shielded_step_applies(core)`` and
-``step_shielded(u_nominal, core)`` — the env runs its own step and the shield's
-:class:`~ccbf_marl.shield_core.ShieldCore` step (mix, filter, innovation, fields) together in one pass,
-where it can do so exactly (``swarm_comm_v0``: one compiled loop, for the disk model without faults), and
-returns ``(FilterResult, observations with the shield's fields, estimates after the step, rewards,
-terminations, truncations, infos)``. ``tests/shield/test_fast_paths.py`` holds the shield's results with
-them to its results without them, bit for bit.
+that array, whose rows are the observation dict's values. ``tests/shield/test_fast_paths.py`` holds the
+shield's results with them to its results without them.
 
 Optional, for faults and outside changes: ``deliver(messages)`` with ``imperfect_channel`` (the message
 channel) and ``message_noise`` (its noise's standard deviation: the shield raises its margin by

@@ -8,9 +8,9 @@ Modes:
 
 * ``"continuous"`` — eq. (16) as written: ``min ‖u − k‖²`` s.t.
   ``Σ_m ∇Φ_m(n y_im)ᵀ (∂φ_im/∂x) g(x_i) u ≥ −γ Σ_m Φ_m(n y_im)``, u in its bounds. Enforced once per
-  step this keeps ``B ≥ 0`` only for small enough ``n·γ·dt`` (DESIGN.md §3): it warns when
+  step this keeps ``B ≥ 0`` only for small enough ``n·γ·dt`` (docs/design.md §3): it warns when
   ``n·γ·dt ≥ 1``.
-* ``"sampled"`` (default) — the exact sampled-time condition of DESIGN.md §3:
+* ``"sampled"`` (default) — the exact sampled-time condition of docs/design.md §3:
   ``Σ_m Φ_m(n·(w_im + φ_im(x_i⁺(u)) − φ_im(x_i))) ≥ ρ·Σ_m Φ_m(n·w_im)``, ``ρ = exp(−n·γ·dt)``, with
   ``x_i⁺(u)`` the model's own one-step map. For the unicycle the filter keeps ω (clipped) and picks
   the admissible v nearest the nominal; for the single integrator it projects u onto the admissible
@@ -143,13 +143,13 @@ class SafetyFilter:
             warnings.warn(
                 f"mode='continuous' with n·γ·dt = {self.n}·{self.gamma}·{self.dt} = "
                 f"{self.n * self.gamma * self.dt:.3g} >= 1: the once-per-step enforcement of eq. (16) does "
-                "not keep B(x) >= 0 (DESIGN.md §3). Use mode='sampled' or a smaller dt or γ.",
+                "not keep B(x) >= 0 (docs/design.md §3). Use mode='sampled' or a smaller dt or γ.",
                 GuaranteeWarning, stacklevel=2)
         if mode != "off":
             barrier.check_margin(self.n)
         self._osqp: OSQPBoxHalfspace | None = None
         # the compiled fused path (ccbf_marl.kernels) where it applies: a barrier whose own class declares
-        # the closed form (a subclass may have changed φ or Φ); fused=False forces the general one
+        # the closed form (a subclass may have changed φ or Φ); backend="numpy" forces the general one
         self.backend = resolve_backend(backend)
         self._fused = bool(self.backend.compiled and solver != "osqp"
                            and isinstance(dynamics, Unicycle)
@@ -230,8 +230,9 @@ class SafetyFilter:
 
     def condition_holds(self, x: States, w: Locals, u: Controls, phi: Locals | None = None,
                         rho: float | FloatArray | None = None) -> BoolArray:
-        """The sampled condition of DESIGN.md §3, evaluated with the model's one-step map, to the rounding of
-        the quantities involved (module docstring); ``rho`` (scalar or ``(n,)``) defaults to ``e^{−nγdt}``."""
+        """The sampled condition of docs/design.md §3, evaluated with the model's one-step map, to the
+        rounding of the quantities involved (module docstring); ``rho`` (scalar or ``(n,)``) defaults to
+        ``e^{−nγdt}``."""
         phi = self.barrier.phi(x) if phi is None else phi
         rho = self.rho if rho is None else rho
         phi_next = self.barrier.phi(self.dynamics.step(x, u, self.dt))

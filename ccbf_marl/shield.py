@@ -2,7 +2,7 @@
 
 The wrapper only overrides ``reset``/``step`` (and the observation spaces); the maths is in
 :class:`~ccbf_marl.shield_core.ShieldCore`. Each step it takes the policies' nominal actions, lets every
-robot mix its neighbours' y-messages and filter its own action (eqs. 15–16, or DESIGN.md §3), passes
+robot mix its neighbours' y-messages and filter its own action (eqs. 15–16, or docs/design.md §3), passes
 the filtered actions to the env, and updates the consensus with the robots' new states.
 
 Observations. Policies see the env's local observation with the shield's fields appended
@@ -33,10 +33,9 @@ on. Out of bounds → clipped, then filtered, counted (``clipped``). Wrong shape
 an unknown agent or a missing live agent → ``ValueError`` naming it. The env never receives a NaN,
 infinite or out-of-bounds action from the shield (``SafetyFilter`` re-checks every row).
 
-Speed. When the wrapper sits right on the env it steps it through the env's optional array twins, and,
-where the env offers it for this shield (``step_shielded``; ``swarm_comm_v0`` with the disk model and
-no faults), env and shield run as one compiled pass. Both give what the separate calls give, bit for bit
-(:mod:`ccbf_marl.protocol`).
+Speed. When the wrapper sits right on the env it steps it through the env's optional array twins
+(:mod:`ccbf_marl.protocol`), which give what the dict API gives. The step itself, in its one order, is
+:meth:`~ccbf_marl.shield_core.ShieldCore.step`.
 """
 
 from __future__ import annotations
@@ -56,7 +55,7 @@ from ccbf_marl.errors import GuaranteeWarning
 from ccbf_marl.log import EpisodeStats, ViolationLog
 from ccbf_marl.protocol import missing_members
 from ccbf_marl.shield_core import OBS_CLIP, ShieldCore, noise_margin
-from ccbf_marl.solvers import ROBOT_FAILED, STATUS_NAMES, is_fallback
+from ccbf_marl.solvers import STATUS_NAMES, is_fallback
 from ccbf_marl.validation import as_action_array
 
 
@@ -134,12 +133,8 @@ class CCBFShield(BaseParallelWrapper):
         self._k = int(base.neighbours)
         extra = self._K * (1 + self._k) + 1
         self._extra = extra
-        # step the env through its array twin when this wrapper sits right on it (see step()), or env and
-        # shield together in one pass where the env offers that for this core (protocol: step_shielded)
+        # step the env through its array twin when this wrapper sits right on it (_move)
         self._array_step = env is base and callable(getattr(base, "step_array", None))
-        self._fused = (self._array_step and not self._channel and not self._can_fail
-                       and callable(getattr(base, "step_shielded", None))
-                       and base.shielded_step_applies(self.core))
         self._obs_spaces = {}
         for a in self._agents:
             inner = env.observation_space(a)
@@ -231,17 +226,10 @@ class CCBFShield(BaseParallelWrapper):
     def step(self, actions: dict[str, Any]):
         u_nom = self._parse(actions)
         base = self.env.unwrapped
-        n = len(self._agents)
         if getattr(base, "pose_epoch", None) != self._pose_epoch:
             self._resync(base)
-        if self._fused:
-            # the env runs its step and this core's in one compiled pass (protocol: step_shielded)
-            res, full, est, rewards, terms, truncs, infos = base.step_shielded(u_nom, self.core)
-            lost, age = np.zeros(n, dtype=np.int64), 0
-            self._t += 1
-        else:
-            res, obs, rewards, terms, truncs, infos, lost, age = self._step_composed(u_nom, base)
-            est, full = self.core.estimates, None
+        res, obs, rewards, terms, truncs, infos, lost, age = self._step_composed(u_nom, base)
+        est = self.core.estimates
         # B after the step, computed centrally for logging; the env's own value when it is the same barrier
         b = float(base.barrier_value() if self.barrier is base.barrier and hasattr(base, "barrier_value")
                   else self.barrier.value(base.poses))
@@ -295,8 +283,6 @@ class CCBFShield(BaseParallelWrapper):
             }
             if summary is not None:
                 info["shield"]["episode"] = summary
-        if full is not None:      # the fused step's observations already hold the shield's fields
-            return dict(zip(self._agents, full, strict=True)), rewards, terms, truncs, infos
         return self._observe(obs, est), rewards, terms, truncs, infos
 
     def _resync(self, base) -> None:
@@ -316,11 +302,11 @@ class CCBFShield(BaseParallelWrapper):
                           'there with reset(options={"poses": ...}).', GuaranteeWarning, stacklevel=3)
 
     def _step_composed(self, u_nom: np.ndarray, base):
-        """Decide, step the env, update the consensus (and handle faults): the shield's step in calls."""
-        edges = base.communication_edges()
-        delivery = base.deliver(self.core.y.reshape(len(self._agents), -1)) if self._channel else None
-        res = self.core.decide(base.poses, edges, u_nom, delivery=delivery)
+        """The shield's step: :meth:`ShieldCore.step` (decide, the env's step, innovate, failures) around
+        this env, plus the link telemetry."""
         n = len(self._agents)
+        edges = base.communication_edges()
+        delivery = base.deliver(self.core.y.reshape(n, -1)) if self._channel else None
         lost = np.zeros(n, dtype=np.int64)
         age = 0
         if delivery is not None:  # graph links an end did not use this step (lost, or one-sided)
@@ -330,31 +316,25 @@ class CCBFShield(BaseParallelWrapper):
             lost = np.bincount(edges[:, 0], ~ok[:, 0], n) + np.bincount(edges[:, 1], ~ok[:, 1], n)
             lost = lost.astype(np.int64)
             self.stats.links_lost += int(lost.sum())
-        if not self.core.live.all():  # failed robots: their actions do not matter, mark them
-            dead = ~self.core.live
-            res.status[dead] = ROBOT_FAILED
-            res.intervened[dead] = False
-        live = self.env.agents
-        row = self._row
-        if self._array_step and live == self._agents:
-            # the env's array twin of step() (protocol: optional step_array): no per-agent dicts of
-            # actions in, one observation array out (same values as step())
-            obs, rewards, terms, truncs, infos = base.step_array(res.u)
-        else:
-            if live == self._agents:
-                filtered = dict(zip(live, res.u, strict=True))
-            else:
-                filtered = {a: res.u[row[a]] for a in live}
-            obs, rewards, terms, truncs, infos = self.env.step(filtered)
-        self.core.observe(base.poses)
+        res, newly, out = self.core.step(base.poses, edges, u_nom, self._move, delivery=delivery)
         self._t += 1
-        if self._can_fail:
-            newly = np.flatnonzero(base.failed & self.core.live)
-            if newly.size:
-                self.core.fail(newly)
-                self.stats.failures += int(newly.size)
-                self._last_failure, self._recovered_at = self._t, None
-        return res, obs, rewards, terms, truncs, infos, lost, age
+        if newly.size:
+            self.stats.failures += int(newly.size)
+            self._last_failure, self._recovered_at = self._t, None
+        return (res, *out, lost, age)
+
+    def _move(self, u: np.ndarray):
+        """The env's step on the filtered actions (``ShieldCore.step``'s ``move``): the env's array twin
+        when this wrapper sits right on it and every agent acts (protocol: optional ``step_array``; no
+        per-agent dicts of actions in, one observation array out), else its dict ``step``."""
+        base, live = self.env.unwrapped, self.env.agents
+        if self._array_step and live == self._agents:
+            out = base.step_array(u)
+        elif live == self._agents:
+            out = self.env.step(dict(zip(live, u, strict=True)))
+        else:
+            out = self.env.step({a: u[self._row[a]] for a in live})
+        return base.poses, (base.failed if self._can_fail else None), out
 
     def __str__(self) -> str:
         return f"CCBFShield<{self.mode}, γ={self.gamma}, k_L={self.k_L}, backend={self.backend}>({self.env})"

@@ -1,6 +1,6 @@
 """CCBF for one swarm on arrays: the consensus filter (15) and the safety filter (16) in step order.
 
-One control step (DESIGN.md §1, §3)::
+One control step (docs/design.md §1, §3)::
 
     w = mix(y; messages (y_j, deg_j) from j ∈ N_i)        # each robot, from its neighbours only
     u_i = filter(x_i, w_i or y_i, nominal_i)              # each robot, its own row only
@@ -38,6 +38,8 @@ from __future__ import annotations
 
 import warnings
 from collections import deque
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -49,7 +51,11 @@ from ccbf_marl.consensus import EXCHANGES, MAX_AGE, ConsensusFilter, grow
 from ccbf_marl.dynamics import Dynamics
 from ccbf_marl.errors import BarrierError, ConfigError, GuaranteeWarning, check_choice
 from ccbf_marl.safety_filter import FilterResult, SafetyFilter
-from ccbf_marl.types import BoolArray, Controls, Edges, FloatArray, Locals, States
+from ccbf_marl.solvers import ROBOT_FAILED
+from ccbf_marl.types import BoolArray, Controls, Edges, FloatArray, IntArray, Locals, States
+
+# what ShieldCore.step's ``move`` returns: the states after the step, who has failed (or None), a payload
+Moved = tuple[States, BoolArray | None, Any]
 
 OBS_CLIP = 1e3  # bound of the appended observation fields (the built-in barriers stay far inside)
 NOISE_SIGMAS = 6.0  # noise_margin covers this many standard deviations of the values' spread
@@ -256,6 +262,30 @@ class ShieldCore:
         self.live[robots] = False
         self.n = int(self.live.sum())
         self.filter.set_swarm_size(max(self.n, 1))
+
+    def step(self, x: States, edges: Edges, u_nominal: Controls, move: Callable[[Controls], Moved],
+             delivery: tuple[FloatArray, BoolArray, int] | None = None) -> tuple[FilterResult, IntArray, Any]:
+        """One shielded step, in the order of docs/design.md §1: the one place that order is written.
+
+        Mix the messages and filter (:meth:`decide`); failed robots' rows get status ``robot_failed``;
+        the env moves (``move(u)``, the caller's env step, returns ``(x_next, failed, payload)``: the
+        states after the step, ``(n,)`` bool of the robots that have failed or ``None`` for an env without
+        failures, and whatever the caller wants back); innovate (:meth:`observe`); take the newly failed
+        robots out of the consensus (:meth:`fail`).
+
+        Returns ``(filter result, the robots that failed on this step, payload)``.
+        """
+        res = self.decide(x, edges, u_nominal, delivery=delivery)
+        if not self.live.all():  # failed robots: their actions do not matter, mark them
+            dead = ~self.live
+            res.status[dead] = ROBOT_FAILED
+            res.intervened[dead] = False
+        x_next, failed, payload = move(res.u)
+        self.observe(x_next)
+        newly = np.flatnonzero(failed & self.live) if failed is not None else np.empty(0, dtype=np.intp)
+        if newly.size:
+            self.fail(newly)
+        return res, newly, payload
 
     def observe(self, x_next: States) -> Locals:
         """The innovation step after the env moved."""

@@ -12,20 +12,18 @@ All rates come from one run, so ratios compare like with like on a noisy machine
 * ``array`` rows: ``SwarmVecEnv(n_envs=E, n_robots=n, shield=...).step`` (E copies × n robots as arrays,
   shield included), fresh random actions drawn outside the timer. E = 1 is the "array path" the dict
   path is compared with; E > 1 are the batched rows.
-* ``filter`` rows: one ``SafetyFilter`` call for all n robots (the shield's fused filter) next to the
+* ``filter`` rows: one ``SafetyFilter`` call for all n robots (the shield's filter) next to the
   per-robot OSQP loop of ``scripts/bench_filter.py`` on the same inputs (robot-solves/s).
 * ``ppo`` rows: SB3 ``PPO("MlpPolicy")`` on ``VecMonitor(SwarmVecEnv(E copies × 8 robots))`` with the
-  shield ``off`` and ``sampled`` (the fused step, the default), and on a zero-cost VecEnv with the same
-  spaces, slot count and episode ends (preallocated zeros): SB3's own ceiling. Rollout slot-steps/s and
-  the iteration (rollout + train) time. The fused step runs env and shield in one compiled pass that no
-  stopwatch can split, so the shield's time is measured on a fourth model, ``sampled-composed``
-  (``fused=False``), where it is in separate ``ShieldCore.decide/observe/features/reset_rows`` calls,
-  timed in place: an upper bound for the fused step, which does the same work faster.
+  shield ``off`` and ``sampled`` (the default backend), ``sampled-numpy`` (the numpy backend), and on a
+  zero-cost VecEnv with the same spaces, slot count and episode ends (preallocated zeros): SB3's own
+  ceiling. Rollout slot-steps/s and the iteration (rollout + train) time; the shield's own time is its
+  ``ShieldCore.decide/observe/features/reset_rows`` calls, timed in place.
   The four models run interleaved, one iteration each per round, the first round discarded.
-* The two ratio targets (shielded dict env at n = 10 / MPE2 at N = 10; dict path / array path at
-  n = 1000) come from **interleaved pairs**: both sides stepped in turn, ``--pair-rounds`` rounds of
-  ``seconds / rounds`` each, the median of the per-round ratios. The rows above are minutes apart, and
-  this machine's speed drifts by up to 2× between minutes.
+* The MPE2 ratio target (shielded dict env at n = 10 / MPE2 at N = 10) comes from **interleaved
+  pairs**: both sides stepped in turn, ``--pair-rounds`` rounds of ``seconds / rounds`` each, the median
+  of the per-round ratios. The rows above are minutes apart, and this machine's speed drifts by up to 2×
+  between minutes.
 
     python scripts/bench_speed.py --quick          # ~1.5 minutes
     python scripts/bench_speed.py --json outputs/bench_speed.json --plot   # docs/figures/bench_speed.png
@@ -48,9 +46,14 @@ from _common import field_type, int_at_least, nonneg_int, positive_float, positi
 TARGET_VS_MPE = 20.0           # × MPE2 simple_spread N = 10, agent-steps/s, shielded dict env at n = 10
 TARGET_BATCHED = 3e6           # agent-steps/s, SwarmVecEnv 1024 × 8, shield on
 TARGET_STEP_US = 1000.0        # µs per shielded step at n = 1000, one env (array path)
-TARGET_DICT_VS_ARRAY = 2.0     # dict path time / array path time at n = 1000
 TARGET_SHIELD_SHARE = 0.05     # shield time / PPO iteration time
-TARGET_CEILING = 0.90          # shielded rollout slot-steps/s / zero-cost ceiling
+TARGET_PPO_SHIELDED = 0.95     # PPO iteration time unshielded / shielded (E = 64 × 8)
+TARGET_PPO_NUMPY = 1.3         # PPO iteration time, numpy backend / numba backend (shielded)
+TARGET_COMPILED_LINES = 800    # lines of the numba modules in all (docs/design.md §4)
+# retired (issue 15): dict path within 2× of the array path at n = 1000 (the per-agent dict floor alone
+# exceeds it) and rollouts ≥ 0.9 of SB3's zero-cost ceiling (SB3's own loop dominates)
+COMPILED_MODULES = ("ccbf_marl/kernels.py", "ccbf_marl/consensus_kernels.py",
+                    "envs/swarm_comm/graph_kernels.py", "envs/swarm_comm/world_kernels.py")
 TARGET_FILTER = 10e6           # SafetyFilter robot-solves/s at n >= 1000 (sampled)
 TARGET_EXACT = 1e-9            # max |u_closed_form − u_OSQP| at n >= 1000 (continuous mode)
 
@@ -234,7 +237,7 @@ def paired(a, b, seconds: float, rounds: int) -> dict:
 
 # -- the filter vs the per-robot OSQP loop -----------------------------------------------------------
 def filter_rows(sizes: list[int], seconds: float, seed: int) -> tuple[list[dict], list[dict]]:
-    """``bench_filter.bench_size`` for each n: the fused SafetyFilter (both modes) and the OSQP loop."""
+    """``bench_filter.bench_size`` for each n: the SafetyFilter (both modes) and the OSQP loop."""
 
     # every robot of the loop is timed (no extrapolation); 3 rounds of seconds/4 per measurement
     bf_args = bench_filter.Args(sizes=sizes, osqp_subset=max(sizes), seconds=seconds / 4, rounds=3, seed=seed)
@@ -357,18 +360,17 @@ def ppo_rows(args: Args) -> tuple[list[dict], dict]:
         def _on_step(self) -> bool:
             return True
 
-    # "sampled-composed" is the composed step (fused=False), where the shield's work is in separate
-    # ShieldCore calls that a stopwatch can time; the fused step does the same work in one compiled pass
-    # with the env, which no stopwatch can split, so its shield share is measured on the composed one
+    # "sampled-numpy": the shielded env on the numpy backend (a reader's edit of the reference trains at
+    # that speed); the shield's own work is in ShieldCore calls that a stopwatch times in place
     real = {s: SwarmVecEnv(n_envs=args.ppo_envs, n_robots=8, shield=s.split("-")[0], seed=args.seed,
-                           fused=s != "sampled-composed")
-            for s in ("off", "sampled", "sampled-composed")}
+                           backend="numpy" if s.endswith("numpy") else None)
+            for s in ("off", "sampled", "sampled-numpy")}
     envs = {"zero-cost": zero_cost_vec_env(real["off"], int(real["off"].world.max_cycles)), **real}
     runs = {}
     for name, venv in envs.items():
         env_watch, shield_watch = Stopwatch(), Stopwatch()
         env_watch.wrap(venv, "step_wait")
-        if name == "sampled-composed":
+        if name.startswith("sampled"):
             for method in ("decide", "observe", "features", "reset_rows"):
                 shield_watch.wrap(venv.core, method)
         rollout = args.ppo_steps * venv.num_envs
@@ -412,6 +414,14 @@ def ppo_rows(args: Args) -> tuple[list[dict], dict]:
 
 
 # -- targets, plot -----------------------------------------------------------------------------------
+def compiled_lines() -> tuple[int, dict[str, int]]:
+    """Lines of the numba modules (the compiled mirror), in all and per module."""
+    root = Path(__file__).resolve().parents[1]
+    per = {m: len((root / m).read_text(encoding="utf-8").splitlines()) for m in COMPILED_MODULES}
+    return sum(per.values()), per
+
+
+
 def check(target: str, value, threshold: float, op: str, unit: str = "") -> dict:
     met = None if value is None or not np.isfinite(value) else bool(
         value >= threshold if op == ">=" else value <= threshold)
@@ -430,28 +440,30 @@ def targets(rows: list[dict], args: Args, spread_name: str, agreement: list[dict
 
     E = args.ppo_envs
     big = max((n for n in args.filter_sizes if n >= 1000), default=None)   # the filter target's n
-    dict_1000, array_1000 = val("swarm_comm_v0 n=1000 sampled", "us_per_step"), \
-        val("SwarmVecEnv E=1 n=1000 sampled", "us_per_step")
+    array_1000 = val("SwarmVecEnv E=1 n=1000 sampled", "us_per_step")
     pairs = pairs or {}
     # the ratios from the interleaved pairs where they ran (both sides have N = n = 10 agents), else rows
     vs_mpe = pairs["vs_mpe"]["ratio"] if "vs_mpe" in pairs else ratio(
         val("swarm_comm_v0 n=10 sampled", "agent_steps_per_s"),
         val(f"mpe2 {spread_name} N=10", "agent_steps_per_s"))
-    dict_vs_array = (pairs["dict_vs_array"]["ratio"] if "dict_vs_array" in pairs
-                     else ratio(dict_1000, array_1000))
+    def iteration(shield):
+        return val(f"PPO rollout E={E} n=8 {shield}", "iteration_s")
+
+    lines, _ = compiled_lines()
     return [
+        check("compiled (numba) code, lines in all", float(lines), TARGET_COMPILED_LINES, "<=", ""),
         check("shielded dict env (sampled) n=10 / MPE2 N=10, agent-steps/s (interleaved)",
               vs_mpe, TARGET_VS_MPE, ">=", "x"),
         check("SwarmVecEnv 1024 x 8, shield sampled, agent-steps/s",
               val("SwarmVecEnv E=1024 n=8 sampled", "agent_steps_per_s"), TARGET_BATCHED, ">=", "/s"),
         check("n=1000, one env, shielded step (array path, sampled), µs",
               array_1000, TARGET_STEP_US, "<=", "µs"),
-        check("n=1000, dict path / array path step time (sampled, interleaved)",
-              dict_vs_array, TARGET_DICT_VS_ARRAY, "<=", "x"),
-        check(f"shield time / PPO iteration time (E={E} x 8, sampled; timed on the composed step)",
-              val(f"PPO rollout E={E} n=8 sampled-composed", "shield_share"), TARGET_SHIELD_SHARE, "<=", ""),
-        check(f"PPO rollout slot-steps/s, shielded / zero-cost ceiling (E={E} x 8)",
-              val(f"PPO rollout E={E} n=8 sampled", "vs_ceiling"), TARGET_CEILING, ">=", ""),
+        check(f"PPO iteration (E={E} x 8), time off / time sampled", ratio(iteration("off"),
+              iteration("sampled")), TARGET_PPO_SHIELDED, ">=", ""),
+        check(f"PPO iteration (E={E} x 8, sampled), time numpy backend / numba backend",
+              ratio(iteration("sampled-numpy"), iteration("sampled")), TARGET_PPO_NUMPY, "<=", "x"),
+        check(f"shield time / PPO iteration time (E={E} x 8, sampled)",
+              val(f"PPO rollout E={E} n=8 sampled", "shield_share"), TARGET_SHIELD_SHARE, "<=", ""),
         check(f"SafetyFilter n={big} sampled, robot-solves/s", val(f"SafetyFilter n={big} sampled",
               "agent_steps_per_s") if big else None, TARGET_FILTER, ">=", "/s"),
         check(f"SafetyFilter n={big} continuous, closed form vs OSQP, max |du|",
@@ -571,10 +583,6 @@ def main(argv=None) -> dict:
         pairs["vs_mpe"] = paired(dict_stepper(lambda: make_dict_env(10, "sampled"), args.seed)[0],
                                  dict_stepper(lambda: spread.parallel_env(N=10, continuous_actions=True),
                                               args.seed)[0], secs, args.pair_rounds)
-    if 1000 in args.sizes and 1000 in args.array_sizes:
-        pairs["dict_vs_array"] = paired(array_stepper(1, 1000, "sampled", args.seed)[0],
-                                        dict_stepper(lambda: make_dict_env(1000, "sampled"), args.seed)[0],
-                                        secs, args.pair_rounds)
     lap("pairs")
     agreement = []
     if args.filter_sizes:
@@ -627,7 +635,7 @@ def main(argv=None) -> dict:
     if args.ppo:
         E = args.ppo_envs
         ceil, off, on, comp = (by[f"PPO rollout E={E} n=8 {s}"]
-                               for s in ("zero-cost", "off", "sampled", "sampled-composed"))
+                               for s in ("zero-cost", "off", "sampled", "sampled-numpy"))
         print(f"  PPO (E={E} x 8 = {8 * E} slots, n_steps={ppo_info['n_steps']}, "
               f"batch={ppo_info['batch_size']}, "
               f"epochs={ppo_info['n_epochs']}, torch threads={ppo_info['torch_threads']}, "
@@ -637,15 +645,14 @@ def main(argv=None) -> dict:
                   f"{r['iteration_s']:.3f} s/iteration; per vec step {r['us_per_step']:,.0f} µs = env "
                   f"{r['env_us_per_step']:,.0f} + SB3 {r['sb3_us_per_step']:,.0f}")
         print(f"    rollout slot-steps/s vs the zero-cost ceiling (median of per-round ratios): "
-              f"off {off['vs_ceiling']:.2f}, sampled {on['vs_ceiling']:.2f}, sampled-composed "
+              f"off {off['vs_ceiling']:.2f}, sampled {on['vs_ceiling']:.2f}, sampled-numpy "
               f"{comp['vs_ceiling']:.2f}")
-        print(f"    shield (ShieldCore calls of the composed step) {comp['shield_s']:.3f} s per iteration; "
-              f"median share of its iteration {100 * comp['shield_share']:.1f} %; iteration time "
-              f"sampled/off = {on['iteration_s'] / off['iteration_s']:.3f} (fused), "
-              f"{comp['iteration_s'] / off['iteration_s']:.3f} (composed)")
+        print(f"    shield (ShieldCore calls) {on['shield_s']:.3f} s per iteration, median share of the "
+              f"iteration {100 * on['shield_share']:.1f} %; iteration time sampled/off = "
+              f"{on['iteration_s'] / off['iteration_s']:.3f}, numpy/numba backend = "
+              f"{comp['iteration_s'] / on['iteration_s']:.3f}")
 
-    for key, label in (("vs_mpe", "shielded dict n=10 / MPE2 N=10 steps/s"),
-                       ("dict_vs_array", "n=1000 dict path / array path step time")):
+    for key, label in (("vs_mpe", "shielded dict n=10 / MPE2 N=10 steps/s"),):
         if key in pairs:
             print(f"  interleaved ({args.pair_rounds} rounds, median of per-round ratios): {label} = "
                   f"{pairs[key]['ratio']:.2f}x")

@@ -8,7 +8,7 @@ The matrix is policy × shield × comm model × seeds:
   skipped with a printed note and listed in the config.
 * shields ``off`` (``CCBFShield(mode="off")``: same observations and telemetry, nothing filtered),
   ``continuous`` (eq. 16 as written, enforced once per step) and ``sampled`` (the exact sampled-time
-  condition, DESIGN.md §3). Continuous mode warns with ``GuaranteeWarning`` when ``n·γ·dt ≥ 1`` and
+  condition, docs/design.md §3). Continuous mode warns with ``GuaranteeWarning`` when ``n·γ·dt ≥ 1`` and
   (the shield's rule) when a robot gets the fallback; the warnings are caught and counted per cell.
 * comm models ``disk`` (OR constraint, §V-A) and ``probability`` (§V-B).
 

@@ -92,13 +92,12 @@ def test_the_compiled_mirror_computes_what_the_reference_computes(case):
 
 
 @needs_numba
-@pytest.mark.parametrize(("mode", "E", "n", "fused"), [("sampled", 5, 8, True), ("continuous", 3, 6, True),
-                                                       ("off", 4, 8, True), ("sampled", 2, 80, True),
-                                                       ("sampled", 5, 8, False)])
-def test_the_vector_env_agrees_between_backends(mode, E, n, fused):
+@pytest.mark.parametrize(("mode", "E", "n"), [("sampled", 5, 8), ("continuous", 3, 6), ("off", 4, 8),
+                                               ("sampled", 2, 80)])
+def test_the_vector_env_agrees_between_backends(mode, E, n):
     runs = {}
     for which in ("numba", "numpy"):
-        venv = SwarmVecEnv(n_envs=E, n_robots=n, shield=mode, seed=1, backend=which, fused=fused,
+        venv = SwarmVecEnv(n_envs=E, n_robots=n, shield=mode, seed=1, backend=which,
                            max_cycles=40, **({"dt": 0.02} if mode == "continuous" else {}))
         venv.reset()
         rng = np.random.default_rng(2)
@@ -109,7 +108,7 @@ def test_the_vector_env_agrees_between_backends(mode, E, n, fused):
             steps.append((venv.world.poses.copy(), venv.core.y.copy(), venv.last.status.copy(),
                           [i["cost"] for i in infos], obs, r))
         runs[which] = (venv, steps)
-    assert runs["numba"][0].fused == fused and not runs["numpy"][0].fused
+    assert runs["numba"][0].backend.name == "numba" and runs["numpy"][0].backend.name == "numpy"
     for t, (a, b) in enumerate(zip(runs["numba"][1], runs["numpy"][1], strict=True)):
         assert np.max(np.abs(a[0] - b[0])) <= TOL, f"poses differ at step {t}"
         assert np.max(np.abs(a[1] - b[1])) <= TOL, f"consensus states differ at step {t}"

@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agents import SwarmVecEnv
+from ccbf_marl.backend import numba_available
 from ccbf_marl.errors import ConfigError, check_int, check_nonnegative, check_open_unit, check_positive
 from ccbf_marl.validation import as_action_array
 from envs import swarm_comm_v0
@@ -148,15 +149,15 @@ def test_env_still_accepts_object_arrays_of_numbers_and_names_shapes():
 
 
 # -- item 8: no reshaping in the SB3 adapter and the batched env ---------------------------------------------
-def _venv(fused=True, **kw):
-    return SwarmVecEnv(n_envs=E, n_robots=N, max_cycles=10, seed=0, fused=fused, **kw)
+def _venv(backend=None, **kw):
+    return SwarmVecEnv(n_envs=E, n_robots=N, max_cycles=10, seed=0, backend=backend, **kw)
 
 
-@pytest.mark.parametrize("fused", [True, False], ids=["fused", "composed"])
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
 @pytest.mark.parametrize("shape", [(2, E * N), (2 * E * N,), (E * N, 2, 1), (E * N,), (E * N, 3),
                                    (1, E * N, 2)])
-def test_vec_env_refuses_misshapen_actions_instead_of_reshaping(fused, shape):
-    venv = _venv(fused)
+def test_vec_env_refuses_misshapen_actions_instead_of_reshaping(backend, shape):
+    venv = _venv(_available(backend))
     venv.reset()
     p0 = venv.world.poses.copy()
     msg = rf"must have shape \({E * N}, 2\), got shape {re.escape(str(shape))}"
@@ -168,14 +169,14 @@ def test_vec_env_refuses_misshapen_actions_instead_of_reshaping(fused, shape):
     assert (venv.world.t == 1).all()
 
 
-def test_vec_env_composed_path_is_the_one_tested():
-    assert not _venv(fused=False).fused
+def _available(backend: str) -> str:
+    return backend if backend == "numpy" or numba_available() else "numpy"
 
 
-@pytest.mark.parametrize("fused", [True, False], ids=["fused", "composed"])
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
 @pytest.mark.parametrize("name", ["object-None", "str-array", "complex", "bool-array"])
-def test_vec_env_refuses_non_real_actions(fused, name):
-    venv = _venv(fused)
+def test_vec_env_refuses_non_real_actions(backend, name):
+    venv = _venv(_available(backend))
     venv.reset()
     u = np.zeros((E * N, 2), dtype=BAD[name].dtype)
     u[0] = BAD[name]
@@ -206,9 +207,9 @@ def test_batched_step_refuses_non_real_actions(name):
 
 
 # -- item 10: reset() first ----------------------------------------------------------------------------------
-@pytest.mark.parametrize("fused", [True, False], ids=["fused", "composed"])
-def test_vec_env_step_before_reset_is_a_runtime_error(fused):
-    venv = _venv(fused)
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_vec_env_step_before_reset_is_a_runtime_error(backend):
+    venv = _venv(_available(backend))
     with pytest.raises(RuntimeError, match=r"SwarmVecEnv\.step\(\) called before reset\(\); call reset\(\)"):
         venv.step(np.zeros((E * N, 2)))
     with pytest.raises(RuntimeError, match=r"SwarmVecEnv\.step_wait\(\) called before reset\(\)"):

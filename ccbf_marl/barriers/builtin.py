@@ -2,7 +2,7 @@
 
 The two base-station barriers are *radial*: φ_i depends on ``s_i = ‖p_i − o‖²`` only and the single Φ
 is monotone, so robot i's sampled-time condition ``Φ(n·(w_i + φ_i(x_i⁺) − φ_i(x_i))) ≥ ρ·Φ(n·w_i)``
-(DESIGN.md §3) is exactly ``s_i⁺ ≤ D_i²``: a disc about ``o``. :meth:`sampled_sq_radius` returns it, and
+(docs/design.md §3) is exactly ``s_i⁺ ≤ D_i²``: a disc about ``o``. :meth:`sampled_sq_radius` returns it, and
 the filter projects onto it in closed form.
 """
 
@@ -144,7 +144,7 @@ class OrBarrier(_Frozen, ConsensusBarrier):
 
     ``φ_i = max(r² − ‖p_i − o‖², 0)``, generalised derivative ``d_φ = −2(p_i − o)`` inside the disc and
     0 outside (eq. 20), ``Φ(c) = c − margin``. Φ is linear, so concave and increasing: Theorems 1 and 2
-    both apply. The margin (DESIGN.md §3) keeps the last robot in the disc from converging to its edge
+    both apply. The margin (docs/design.md §3) keeps the last robot in the disc from converging to its edge
     and being rounded out after tens of seconds; it must be at least :meth:`min_margin`, since φ clamps
     at 0 outside the disc and without a margin B = 0 cannot tell the edge from beyond it.
     """
@@ -302,7 +302,8 @@ def probability_constraint(link_probability: ProbabilityModel, q: float, margin:
 
 
 def task_success(task_probability: ProbabilityModel, q: float) -> ConsensusBarrier:
-    """Example 1 (eqs. 10–12, sign erratum of DESIGN.md corrected): the task succeeds with probability ≥ q.
+    """Example 1 (eqs. 10–12, sign erratum corrected, docs/design.md §3): the task succeeds with
+    probability ≥ q.
 
     With ``a_i = 1 − p_i``: ``B = 1 − q − ½(Σ_i a_i)² + ½Σ_i a_i²`` =
     ``1 − q − Σ_{i<j} a_i a_j``. For two robots this is eq. (10), ``1 − (1−p_1)(1−p_2) − q``; for more it

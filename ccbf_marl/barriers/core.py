@@ -251,7 +251,7 @@ class ConsensusBarrier:
                           ) -> tuple[FloatArray, FloatArray] | None:
         """Closed form of the sampled condition, where the barrier has one.
 
-        Returns ``(center (2,), D² (n,))`` such that robot i's sampled condition (DESIGN.md §3) holds
+        Returns ``(center (2,), D² (n,))`` such that robot i's sampled condition (docs/design.md §3) holds
         iff ``‖p_i⁺ − center‖² ≤ D²_i`` (``inf``: always; negative: never), or ``None`` when this
         barrier has no such form (the filter then searches numerically). The filter calls it only where
         :attr:`has_closed_form`.

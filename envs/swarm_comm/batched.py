@@ -24,7 +24,7 @@ from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm import world_kernels
 from envs.swarm_comm.config import FIELDS, SwarmCommConfig, make_config
 from envs.swarm_comm.env import _float32_inside
-from envs.swarm_comm.graph import Neighbours, connect_components, edges_from_slots_batched, k_nearest_batched
+from envs.swarm_comm.graph import connect_components, edges_from_slots_batched, k_nearest_batched
 from envs.swarm_comm.world import make_barrier, make_dynamics, pose_terms, sample_start
 
 
@@ -120,25 +120,15 @@ class BatchedSwarmComm:
         self.started = True
         return self._observations()
 
-    def _update(self, terms: tuple | None = None, neighbours: Neighbours | None = None) -> None:
-        """Recompute what depends on the poses; ``terms`` (in the order of :func:`pose_terms`) and
-        ``neighbours`` when the compiled step already has them."""
+    def _update(self, terms: tuple | None = None) -> None:
+        """Recompute what depends on the poses; ``terms`` (in the order of :func:`pose_terms`) when the
+        compiled step already has them."""
         p, cfg = self.poses, self.config
         t = pose_terms(p, self.goal, self.base_station, cfg) if terms is None else terms
         self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = t
-        self._nb = neighbours if neighbours is not None else k_nearest_batched(
-            p[:, :2].reshape(self.n_envs, self.n_robots, 2), cfg.neighbours, cfg.neighbour_range,
-            compiled=self._fast)
+        self._nb = k_nearest_batched(p[:, :2].reshape(self.n_envs, self.n_robots, 2), cfg.neighbours,
+                                     cfg.neighbour_range, compiled=self._fast)
         self._edges = None
-
-    def moved(self, poses: States, terms: tuple, neighbours: Neighbours) -> None:
-        """Take the state after one period computed elsewhere (the fused step of
-        :mod:`envs.swarm_comm.shielded_kernels`, which does this class's :meth:`step` arithmetic): the new
-        poses, their pose terms in the order of :func:`envs.swarm_comm.world.pose_terms`, and the new k-NN
-        graph. Advances the step counters."""
-        self.poses = poses
-        self._update(terms, neighbours)
-        self.t += 1
 
     def _observations(self, out: np.ndarray | None = None) -> np.ndarray:
         return obs_mod.observe_all(self.poses, self._cos_sin, self.goal, self.base_station, self._link,

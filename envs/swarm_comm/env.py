@@ -65,7 +65,7 @@ comm_radius, margin)`` (disk: at least one robot within ``comm_radius``, §V-A) 
 ``infos[a]["cost"]`` is 1.0 on a step (and at reset) where the *requirement itself* is broken (disk: no
 robot within ``comm_radius``; probability: ``1 − Π_i(1 − p_i) < min_success``), else 0.0, the same for
 all agents (Safety-Gymnasium's convention). The barrier is stricter than the requirement by its
-``margin`` (1e-6 by default, DESIGN.md §3), so ``B(x) ≥ 0`` implies ``cost == 0`` and ``cost == 1``
+``margin`` (1e-6 by default, docs/design.md §3), so ``B(x) ≥ 0`` implies ``cost == 0`` and ``cost == 1``
 implies ``B(x) < 0``; a shield that holds B at 0 to rounding (``B ≈ −1e-16``) still meets the
 requirement and is not charged. ``requirement_met()`` gives the same verdict as a bool.
 
@@ -94,16 +94,10 @@ float32 array (rewards, terminations, truncations and infos as dicts, as ``step`
 is the last observations as that array (its rows are the observation dict's values; read-only use).
 
 ## Speed
-With numba installed (``pip install -e ".[fast]"``, part of ``[all]``) the unicycle step (clip, arc, pose
-terms, rewards, observations) and the k-NN graph run as compiled loops
-(``envs/swarm_comm/world_kernels.py``, ``graph_kernels.py``; a cell grid above 64 robots). They return the
-numpy path's values bit for bit, so results do not depend on whether numba is installed
-(``tests/envs/test_world_kernels.py``, ``test_graph_kernels.py``). ``envs.swarm_comm.batched`` steps E copies
-as arrays for training. Under ``CCBFShield`` (wrapping the env directly) with the disk model, the k-NN graph,
-no faults and 2 ≤ n ≤ 4096 (``shielded_kernels.FUSED_MAX``), env and shield step together in one compiled pass
-(``shielded_step_applies``/``step_shielded``, ``envs/swarm_comm/shielded_kernels.py``, which
-``SwarmVecEnv`` uses too), with the same values as the shield's separate calls, bit for bit
-(``tests/shield/test_fast_paths.py``, ``tests/envs/test_shielded_kernels.py``).
+With the numba backend (``backend=``, below; numba is part of ``[all]``) the unicycle step (clip, arc,
+pose terms, rewards, observations) and the k-NN graph run as compiled loops, the mirror of the numpy code
+(``envs/swarm_comm/world_kernels.py``, ``graph_kernels.py``; a cell grid above 64 robots), within 1e-10
+of it (``tests/test_backends.py``). ``envs.swarm_comm.batched`` steps E copies as arrays for training.
 
 ## Faults (``envs/swarm_comm/faults.py``; all off by default, all from the seeded generator)
 Link drops (``link_drop`` per link per step, ``link_drop_mode``), message delay and noise act on the
@@ -238,7 +232,7 @@ from ccbf_marl.types import Edges, States
 from ccbf_marl.validation import as_action_array
 from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
-from envs.swarm_comm import shielded_kernels, world_kernels
+from envs.swarm_comm import world_kernels
 from envs.swarm_comm.config import ENV_NAME, SwarmCommConfig, make_config
 from envs.swarm_comm.faults import Faults
 from envs.swarm_comm.graph import Neighbours, connect_components, edges_from_slots, k_nearest
@@ -252,15 +246,6 @@ def _float32_inside(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.n
     lo = np.where(lo.astype(np.float64) < low, np.nextafter(lo, np.float32(np.inf)), lo)
     hi = np.where(hi.astype(np.float64) > high, np.nextafter(hi, np.float32(-np.inf)), hi)
     return lo.astype(np.float32), hi.astype(np.float32)
-
-
-# the methods that make up a step: a subclass that overrides one (a reward or observation of its own) is
-# stepped by them, never by the compiled fused step that would bypass them
-_STEP_METHODS = ("_step", "_update", "_observation_array", "_finish", "_infos", "step_array")
-
-
-def _overrides_step(cls: type) -> bool:
-    return any(getattr(cls, m) is not getattr(SwarmCommEnv, m) for m in _STEP_METHODS)
 
 
 class SwarmCommEnv(ParallelEnv):
@@ -441,15 +426,13 @@ class SwarmCommEnv(ParallelEnv):
         return self._nb.mask
 
     # -- internals ---------------------------------------------------------------------------------
-    def _update(self, terms: tuple | None = None, neighbours: Neighbours | None = None) -> None:
+    def _update(self, terms: tuple | None = None) -> None:
         """Recompute everything that depends on the poses (once per reset/step); ``terms`` (in the order
-        of :func:`~envs.swarm_comm.world.pose_terms`) and ``neighbours`` when a compiled step already
-        computed them."""
+        of :func:`~envs.swarm_comm.world.pose_terms`) when the compiled step already computed them."""
         p, cfg = self._poses, self.config
         t = pose_terms(p, self.goal, self.base_station, cfg) if terms is None else terms
         self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = t
-        self._nb: Neighbours = neighbours if neighbours is not None else k_nearest(
-            p[:, :2], cfg.neighbours, cfg.neighbour_range, compiled=self._fast)
+        self._nb: Neighbours = k_nearest(p[:, :2], cfg.neighbours, cfg.neighbour_range, compiled=self._fast)
         self._edges = None
         if self._any_faults:
             # links of failed robots leave the graph; the rest may drop this step
@@ -555,43 +538,6 @@ class SwarmCommEnv(ParallelEnv):
                              f"{u.shape}")
         self._require_finite(u)
         return self._step(u)
-
-    def shielded_step_applies(self, core) -> bool:
-        """Whether :meth:`step_shielded` can run ``core`` (a :class:`ccbf_marl.shield_core.ShieldCore` of
-        this env's own barrier) exactly: the cases of :mod:`envs.swarm_comm.shielded_kernels`, no faults."""
-        return (self._compiled and not _overrides_step(type(self))
-                and shielded_kernels.applies(self.config, core, self.barrier))
-
-    def step_shielded(self, u_nominal: np.ndarray, core):
-        """One step of the env and of the shield's ``core`` together, in one compiled pass
-        (:mod:`envs.swarm_comm.shielded_kernels`: mix, filter, move, innovate, k-NN, observations), only
-        where :meth:`shielded_step_applies`. The same values as ``core.decide`` → :meth:`step_array` →
-        ``core.observe``, bit for bit, and ``core``'s consensus moves with it.
-
-        ``u_nominal``: ``(n, 2)`` nominal actions (NaN allowed: the filter gives those rows the fallback).
-        Returns ``(FilterResult, observations with the shield's fields (n, D + k + 2; the radial barriers
-        have one consensus entry), estimates after the step, rewards, terminations, truncations, infos)``.
-        """
-        self._check_running()
-        c, f, cfg, n = core.consensus, core.filter, self.config, self.n_robots
-        u_nominal = np.ascontiguousarray(u_nominal, dtype=np.float64)
-        if u_nominal.shape != (n, 2):
-            raise ValueError(f"{ENV_NAME}: step_shielded needs nominal actions of shape ({n}, 2), got "
-                             f"{u_nominal.shape}")
-        scalars = shielded_kernels.scalars_of(core, cfg)
-        d = self.layout.dim
-        out = shielded_kernels.step(n, self._poses, c.y.reshape(-1), c.phi.reshape(-1), self._d_goal,
-                                    self._reached, self._nb.slots, self._nb.mask, u_nominal,
-                                    self.barrier.radial_params, self._advance_params, self.goal,
-                                    self.base_station, scalars, 1, d + self.neighbours + 2)
-        res, terms = shielded_kernels.results(out, f.dynamics)
-        self._poses = out.poses
-        self._update(terms, Neighbours(out.slots, out.mask, out.rel))
-        c.set_state(out.y.reshape(-1, 1, 1), out.phi.reshape(-1, 1, 1))
-        self.observation_array = out.obs[:, :d]
-        # (the filtered actions are inside the box: the env clips none)
-        rest = self._finish(out.f[shielded_kernels.F_REWARD], [False] * n)
-        return res, out.obs, out.f[shielded_kernels.F_EST_AFTER], *rest
 
     def _require_finite(self, u: np.ndarray) -> None:
         if not np.isfinite(u).all():

@@ -83,8 +83,10 @@ def k_nearest(positions: Positions, k: int, neighbour_range: float | None = None
     if method == "grid":
         if not compiled:
             raise ValueError("method='grid' is the compiled mirror's search; it needs compiled=True")
-        slots, mask, rel = graph_kernels.knn_grid(p, k, neighbour_range)
-        return Neighbours(slots.astype(np.intp, copy=False), mask, rel)
+        found = graph_kernels.knn_grid(p, k, neighbour_range)
+        if found is not None:
+            return Neighbours(found[0].astype(np.intp, copy=False), found[1], found[2])
+        method = "kdtree"                         # a swarm too unbalanced for a grid
     if method == "kdtree":
         _, found = cKDTree(p).query(p, k=k_eff + 1)
         keep = found != own                       # the robot itself (not always first: coincident robots)

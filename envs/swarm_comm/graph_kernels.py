@@ -8,10 +8,12 @@ operations, so its output equals the numpy path bit for bit; :func:`edges_small`
 union off an adjacency matrix.
 
 Large swarms (n > 64): :func:`knn_grid` bins the robots into a cell grid and settles most robots from
-the 3×3 block of cells around their own (uniform grid lines; quantile lines for clustered swarms; an
-exact KD-tree selection as the last resort); :func:`edges_large` builds the sorted edge list with two
-counting sorts instead of ``np.unique`` of pair codes. Both give exactly the numpy brute-force /
-``np.unique`` results (``tests/envs/test_graph_kernels.py``).
+the 3×3 block of cells around their own (uniform grid lines; quantile lines for clustered swarms;
+``None`` where both grids are badly unbalanced, and the caller takes the KD-tree); :func:`edges_large`
+builds the sorted edge list with two counting sorts instead of ``np.unique`` of pair codes. Both give
+exactly the numpy brute-force / ``np.unique`` results (``tests/envs/test_graph_kernels.py``). This
+module is the numba backend's mirror (docs/design.md §4) of :func:`envs.swarm_comm.graph.k_nearest` and
+``edges_from_slots``.
 """
 
 from __future__ import annotations
@@ -96,12 +98,10 @@ def _edges(slots, mask, out):
     return m
 
 
-# Large swarms: an exact k-NN on a cell grid. Why hand-written: scipy's cKDTree costs ~2 ms per call at
-# n = 1000, much of it per-call overhead (tree build, query set-up) plus the lexsort that restores the
-# exact (distance, index) order afterwards, and its candidate choice is only as exact as its own distance
-# arithmetic. This kernel computes every candidate's squared distance with the brute path's formula and
-# selects by the exact lexicographic key (d, j), so it equals the brute force bit for bit, ties included,
-# at ~0.2 µs a robot.
+# Large swarms: an exact k-NN on a cell grid. Why hand-written: scipy's cKDTree took 1.07 ms per call at
+# n = 1000, k = 4 against the grid's 0.18 ms (measured 2026-12-18, one process), which made the shielded
+# n = 1000 step about 2× slower. This kernel computes every candidate's squared distance with the brute
+# path's formula and selects by the exact lexicographic key (d, j), ties included.
 #
 # Grid lines bx[0..gx], by[0..gy] (bx[0] = −inf, bx[gx] = +inf): column c holds x in [bx[c], bx[c+1]),
 # assigned by exact comparisons. Rounding is monotone, so a robot beyond a grid line at computed distance
@@ -110,7 +110,7 @@ def _edges(slots, mask, out):
 # average, measured best for k = 1…10). When that grid is badly unbalanced — a dense cluster plus
 # stragglers, as when a swarm gathers at its goal — they are placed at the x and y quantiles instead
 # (the better balanced of the two grids is used); if both are far out of balance (a long diagonal line
-# of thousands of robots, say) the wrapper falls back to an exact KD-tree selection.
+# of thousands of robots, say) knn_grid returns None and k_nearest takes the KD-tree.
 GRID_PPC = (0.75, 0.25)  # mean robots per cell: a + b·k (k = 6: the 3×3 block settles ~90% of robots)
 GRID_SMAX = 32          # most candidates ranked by the O(m²) count (at least 3k); more: ring search
 GRID_REBUILD = 2.0      # try quantile lines if the expected 3×3-block population exceeds this × uniform's
@@ -503,24 +503,23 @@ def _edges_large(slots, mask, out):
 
 HAVE_NUMBA = numba is not None
 if HAVE_NUMBA:
-    _line_index = numba.njit(cache=True)(_line_index)   # the uncompiled _knn_grid calls it compiled too
-    _knn_jit = numba.njit(cache=True)(_knn)
-    _edges_jit = numba.njit(cache=True)(_edges)
-    _knn_grid_jit = numba.njit(cache=True)(_knn_grid)
-    _grid_auto_jit = numba.njit(cache=True)(_grid_auto)
-    _edges_large_jit = numba.njit(cache=True)(_edges_large)
+    _line_index = numba.njit(cache=True)(_line_index)
+    _knn = numba.njit(cache=True)(_knn)
+    _edges = numba.njit(cache=True)(_edges)
+    _knn_grid = numba.njit(cache=True)(_knn_grid)
+    _grid_auto = numba.njit(cache=True)(_grid_auto)
+    _edges_large = numba.njit(cache=True)(_edges_large)
 
 
-def edges_small(slots: np.ndarray, mask: np.ndarray, backend: str = "auto") -> np.ndarray:
+def edges_small(slots: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """``(E', 2)`` intp edges for local ``slots``/``mask`` ``(E, n, k)`` of stacked swarms."""
     E, n, k = slots.shape
     out = np.empty((E * n * k, 2), dtype=np.intp)
-    run = _edges_jit if (HAVE_NUMBA and backend == "auto") else _edges
-    m = run(np.ascontiguousarray(slots, dtype=np.int64), np.ascontiguousarray(mask), out)
+    m = _edges(np.ascontiguousarray(slots, dtype=np.int64), np.ascontiguousarray(mask), out)
     return out[:m]
 
 
-def knn_small(p: np.ndarray, k: int, neighbour_range: float | None, backend: str = "auto"):
+def knn_small(p: np.ndarray, k: int, neighbour_range: float | None):
     """``(slots (E, n, k) local int64, mask (E, n, k), rel (E, n, k, 2))`` for ``p`` ``(E, n, 2)``."""
     p = np.ascontiguousarray(p, dtype=np.float64)
     E, n, _ = p.shape
@@ -528,61 +527,21 @@ def knn_small(p: np.ndarray, k: int, neighbour_range: float | None, backend: str
     mask = np.empty((E, n, k), dtype=np.bool_)
     rel = np.empty((E, n, k, 2))
     r2 = -1.0 if neighbour_range is None else float(neighbour_range) ** 2
-    run = _knn_jit if (HAVE_NUMBA and backend == "auto") else _knn
-    run(p, int(k), r2, slots, mask, rel)
+    _knn(p, int(k), r2, slots, mask, rel)
     return slots, mask, rel
 
 
-def tree_exact(p: np.ndarray, k: int, r2: float, slots, mask, rel) -> None:
-    """The exact KD-tree selection (``k_nearest(method="kdtree")``, and the grid's fallback for very
-    unbalanced swarms): a KD-tree query with a few spare neighbours, then
-    the exact ``(d, j)`` selection among them with the brute path's distance formula. A row is exact if
-    its k-th distance is clearly below the farthest returned one (everything not returned is at least
-    that far, up to the tree's rounding); rows that cannot be certified so (exact ties across the
-    boundary, many coincident robots) are redone by brute force."""
-    from scipy.spatial import cKDTree
-
-    n = p.shape[0]
-    k_eff = min(k, n - 1)
-    rows = np.arange(n)[:, None]
-    slots[:] = rows
-    mask[:] = False
-    rel[:] = 0.0
-    if k_eff <= 0:
-        return
-    kq = min(k_eff + 5, n)
-    dist, idx = cKDTree(p).query(p, k=kq)
-    idx = idx.astype(np.int64, copy=False)
-    off = p[idx] - p[:, None, :]
-    d2 = off[..., 0] * off[..., 0] + off[..., 1] * off[..., 1]
-    d2[idx == rows] = np.inf                        # the robot itself (possibly missing: coincident)
-    order = np.lexsort((idx, d2), axis=1)[:, :k_eff]
-    cand = np.take_along_axis(idx, order, axis=1)
-    dc = np.take_along_axis(d2, order, axis=1)
-    if kq < n:
-        far = dist[:, -1] * (1.0 - 1e-9)
-        for i in np.flatnonzero(~(dc[:, -1] < far * far)):
-            o = p - p[i]
-            di = o[:, 0] * o[:, 0] + o[:, 1] * o[:, 1]
-            di[i] = np.inf
-            cand[i] = np.argsort(di, kind="stable")[:k_eff]
-            dc[i] = di[cand[i]]
-    ok = np.ones(cand.shape, dtype=bool) if r2 < 0.0 else dc <= r2
-    slots[:, :k_eff] = np.where(ok, cand, rows)
-    mask[:, :k_eff] = ok
-    rel[:, :k_eff] = np.where(ok[..., None], p[cand] - p[:, None, :], 0.0)
-
-
-def knn_grid(p: np.ndarray, k: int, neighbour_range: float | None, backend: str = "auto",
-             points_per_cell: float | None = None, lines: str = "auto"):
-    """``(slots (n, k) int64, mask (n, k), rel (n, k, 2))`` for ``p`` ``(n, 2)`` by the cell-grid search;
-    equal bit for bit to ``k_nearest(p, k, neighbour_range, method="brute")``.
+def knn_grid(p: np.ndarray, k: int, neighbour_range: float | None, points_per_cell: float | None = None,
+             lines: str = "auto"):
+    """``(slots (n, k) int64, mask (n, k), rel (n, k, 2))`` for ``p`` ``(n, 2)`` by the cell-grid search
+    (the k-NN of ``k_nearest(p, k, neighbour_range, method="brute")``), or ``None`` where the swarm is too
+    unbalanced for a grid (the caller then takes the KD-tree).
 
     ``points_per_cell``: mean robots per grid cell (default ``GRID_PPC[0] + GRID_PPC[1]·k``).
     ``lines``: ``"auto"`` (uniform grid lines; if that grid is unbalanced, quantile lines or whichever
-    of the two is better balanced; the exact KD-tree selection if both are far out of balance), or
-    ``"uniform"`` / ``"quantile"`` / ``"tree"`` to force one (for tests; a forced grid is used however
-    unbalanced). Raises ``ValueError`` for non-finite positions, like the KD-tree."""
+    of the two is better balanced; ``None`` if both are far out of balance), or ``"uniform"`` /
+    ``"quantile"`` to force one (for tests; a forced grid is used however unbalanced). Raises
+    ``ValueError`` for non-finite positions."""
     p = np.ascontiguousarray(p, dtype=np.float64)
     if not np.isfinite(p).all():
         raise ValueError("positions must be finite (no nan or inf)")
@@ -591,29 +550,25 @@ def knn_grid(p: np.ndarray, k: int, neighbour_range: float | None, backend: str 
     mask = np.empty((n, k), dtype=np.bool_)
     rel = np.empty((n, k, 2))
     r2 = -1.0 if neighbour_range is None else float(neighbour_range) ** 2
-    run = _knn_grid_jit if (HAVE_NUMBA and backend == "auto") else _knn_grid
     ppc = GRID_PPC[0] + GRID_PPC[1] * k if points_per_cell is None else float(points_per_cell)
     args = (p, int(k), r2, ppc)
     if lines == "auto":
-        auto = _grid_auto_jit if (HAVE_NUMBA and backend == "auto") else _grid_auto
-        if not auto(*args, slots, mask, rel):
-            tree_exact(p, int(k), r2, slots, mask, rel)
+        if not _grid_auto(*args, slots, mask, rel):
+            return None
     elif lines in ("uniform", "quantile"):
-        run(*args, 0 if lines == "uniform" else 1, np.inf, slots, mask, rel)
-    elif lines == "tree":
-        tree_exact(p, int(k), r2, slots, mask, rel)
+        _knn_grid(*args, 0 if lines == "uniform" else 1, np.inf, slots, mask, rel)
     else:
-        raise ValueError(f"lines must be 'auto', 'uniform', 'quantile' or 'tree', got {lines!r}")
+        raise ValueError(f"lines must be 'auto', 'uniform' or 'quantile', got {lines!r}")
     return slots, mask, rel
 
 
-def edges_large(slots: np.ndarray, mask: np.ndarray, backend: str = "auto") -> np.ndarray:
+def edges_large(slots: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """``(E, 2)`` intp edges ``i < j`` (unique, lexicographic) of one swarm's ``slots``/``mask`` ``(n, k)``
     — the ``np.unique`` pair-code result of :func:`envs.swarm_comm.graph.edges_from_slots`."""
     n, k = slots.shape
     out = np.empty((n * k, 2), dtype=np.intp)
-    run = _edges_large_jit if (HAVE_NUMBA and backend == "auto") else _edges_large
-    m = run(np.ascontiguousarray(slots, dtype=np.int64), np.ascontiguousarray(mask, dtype=np.bool_), out)
+    m = _edges_large(np.ascontiguousarray(slots, dtype=np.int64), np.ascontiguousarray(mask, dtype=np.bool_),
+                     out)
     if m < 0:
         raise ValueError(f"slots must lie in [0, {n})")
     return out[:m]

@@ -9,13 +9,12 @@ E·n = 8192, so together they dominated the batched step. Two loops do the same 
 * :func:`observe` — the observation rows of :mod:`envs.swarm_comm.observations`, written into a caller's
   buffer (the SB3 adapter appends the shield's fields in the same buffer).
 
-The arc is written exactly as the fused filter of :mod:`ccbf_marl.kernels` predicts it
-(``p⁺ = p + v·(dt·sin(ω dt/2)/(ω dt/2))·(cos, sin)(θ + ω dt/2)``), so with numba the shield's one-step
-prediction and the env's move are the same floating-point operations. Without numba the env uses
-:meth:`ccbf_marl.dynamics.Unicycle.step` and the numpy helpers, written with the same operations;
-``tests/envs/test_world_kernels.py`` holds the two paths together, bit for bit where numpy's ``sin``,
-``cos`` and ``hypot`` are libm's (the link probability is taken with numpy's ``exp`` in both). Unicycle
-only: the single integrator keeps the numpy path.
+They are the numba backend's mirror (docs/design.md §4) of :meth:`ccbf_marl.dynamics.Unicycle.clip` and
+``step``, :func:`envs.swarm_comm.world.pose_terms`, :func:`envs.swarm_comm.rewards.total` and
+:func:`envs.swarm_comm.observations.observe_all`; ``tests/envs/test_world_kernels.py`` and
+``tests/test_backends.py`` hold them to those (within 1e-10, not bit for bit). The arc is the one the
+compiled filter of :mod:`ccbf_marl.kernels` predicts with. Unicycle only: the single integrator keeps the
+numpy path.
 """
 
 from __future__ import annotations
@@ -24,14 +23,12 @@ import math
 
 import numpy as np
 
-from ccbf_marl import kernels as filter_kernels
 from envs.swarm_comm.world import link_status
 
 try:
     import numba
-    from numba import prange  # plain range outside a parallel compile
 except ImportError:  # pragma: no cover - exercised where numba is absent
-    numba, prange = None, range
+    numba = None
 
 HAVE_NUMBA = numba is not None
 
@@ -77,7 +74,7 @@ def _advance(poses, u, frozen, d_prev, reached, P, out_poses, out_f, out_b):
     in range (disk), clipped.
     """
     dt, vmax, wmax, disk, r2 = P[0], P[1], P[2], P[3] != 0.0, P[4]
-    for i in prange(poses.shape[0]):
+    for i in range(poses.shape[0]):
         v_raw, w_raw = u[i, 0], u[i, 1]
         v = min(max(v_raw, 0.0), vmax)
         w = min(max(w_raw, -wmax), wmax)
@@ -121,7 +118,7 @@ def obs_row(out, i, x, y, c, s, goal, base, link, rel, mask, clip):
 
 def _observe(poses, cos, sin, goal, base, link, rel, mask, clip, out):
     """Observation rows into ``out[:, :7 + 3k]`` (layout of :mod:`envs.swarm_comm.observations`)."""
-    for i in prange(mask.shape[0]):
+    for i in range(mask.shape[0]):
         obs_row(out, i, poses[i, 0], poses[i, 1], cos[i], sin[i], goal, base, link[i], rel, mask, clip)
 
 
@@ -129,19 +126,7 @@ if HAVE_NUMBA:
     # the per-robot pieces, compiled (the uncompiled loops and the fused step call them compiled too)
     wrap_angle, arc = numba.njit(cache=True)(wrap_angle), numba.njit(cache=True)(arc)
     score, obs_row = numba.njit(cache=True)(score), numba.njit(cache=True)(obs_row)
-    # (serial, threaded) builds; rows are independent, so both give the same bits
-    _ADVANCE = (numba.njit(cache=True)(_advance), numba.njit(cache=True, parallel=True)(_advance))
-    _OBSERVE = (numba.njit(cache=True)(_observe), numba.njit(cache=True, parallel=True)(_observe))
-else:  # pragma: no cover
-    _ADVANCE, _OBSERVE = (_advance, _advance), (_observe, _observe)
-
-
-def _pick(builds, python, rows: int, backend: str):
-    """The uncompiled loop (``backend="python"`` or no numba), else the serial or the threaded build
-    (from ``ccbf_marl.kernels.PARALLEL_MIN_ROWS`` rows, where threads may run: ``kernels.threads_ok``)."""
-    if not HAVE_NUMBA or backend == "python":
-        return python
-    return builds[rows >= filter_kernels.PARALLEL_MIN_ROWS and filter_kernels.threads_ok()]
+    _advance, _observe = numba.njit(cache=True)(_advance), numba.njit(cache=True)(_observe)
 
 
 class StepTerms:
@@ -167,7 +152,7 @@ def advance_params(cfg, goal, base) -> np.ndarray:
                      cfg.effort_coef, goal[0], goal[1], base[0], base[1]], dtype=np.float64)
 
 
-def advance(poses, u, frozen, cfg, params, d_prev, reached, backend: str = "auto") -> StepTerms:
+def advance(poses, u, frozen, cfg, params, d_prev, reached) -> StepTerms:
     """Clip, move and score every row in one pass (unicycle; module docstring).
 
     Args:
@@ -177,12 +162,10 @@ def advance(poses, u, frozen, cfg, params, d_prev, reached, backend: str = "auto
             :func:`advance_params`.
         d_prev: ``(N,)`` distances to the goal before the move. reached: ``(N,)`` bool, robots already
             paid the arrival bonus; updated in place.
-        backend: ``"auto"`` (numba) or ``"python"`` (the same loop uncompiled, for tests).
     """
     N = poses.shape[0]
     out_poses, out_f, out_b = np.empty((N, 3)), np.empty((6, N)), np.empty((2, N), dtype=np.bool_)
-    run = _pick(_ADVANCE, _advance, N, backend)
-    run(poses, u, frozen, d_prev, reached, params, out_poses, out_f, out_b)
+    _advance(poses, u, frozen, d_prev, reached, params, out_poses, out_f, out_b)
     out = StepTerms(out_poses, (out_f[0], out_f[1]), out_f[2], out_b[0], out_f[3], out_f[4], out_b[1],
                     out_f[5])
     if cfg.comm_model != "disk":
@@ -192,8 +175,7 @@ def advance(poses, u, frozen, cfg, params, d_prev, reached, backend: str = "auto
     return out
 
 
-def observe(poses, cos_sin, goal, base, link, nb, obs_clip, out, backend: str = "auto") -> np.ndarray:
+def observe(poses, cos_sin, goal, base, link, nb, obs_clip, out) -> np.ndarray:
     """Fill ``out[:, :7 + 3k]`` (float32, possibly wider) with the observations; returns ``out``."""
-    run = _pick(_OBSERVE, _observe, len(poses), backend)
-    run(poses, cos_sin[0], cos_sin[1], goal, base, link, nb.rel, nb.mask, float(obs_clip), out)
+    _observe(poses, cos_sin[0], cos_sin[1], goal, base, link, nb.rel, nb.mask, float(obs_clip), out)
     return out

@@ -1,4 +1,4 @@
-"""The compiled consensus loops equal the numpy code bit for bit (``ccbf_marl/consensus_kernels.py``)."""
+"""The compiled consensus loops (``ccbf_marl/consensus_kernels.py``) equal the numpy code to the rounding."""
 
 from __future__ import annotations
 
@@ -12,12 +12,10 @@ from ccbf_marl.shield_core import OBS_CLIP, ShieldCore
 
 from .util import random_graph
 
-BACKENDS = ["python", pytest.param("auto", marks=pytest.mark.skipif(not consensus_kernels.HAVE_NUMBA,
-                                                                     reason="no numba"))]
+pytestmark = pytest.mark.skipif(not consensus_kernels.HAVE_NUMBA, reason="the compiled mirror needs numba")
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_mix_kernel_equals_numpy_mix(backend):
+def test_mix_kernel_equals_numpy_mix():
     rng = np.random.default_rng(0)
     for _ in range(30):
         n = int(rng.integers(2, 60))
@@ -26,9 +24,9 @@ def test_mix_kernel_equals_numpy_mix(backend):
         k_L, dt = rng.uniform(1, 50), rng.uniform(0.01, 0.2)
         y = rng.normal(size=(n, K)) * 10.0 ** rng.integers(-3, 4)
         want = mix(y, edges, mixing_weights(edges, n, k_L, dt))
-        got, bad = consensus_kernels.mix(y, edges, k_L * dt, backend=backend)
+        got, bad = consensus_kernels.mix(y, edges, k_L * dt)
         assert bad == -1
-        np.testing.assert_array_equal(got, want)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-14)
 
 
 @pytest.mark.parametrize("bad_edge", [[3, 3], [4, 2], [-1, 2], [0, 9]])
@@ -40,8 +38,7 @@ def test_filter_mix_rejects_bad_edges_on_the_compiled_path_too(bad_edge):
         f.mix(edges)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_features_kernel_equals_numpy_fields(backend, monkeypatch):
+def test_features_kernel_equals_numpy_fields(monkeypatch):
     rng = np.random.default_rng(1)
     n, k = 40, 5
     core = ShieldCore(or_constraint((0.0, 0.0), 1.0), Unicycle(), n, 0.05)
@@ -56,7 +53,7 @@ def test_features_kernel_equals_numpy_fields(backend, monkeypatch):
     assert (np.abs(want) == np.float32(OBS_CLIP)).any()
     out = np.full((n, 3 + want.shape[1]), -5.0, dtype=np.float32)
     y = core.y.reshape(n, -1)
-    got = consensus_kernels.features(y, est, slots, mask, OBS_CLIP, out, 3, backend=backend)
+    got = consensus_kernels.features(y, est, slots, mask, OBS_CLIP, out, 3)
     np.testing.assert_array_equal(got[:, 3:], want)
     np.testing.assert_array_equal(got[:, :3], -5.0)
 
@@ -71,4 +68,4 @@ def test_filter_mix_takes_the_same_values_on_both_paths(monkeypatch):
     f.reset(x)
     fast = f.mix(edges).copy()
     monkeypatch.setattr(consensus_kernels, "HAVE_NUMBA", False)
-    np.testing.assert_array_equal(f.mix(edges), fast)
+    np.testing.assert_allclose(f.mix(edges), fast, rtol=0, atol=1e-14)

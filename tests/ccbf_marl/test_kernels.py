@@ -1,4 +1,4 @@
-"""The fused kernel (numba and its uncompiled twin) agrees with the general safety filter."""
+"""The compiled filter (the numba backend's mirror) agrees with the general safety filter."""
 
 from __future__ import annotations
 
@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from ccbf_marl import Unicycle, or_constraint, probability_constraint
-from ccbf_marl import kernels as kernels_mod
 from ccbf_marl.barriers import GaussianLink
 from ccbf_marl.kernels import HAVE_NUMBA, sampled_unicycle_radial
 from ccbf_marl.safety_filter import SafetyFilter
@@ -34,8 +33,8 @@ def boundary_case(rng, barrier, n):
 
 @pytest.mark.parametrize("name", list(BARRIERS))
 @pytest.mark.parametrize("dt", [0.02, 0.1, 0.3])
-@pytest.mark.parametrize("backend", ["python"] + (["numba"] if HAVE_NUMBA else []))
-def test_kernel_matches_the_general_filter(name, dt, backend):
+@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
+def test_kernel_matches_the_general_filter(name, dt):
     barrier = BARRIERS[name]
     rng = np.random.default_rng(0)
     n = 400
@@ -43,7 +42,7 @@ def test_kernel_matches_the_general_filter(name, dt, backend):
     general = SafetyFilter(barrier, Unicycle(), n, gamma=5.0, dt=dt, backend="numpy")(x, w, u)
     uk, status, est, delta, clipped, intervened = sampled_unicycle_radial(
         x, w[:, 0, 0], barrier.phi(x)[:, 0, 0], u, n, general_rho(n, dt), dt, 0.1, 1.0,
-        barrier.radial_params, backend=backend)
+        barrier.radial_params)
     assert general.intervened.sum() > 20
     np.testing.assert_allclose(uk, general.u, atol=1e-12, rtol=0)
     np.testing.assert_array_equal(status, general.status)
@@ -72,51 +71,6 @@ def test_continuous_mode_kernel_matches_the_general_path(name, gamma):
     np.testing.assert_array_equal(a.status, b.status)
     np.testing.assert_allclose(a.delta, b.delta, atol=1e-12)
     np.testing.assert_allclose(a.estimate, b.estimate, atol=1e-12)
-
-
-@pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")
-def test_parallel_kernel_is_bit_identical(monkeypatch):
-    from ccbf_marl import kernels
-    barrier = BARRIERS["probability"]
-    rng = np.random.default_rng(4)
-    n = 30_000
-    x, w, u = boundary_case(rng, barrier, n)
-    args = (x, w[:, 0, 0], barrier.phi(x)[:, 0, 0], u, n, 0.9, 0.05, 0.1, 1.0, barrier.radial_params)
-    assert n >= kernels.FILTER_PARALLEL_MIN_ROWS
-    seq = sampled_unicycle_radial(*args, backend="numba")   # the serial loop
-    calls = []
-    threaded = kernels._run_par
-    monkeypatch.setattr(kernels, "_run_par", lambda *a: calls.append(1) or threaded(*a))
-    monkeypatch.setattr(kernels, "_FILTER_CHOOSERS", {})
-    for _ in range(4):            # the chooser times each build twice first: serial, serial, threaded, ...
-        par = sampled_unicycle_radial(*args)
-        for p_, s_ in zip(par, seq, strict=True):
-            np.testing.assert_array_equal(p_, s_)
-    assert len(calls) == (2 if kernels.numba.get_num_threads() > 1 else 0)
-
-
-def test_build_chooser_runs_the_faster_build_and_follows_a_change():
-    """Serial (0) vs threaded (1): the first call of each is left untimed, then the faster one runs, the
-    other every probe_every-th call; when the threaded one slows down (another load on the cores) the
-    chooser goes serial, and back when it recovers."""
-    chooser = kernels_mod.BuildChooser(probe_every=10)
-    cost = [1.0, 0.5]
-    runs = []
-
-    def call(n):
-        for _ in range(n):
-            b = chooser.pick()
-            runs.append(b)
-            chooser.record(b, cost[b] * (100.0 if chooser.seen[b] == 0 else 1.0))   # compile: slow
-        return runs[-n:]
-
-    assert call(4) == [0, 0, 1, 1]
-    recent = call(50)
-    assert recent.count(0) == 5 and recent.count(1) == 45     # a serial probe every 10th call
-    cost[1] = 3.0                                              # the second core is busy elsewhere
-    assert call(20)[-10:].count(1) <= 1
-    cost[1] = 0.5
-    assert call(20)[-10:].count(1) == 9                        # threaded again, one serial probe
 
 
 @pytest.mark.skipif(not HAVE_NUMBA, reason="numba not installed")

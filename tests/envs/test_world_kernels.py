@@ -1,4 +1,5 @@
-"""The compiled world step equals the numpy one bit for bit (``envs/swarm_comm/world_kernels.py``)."""
+"""The compiled world step (``envs/swarm_comm/world_kernels.py``) equals the numpy one to the rounding
+(1e-12; the backend contract is 1e-10 end to end, ``tests/test_backends.py``)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from envs.swarm_comm.config import make_config
 from envs.swarm_comm.graph import k_nearest
 from envs.swarm_comm.world import make_dynamics, pose_terms
 
-BACKENDS = ["python", pytest.param("auto", marks=pytest.mark.skipif(not wk.HAVE_NUMBA, reason="no numba"))]
+pytestmark = pytest.mark.skipif(not wk.HAVE_NUMBA, reason="the compiled mirror needs numba")
 
 
 def _numpy_step(p, u, frozen, cfg, goal, base, d_prev, reached):
@@ -28,9 +29,8 @@ def _numpy_step(p, u, frozen, cfg, goal, base, d_prev, reached):
     return p, cos_sin, d, in_range, link, r, clipped, reached, sq_base
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("comm_model", ["disk", "probability"])
-def test_advance_equals_the_numpy_step(backend, comm_model):
+def test_advance_equals_the_numpy_step(comm_model):
     cfg = make_config(n_robots=8, comm_model=comm_model)
     rng = np.random.default_rng(7)
     N = 3000
@@ -46,16 +46,15 @@ def test_advance_equals_the_numpy_step(backend, comm_model):
     want = _numpy_step(p, u, frozen, cfg, goal, base, d_prev, reached)
     got_reached = reached.copy()
     params = wk.advance_params(cfg, goal, base)
-    t = wk.advance(p, u, frozen, cfg, params, d_prev, got_reached, backend=backend)
+    t = wk.advance(p, u, frozen, cfg, params, d_prev, got_reached)
     got = (t.poses, t.cos_sin, t.d_goal, t.in_range, t.link, t.reward, t.clipped, got_reached, t.sq_base)
     names = ("poses", "cos_sin", "d_goal", "in_range", "link", "reward", "clipped", "reached", "sq_base")
     for name, a, b in zip(names, got, want, strict=True):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-12, err_msg=name)
     assert t.clipped.any() and not t.clipped.all() and (got_reached & ~reached).any()
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_observe_equals_the_numpy_layout(backend):
+def test_observe_equals_the_numpy_layout():
     cfg = make_config(n_robots=60, neighbours=5, neighbour_range=1.0, obs_clip=3.0)
     rng = np.random.default_rng(3)
     p = np.column_stack([rng.uniform(-5, 5, (60, 2)), rng.uniform(-np.pi, np.pi, 60)])  # some beyond the clip
@@ -66,20 +65,19 @@ def test_observe_equals_the_numpy_layout(backend):
     goal, base = np.array(cfg.goal), np.array(cfg.base_station)
     want = obs_mod.observe_all(p, cos_sin, goal, base, link, nb, cfg.obs_clip)
     wide = np.full((60, want.shape[1] + 4), 7.0, dtype=np.float32)
-    got = wk.observe(p, cos_sin, goal, base, link, nb, cfg.obs_clip, wide, backend=backend)
-    np.testing.assert_array_equal(got[:, :want.shape[1]], want)
+    got = wk.observe(p, cos_sin, goal, base, link, nb, cfg.obs_clip, wide)
+    np.testing.assert_allclose(got[:, :want.shape[1]], want, rtol=0, atol=1e-6)   # float32
     np.testing.assert_array_equal(got[:, want.shape[1]:], 7.0)   # columns past the layout untouched
     assert (np.abs(want[:, 2:6]) == 3.0).any()                    # the clip was exercised
 
 
 @pytest.mark.skipif(not wk.HAVE_NUMBA, reason="no numba")
 @pytest.mark.parametrize("comm_model", ["disk", "probability"])
-def test_compiled_env_runs_the_numpy_env_trajectory(comm_model, monkeypatch):
-    """The same seed and actions give the same episode, bit for bit, with and without the compiled step."""
+def test_compiled_env_runs_the_numpy_env_trajectory(comm_model):
+    """The same seed and actions give the same episode, with and without the compiled step (1e-12)."""
     def rollout(compiled):
         env = swarm_comm_v0.parallel_env(n_robots=6, comm_model=comm_model, max_cycles=80,
-                                         failures={"robot_2": 30})
-        env._compiled = compiled
+                                         failures={"robot_2": 30}, backend="numba" if compiled else "numpy")
         obs, _ = env.reset(seed=11)
         rng = np.random.default_rng(0)
         out = [np.stack(list(obs.values()))]
@@ -91,11 +89,10 @@ def test_compiled_env_runs_the_numpy_env_trajectory(comm_model, monkeypatch):
         return out, env.clip_count
 
     fast, fast_clips = rollout(True)
-    monkeypatch.setattr(obs_mod.world_kernels, "HAVE_NUMBA", False)   # the numpy observation layout too
     slow, slow_clips = rollout(False)
     assert fast_clips == slow_clips > 0
     for a, b in zip(fast, slow, strict=True):
-        np.testing.assert_array_equal(a, b)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("comm_model", ["disk", "probability"])

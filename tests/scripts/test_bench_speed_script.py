@@ -9,9 +9,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
+@pytest.mark.slow   # a speed benchmark: out of the default run (docs/design.md; CONTRIBUTING)
 def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
     out, fig = tmp_path / "speed.json", tmp_path / "speed.png"
     proc = subprocess.run(
@@ -34,7 +37,7 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
         "SafetyFilter n=8 sampled", "SafetyFilter n=8 continuous", "OSQP loop n=8 per robot",
         "SafetyFilter n=1000 sampled", "SafetyFilter n=1000 continuous", "OSQP loop n=1000 per robot",
         "PPO rollout E=2 n=8 zero-cost", "PPO rollout E=2 n=8 off", "PPO rollout E=2 n=8 sampled",
-        "PPO rollout E=2 n=8 sampled-composed",
+        "PPO rollout E=2 n=8 sampled-numpy",
     ]
     for r in rows:
         assert r["env_steps_per_s"] > 0
@@ -42,24 +45,26 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
         assert r["agents"] == r["envs"] * r["robots"]
     ppo = {r["shield"]: r for r in rows if r["kind"] == "ppo"}
     assert all(r["agents"] == 16 and r["iterations"] == 1 for r in ppo.values())
-    assert ppo["zero-cost"]["shield_calls"] == 0 and ppo["sampled-composed"]["shield_calls"] > 0
-    assert 0 < ppo["sampled-composed"]["shield_share"] < 1 and ppo["sampled"]["vs_ceiling"] > 0
+    assert ppo["zero-cost"]["shield_calls"] == 0 and ppo["sampled"]["shield_calls"] > 0
+    assert ppo["sampled-numpy"]["shield_calls"] > 0 and ppo["off"]["shield_calls"] == 0
+    assert 0 < ppo["sampled"]["shield_share"] < 1 and ppo["sampled"]["vs_ceiling"] > 0
     assert record["ppo"]["torch_threads"] == 1
     # continuous-osqp skipped at n >= --large, and said so
     assert any("n=1000" in note and "continuous-osqp" in note for note in record["notes"])
     assert "skipped" in proc.stdout
 
     targets = record["targets"]
-    assert len(targets) == 8
-    # the two ratio targets come from interleaved pairs (per-round rates of both sides, medians)
+    assert len(targets) == 9
+    assert targets[0]["target"].startswith("compiled (numba) code") and targets[0]["value"] > 100
+    # the MPE2 ratio comes from interleaved pairs (per-round rates of both sides, medians)
     pairs = record["pairs"]
-    assert set(pairs) == {"vs_mpe", "dict_vs_array"}
-    for key, target in (("vs_mpe", targets[0]), ("dict_vs_array", targets[3])):
+    assert set(pairs) == {"vs_mpe"}
+    for key, target in (("vs_mpe", targets[1]),):
         assert len(pairs[key]["rounds"]) == 2 and all(a > 0 and b > 0 for a, b in pairs[key]["rounds"])
         assert target["value"] == pairs[key]["ratio"] and "interleaved" in target["target"]
     for t in targets:
         assert isinstance(t["met"], bool), t
         assert isinstance(t["value"], float) and t["threshold"] > 0 and t["op"] in (">=", "<=")
         assert t["met"] == (t["value"] >= t["threshold"] if t["op"] == ">=" else t["value"] <= t["threshold"])
-    assert "targets (performance issue" in proc.stdout and proc.stdout.count("MET") >= 8
+    assert "targets (performance issue" in proc.stdout and proc.stdout.count("MET") >= 9
     assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,4 +1,4 @@
-"""The shield's and the env's fast paths give exactly what the plain dict API gives."""
+"""The shield's and the env's array twins give exactly what the plain dict API gives."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from ccbf_marl import CCBFShield
 from envs import swarm_comm_v0
-from envs.swarm_comm import shielded_kernels as vk
 
 
 def _episode(env, actions_for, steps):
@@ -82,47 +81,3 @@ def _away(env):
     if base.num_moves % 9 == 4:
         u[base.num_moves % len(p), 0] = np.nan
     return {a: u[i].astype(np.float32) for i, a in enumerate(env.agents)}
-
-
-@pytest.mark.parametrize(("shield", "config"), [
-    ({}, {}),
-    ({"mode": "off"}, {}),
-    ({"mode": "continuous"}, {"dt": 0.02, "max_cycles": 300}),
-    ({"k_L": 2.0, "gamma": 1.0}, {"neighbour_range": 0.4, "neighbours": 5}),
-    ({}, {"n_robots": 2}),
-    ({}, {"n_robots": 100}),                          # the edge-list mix and the cell-grid k-NN
-], ids=["sampled", "off", "continuous", "range", "n=2", "n=100"])
-def test_fused_shield_step_equals_the_composed_step(shield, config):
-    """Where the env runs env + shield in one pass (step_shielded), every output, the log and the
-    summary equal the composed path's (a pass-through wrapper forces that one), over two episodes."""
-    config = {"n_robots": 8, "max_cycles": 120, **config}
-    fast = CCBFShield(swarm_comm_v0.parallel_env(**config), log_all=True, **shield)
-    slow = CCBFShield(BaseParallelWrapper(swarm_comm_v0.parallel_env(**config)), log_all=True, **shield)
-    assert fast._fused and not slow._fused
-    out = {}
-    for name, env in (("fast", fast), ("slow", slow)):
-        steps = [env.reset(seed=3)]
-        for _ in range(2 * config["max_cycles"] + 5):
-            if not env.agents:
-                steps.append(env.reset())
-            steps.append(env.step(_away(env)))
-        out[name] = steps
-    _assert_same(out["fast"], out["slow"])
-    assert fast.log.records() == slow.log.records()
-    assert fast.stats.summary() == slow.stats.summary()
-    assert shield.get("mode") == "off" or fast.log.records()[-1]["step"] > 0
-    assert any(r["intervened"] for r in fast.log.records()) or shield.get("mode") == "off"
-
-
-def test_fused_shield_step_is_not_taken_where_it_does_not_apply():
-    for config in ({"comm_model": "probability"}, {"link_drop": 0.1}, {"failures": {"robot_1": 5}},
-                   {"graph": "knn_connected"}, {"n_robots": vk.FUSED_MAX + 1}):
-        assert not CCBFShield(swarm_comm_v0.parallel_env(**config))._fused, config
-    assert not CCBFShield(swarm_comm_v0.parallel_env(dt=0.02), solver="osqp", mode="continuous")._fused
-
-
-def test_step_shielded_checks_its_input():
-    env = CCBFShield(swarm_comm_v0.parallel_env(n_robots=4))
-    env.reset(seed=0)
-    with pytest.raises(ValueError, match=r"step_shielded needs nominal actions of shape \(4, 2\)"):
-        env.unwrapped.step_shielded(np.zeros((3, 2)), env.core)

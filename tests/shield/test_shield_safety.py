@@ -76,7 +76,8 @@ def test_continuous_mode_at_the_paper_settings_reproduces_fig4():
 
 
 def test_continuous_mode_breaks_at_coarse_dt_where_sampled_does_not():
-    """n·γ·dt = 2: once-per-step eq. (16) lets the swarm out (DESIGN.md §3); the sampled mode does not."""
+    """n·γ·dt = 2: once-per-step eq. (16) lets the swarm out (docs/design.md §3); the sampled mode does
+    not."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # the guarantee warnings are the point here
         broken_c, _, _ = run(AdversarialPolicy, "continuous", 8, 0.05, "probability", 0)
