@@ -29,21 +29,21 @@ from ccbf_marl.types import BoolArray, Controls, FloatArray, States
 STATE_DIM = 3
 
 
+# The unicycle's formulas are functions of numpy ufuncs that work on arrays and on scalars alike: the
+# numpy path calls them on arrays, and the compiled mirror (ccbf_marl.kernels, the env's world_kernels)
+# calls their numba twins on scalars, so each formula is written once and the shield predicts exactly the
+# move the env makes on either backend.
 def wrap_angle(theta: FloatArray) -> FloatArray:
     """Wrap angles to ``[-π, π)``."""
     return (theta + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def _chord(half: FloatArray, dt: float) -> FloatArray:
-    """``dt·sin(h)/h`` (``dt`` at ``h = 0``), the chord per unit v, with ``h = ω·dt/2``.
-
-    Written as ``sin(h)/h``, not ``np.sinc(h/π)``: the same operations as the compiled filter
-    (:mod:`ccbf_marl.kernels`) and world step (:mod:`envs.swarm_comm.world_kernels`), so the numpy and
-    the compiled paths agree to the last bit wherever numpy's ``sin``/``cos`` are libm's.
-    """
-    h = np.asarray(half, dtype=np.float64)
-    safe = np.where(h != 0.0, h, 1.0)
-    return dt * np.where(h != 0.0, np.sin(safe) / safe, 1.0)
+def arc(w: FloatArray, theta: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
+    """``(dx, dy)``: the position change per unit v over ``dt`` along the exact arc at turn rate ``w`` from
+    heading ``theta``, ``dt·sinc(h)·(cos, sin)(θ + h)`` with ``h = ω·dt/2`` (the chord of the arc)."""
+    half = 0.5 * w * dt
+    s = dt * np.sinc(half / np.pi)
+    return s * np.cos(theta + half), s * np.sin(theta + half)
 
 
 @dataclass(frozen=True)
@@ -82,22 +82,16 @@ class Unicycle:
     def step(self, x: States, u: Controls, dt: float) -> States:
         """The exact one-step map ``x⁺ = F(x, u, dt)`` (module docstring)."""
         v, w = u[..., 0], u[..., 1]
-        half = 0.5 * w * dt
-        s = _chord(half, dt)
-        heading = x[..., 2] + half
+        dx, dy = arc(w, x[..., 2], dt)
         out = np.empty_like(x)
-        # x + v·d with d = s·(cos, sin), in the same order as displacement() and the fused kernel
-        out[..., 0] = x[..., 0] + v * (s * np.cos(heading))
-        out[..., 1] = x[..., 1] + v * (s * np.sin(heading))
+        out[..., 0] = x[..., 0] + v * dx
+        out[..., 1] = x[..., 1] + v * dy
         out[..., 2] = wrap_angle(x[..., 2] + w * dt)
         return out
 
     def displacement(self, x: States, w: FloatArray, dt: float) -> FloatArray:
         """``(…, 2)`` the position change per unit v over one step at turn rate ``w``: ``p⁺ = p + v·d``."""
-        half = 0.5 * w * dt
-        s = _chord(half, dt)
-        heading = x[..., 2] + half
-        return np.stack([s * np.cos(heading), s * np.sin(heading)], axis=-1)
+        return np.stack(arc(w, x[..., 2], dt), axis=-1)
 
     def f(self, x: States) -> FloatArray:
         """``(…, 3)`` drift of ``ẋ = f(x) + g(x) u``: zero (a unicycle stands still at ``u = 0``)."""

@@ -22,6 +22,8 @@ import math
 
 import numpy as np
 
+from ccbf_marl import dynamics
+from ccbf_marl.barriers import builtin
 from ccbf_marl.solvers import CLIPPED, INFEASIBLE, INVALID_NOMINAL, OK, SHRINK
 
 # Units of rounding the verification of the condition allows, relative to the quantities involved
@@ -42,11 +44,9 @@ def _phi_k(x, y, P):
     """φ at the position ``(x, y)`` of the radial barrier with parameters ``P`` (``OrBarrier.phi``:
     ``max(r² − ‖p − o‖², 0)``; ``RadialProbabilityBarrier.phi``: ``log(1 − p_max·e^{−‖p − o‖²/R²})``).
     :func:`formulas_match` holds it to the barrier object's own ``phi``."""
-    px, py = x - P[1], y - P[2]
-    q2 = px * px + py * py
     if P[0] == 0.0:
-        return max(P[3] - q2, 0.0)
-    return math.log1p(-P[5] * math.exp(-q2 / P[3]))
+        return disc_phi(x - P[1], y - P[2], P[3])
+    return gaussian_log_failure(x - P[1], y - P[2], P[3], P[5])
 
 
 def _outer_k(c, P):
@@ -81,10 +81,7 @@ def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mo
         v, om, status, est, dv, clipped = _continuous(x, y, th, w, v_nom, om, n, gamma, vmax, P, est, status,
                                                       clipped)
         return v, om, status, est, dv, clipped, math.nan, math.nan
-    half = 0.5 * om * dt
-    sinc = math.sin(half) / half if half != 0.0 else 1.0
-    s = dt * sinc
-    dx, dy = s * math.cos(th + half), s * math.sin(th + half)
+    dx, dy = arc(om, th, dt)             # the reference's own formula (ccbf_marl.dynamics.arc), compiled
     # the admissible disc ‖p⁺ − o‖² ≤ D² (OrBarrier / RadialProbabilityBarrier.sampled_sq_radius)
     if kind == 0.0:
         tau = (rho * (n * w - eps) + eps) / n - w + phi
@@ -192,7 +189,15 @@ def _run(x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status
         out_flags[i, 1] = dv > 0.0 and st != INVALID_NOMINAL   # intervened
 
 
+# the unicycle's formulas, the reference's own functions (compiled below): the filter predicts with
+# exactly the move the env's compiled step makes (envs.swarm_comm.world_kernels uses these too)
+arc, wrap_angle = dynamics.arc, dynamics.wrap_angle
+disc_phi, gaussian_log_failure = builtin.disc_phi, builtin.gaussian_log_failure   # the barriers' φ
+
 if numba is not None:
+    arc, wrap_angle = numba.njit(cache=True)(dynamics.arc), numba.njit(cache=True)(dynamics.wrap_angle)
+    disc_phi = numba.njit(cache=True)(builtin.disc_phi)
+    gaussian_log_failure = numba.njit(cache=True)(builtin.gaussian_log_failure)
     _phi_k = numba.njit(cache=True)(_phi_k)
     _outer_k = numba.njit(cache=True)(_outer_k)
     _holds = numba.njit(cache=True)(_holds)

@@ -250,6 +250,20 @@ def filter_rows(sizes: list[int], seconds: float, seed: int) -> tuple[list[dict]
     return rows, agreement
 
 
+def knn_rate(n: int, compiled: bool, seconds: float, seed: int) -> float:
+    """Calls/s of the env's k-NN graph (k = 3) for ``n`` robots spread as the env spreads them over an
+    episode: the compiled grid search (the numba backend) or scipy's KD-tree (the numpy backend)."""
+    from envs.swarm_comm.graph import k_nearest
+
+    p = np.random.default_rng(seed).uniform(-3.0, 3.0, (n, 2))
+    k_nearest(p, 3, compiled=compiled)                          # (compile or cache load)
+    calls, t0 = 0, time.perf_counter()
+    while (elapsed := time.perf_counter() - t0) < seconds:
+        k_nearest(p, 3, compiled=compiled)
+        calls += 1
+    return calls / elapsed
+
+
 # -- SB3 PPO -----------------------------------------------------------------------------------------
 class Stopwatch:
     """Accumulated wall time and calls of the functions :meth:`wrap` put it around."""
@@ -593,6 +607,11 @@ def main(argv=None) -> dict:
             add("filter", name, r["n"], 1.0 / r["seconds_per_call"], envs=1, robots=r["n"], mode=r["solver"],
                 ratio_vs_osqp=r["ratio_vs_osqp"])
     lap("filter")
+    for n in (m for m in args.array_sizes if m > 64):   # the grid search the compiled mirror keeps (k-NN)
+        for compiled, label in ((True, "grid (numba)"), (False, "KD-tree (numpy)")):
+            add("knn", f"k-NN n={n} {label}", n, knn_rate(n, compiled, secs, args.seed), envs=1, robots=n,
+                mode=label)
+    lap("knn")
     ppo_info = {}
     if args.ppo:
         p_rows, ppo_info = ppo_rows(args)

@@ -43,6 +43,19 @@ def _margin(margin: float, cap: float = MAX_MARGIN) -> float:
     return m
 
 
+# The radial barriers' φ from a robot's offset (dx, dy) = p − o, as functions of numpy ufuncs that work on
+# arrays and on scalars: the barriers call them on arrays, the compiled filter (ccbf_marl.kernels) calls
+# their numba twins on scalars, so each φ is written once.
+def disc_phi(dx, dy, r2):
+    """``φ = max(r² − ‖p − o‖², 0)`` (eq. 19)."""
+    return np.maximum(r2 - (dx * dx + dy * dy), 0.0)
+
+
+def gaussian_log_failure(dx, dy, radius2, p_max):
+    """``φ = log(1 − p(x))`` (eq. 25) for the Gaussian link ``p = p_max·e^{−‖p − o‖²/R²}``."""
+    return np.log1p(-p_max * np.exp(-(dx * dx + dy * dy) / radius2))
+
+
 # The formulas are module-level callables, not closures or lambdas, so barriers pickle (subprocess vector
 # envs and distributed runners pickle the env, which holds its barrier).
 @dataclass(frozen=True)
@@ -53,7 +66,7 @@ class _DiscPhi:
     r2: float
 
     def __call__(self, x: States) -> FloatArray:
-        return np.maximum(self.r2 - np.sum((x[:, :2] - np.asarray(self.center)) ** 2, axis=1), 0.0)[:, None]
+        return disc_phi(x[:, 0] - self.center[0], x[:, 1] - self.center[1], self.r2)[:, None]
 
 
 @dataclass(frozen=True)
@@ -185,8 +198,7 @@ class OrBarrier(_Frozen, ConsensusBarrier):
     # Direct formulas for the two hottest calls (same values as the Term-based ones, fewer numpy calls;
     # tests/ccbf_marl/test_barriers.py compares them).
     def phi(self, x: States) -> Locals:
-        dx, dy = x[:, 0] - self.center[0], x[:, 1] - self.center[1]
-        return np.maximum(self.radius**2 - (dx * dx + dy * dy), 0.0)[:, None, None]
+        return disc_phi(x[:, 0] - self.center[0], x[:, 1] - self.center[1], self.radius**2)[:, None, None]
 
     def value(self, x: States) -> float:
         dx, dy = x[:, 0] - self.center[0], x[:, 1] - self.center[1]
@@ -252,8 +264,7 @@ class RadialProbabilityBarrier(ProbabilityBarrier):
 
     def phi(self, x: States) -> Locals:
         dx, dy = x[:, 0] - self.center[0], x[:, 1] - self.center[1]
-        p = self.link.p_max * np.exp(-(dx * dx + dy * dy) / self.link.radius**2)
-        return np.log1p(-p)[:, None, None]
+        return gaussian_log_failure(dx, dy, self.link.radius**2, self.link.p_max)[:, None, None]
 
     def value(self, x: States) -> float:
         return float(-np.expm1(self.phi(x).sum())) - self.q - self.margin

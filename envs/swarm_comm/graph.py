@@ -116,8 +116,6 @@ def edges_from_slots(slots: IntArray, mask: BoolArray, compiled: bool = False) -
     n = slots.shape[0]
     if compiled and n <= BRUTE_MAX:
         return graph_kernels.edges_small(slots[None], mask[None])
-    if compiled:    # bucketed by the lower end: the np.unique result below, in O(n·k)
-        return graph_kernels.edges_large(slots, mask)
     if n <= BRUTE_MAX:  # small swarms: a symmetric adjacency matrix beats sorting the pair codes
         adj = np.zeros((n, n), dtype=bool)
         adj[np.arange(n)[:, None], slots] = mask

@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from ccbf_marl.kernels import arc, wrap_angle  # the reference's formulas (ccbf_marl.dynamics), compiled
 from envs.swarm_comm.world import link_status
 
 try:
@@ -31,27 +32,6 @@ except ImportError:  # pragma: no cover - exercised where numba is absent
     numba = None
 
 HAVE_NUMBA = numba is not None
-
-
-def wrap_angle(th):
-    """``(th + π) % 2π − π``, the angle wrap of :meth:`ccbf_marl.dynamics.Unicycle.step` (Python's and
-    numpy's float modulo). In the usual case ``0 ≤ th + π < 2π`` the modulo returns its argument exactly,
-    so that case skips the libm ``fmod`` call (~10 ns, the slowest operation of the move after sin/cos)."""
-    a = th + math.pi
-    if 0.0 <= a < TWO_PI:
-        return a - math.pi
-    return a % TWO_PI - math.pi
-
-
-TWO_PI = 2.0 * math.pi
-
-
-def arc(w, th, dt):
-    """The unit-speed displacement ``(dx, dy)`` of the exact arc at turn rate ``w`` over ``dt`` from heading
-    ``th`` (:meth:`ccbf_marl.dynamics.Unicycle.step`'s chord; the fused filter predicts with the same)."""
-    half = 0.5 * w * dt
-    s = dt * (math.sin(half) / half if half != 0.0 else 1.0)
-    return s * math.cos(th + half), s * math.sin(th + half)
 
 
 def score(x, y, v, w, d_prev, reached, P):
@@ -123,8 +103,6 @@ def _observe(poses, cos, sin, goal, base, link, rel, mask, clip, out):
 
 
 if HAVE_NUMBA:
-    # the per-robot pieces, compiled (the uncompiled loops and the fused step call them compiled too)
-    wrap_angle, arc = numba.njit(cache=True)(wrap_angle), numba.njit(cache=True)(arc)
     score, obs_row = numba.njit(cache=True)(score), numba.njit(cache=True)(obs_row)
     _advance, _observe = numba.njit(cache=True)(_advance), numba.njit(cache=True)(_observe)
 

@@ -36,6 +36,7 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
         "mpe2 simple_spread_v3 N=10",
         "SafetyFilter n=8 sampled", "SafetyFilter n=8 continuous", "OSQP loop n=8 per robot",
         "SafetyFilter n=1000 sampled", "SafetyFilter n=1000 continuous", "OSQP loop n=1000 per robot",
+        "k-NN n=1000 grid (numba)", "k-NN n=1000 KD-tree (numpy)",
         "PPO rollout E=2 n=8 zero-cost", "PPO rollout E=2 n=8 off", "PPO rollout E=2 n=8 sampled",
         "PPO rollout E=2 n=8 sampled-numpy",
     ]
