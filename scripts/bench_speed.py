@@ -104,6 +104,8 @@ class Args:
     """shorter budget: 1 s per row, 2 timed PPO iterations"""
     json: str = ""
     """write every row and the target checks to this path"""
+    markdown: str = ""
+    """write the rows and the target checks as the README's markdown tables to this path"""
     plot: str = ""
     """write the scaling plot to this path (``--plot`` alone: docs/figures/bench_speed.png)"""
     seed: int = 0
@@ -485,6 +487,20 @@ def targets(rows: list[dict], args: Args, spread_name: str, agreement: list[dict
     ]
 
 
+def markdown(rows: list[dict], checks: list[dict]) -> str:
+    """The rows and the target checks as markdown tables (the README's Performance section)."""
+    out = ["| benchmark | robots | env steps/s | agent-steps/s | µs/step |", "|---|---:|---:|---:|---:|"]
+    for r in rows:
+        out.append(f"| {r['name']} | {r['agents']:,} | {r['env_steps_per_s']:,.0f} | "
+                   f"{r['agent_steps_per_s']:,.0f} | {r['us_per_step']:,.1f} |")
+    out += ["", "| target | value | threshold | |", "|---|---:|---:|---|"]
+    for t in checks:
+        state = {True: "met", False: "**not met**", None: "not measured"}[t["met"]]
+        out.append(f"| {t['target']} | {fmt(t['value'], t['unit'])} | {t['op']} "
+                   f"{fmt(t['threshold'], t['unit'])} | {state} |")
+    return "\n".join(out) + "\n"
+
+
 def fmt(value, unit: str) -> str:
     if value is None or not np.isfinite(value):
         return "not measured"
@@ -687,6 +703,11 @@ def main(argv=None) -> dict:
               "ppo": ppo_info, "notes": notes, "wall_s": wall, "numpy": np.__version__}
     if args.json:
         print(f"\nwrote {_common.save_json(Path(args.json), record)}")
+    if args.markdown:
+        path = Path(args.markdown)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(markdown(rows, checks), encoding="utf-8")
+        print(f"wrote {path}")
     if args.plot:
         plot(rows, Path(args.plot), spread_name)
         print(f"wrote {args.plot}")

@@ -140,11 +140,11 @@ def _halved(fn):
 @needs_numba
 def test_a_reference_replaced_at_run_time_is_what_runs(monkeypatch):
     """E2: halving the consensus weights and doubling the reward change a default run."""
-    _, poses, name = _returns()
+    _, poses, name = _returns(backend="auto")      # (auto explicitly: CI also runs with CCBF_BACKEND=numpy)
     assert name == "numba"
     monkeypatch.setattr(consensus, "mixing_weights", _halved(consensus.mixing_weights))
     with pytest.warns(CCBFWarning, match=r"ccbf_marl\.consensus\.mixing_weights was replaced"):
-        halved, halved_poses, name = _returns()
+        halved, halved_poses, name = _returns(backend="auto")
     assert name.startswith("numpy") and np.max(np.abs(halved_poses - poses)) > 1e-3
     orig = rewards.total
 
@@ -154,7 +154,7 @@ def test_a_reference_replaced_at_run_time_is_what_runs(monkeypatch):
 
     monkeypatch.setattr(rewards, "total", doubled)
     with pytest.warns(CCBFWarning, match=r"envs\.swarm_comm\.rewards\.total was replaced"):
-        both, both_poses, _ = _returns()
+        both, both_poses, _ = _returns(backend="auto")
     assert np.array_equal(both_poses, halved_poses)
     assert both == pytest.approx(2.0 * halved, rel=1e-12)   # the same trajectory, every reward doubled
     with pytest.raises(ConfigError, match="compiled mirror is stale"):

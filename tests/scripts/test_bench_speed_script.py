@@ -22,7 +22,8 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
          "--modes", "raw", "sampled", "continuous-osqp", "--large", "1000", "--large-modes", "raw", "sampled",
          "--array-sizes", "8", "1000", "--batch", "1", "1024", "--filter-sizes", "8", "1000", "--mpe", "10",
          "--ppo-envs", "2", "--ppo-steps", "16", "--ppo-epochs", "1", "--ppo-rounds", "1",
-         "--seconds", "0.05", "--pair-rounds", "2", "--json", str(out), "--plot", str(fig)],
+         "--seconds", "0.05", "--pair-rounds", "2", "--json", str(out), "--plot", str(fig),
+         "--markdown", str(tmp_path / "speed.md")],
         cwd=ROOT, check=True, capture_output=True, text=True, timeout=300)
     record = json.loads(out.read_text())
     rows = record["rows"]
@@ -69,3 +70,5 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
         assert t["met"] == (t["value"] >= t["threshold"] if t["op"] == ">=" else t["value"] <= t["threshold"])
     assert "targets (performance issue" in proc.stdout and proc.stdout.count("MET") >= 9
     assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    table = (tmp_path / "speed.md").read_text()
+    assert table.count("\n| ") == len(rows) + len(targets) + 1 and "| compiled (numba) code" in table
