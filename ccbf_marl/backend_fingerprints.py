@@ -11,7 +11,7 @@ FINGERPRINTS = {
     "ccbf_marl.barriers.builtin": "0878cde1c4ee9b3c",
     "ccbf_marl.shield_core": "dfe71af8e9d5e9de",
     "envs.swarm_comm.rewards": "5ccf96ba224fa454",
-    "envs.swarm_comm.observations": "6447134973c92056",
-    "envs.swarm_comm.world": "f73c8a23d93f169f",
-    "envs.swarm_comm.graph": "620276a2023df20d",
+    "envs.swarm_comm.observations": "8d976d30170174de",
+    "envs.swarm_comm.world": "f1f4bb49a02b8924",
+    "envs.swarm_comm.graph": "6e55a70d3987cdca",
 }

@@ -11,7 +11,7 @@ from envs.swarm_comm.observations import ObsLayout
 _backend.register_mirrored({
     "envs.swarm_comm.rewards": ("total", "progress", "arrival", "effort"),
     "envs.swarm_comm.observations": ("observe_all",),
-    "envs.swarm_comm.world": ("pose_terms", "link_status", "requirement_met"),
+    "envs.swarm_comm.world": ("pose_terms", "link_status", "requirement_met", "to_robot_frame"),
     "envs.swarm_comm.graph": ("k_nearest", "k_nearest_batched", "edges_from_slots",
                               "edges_from_slots_batched"),
 })

@@ -44,15 +44,43 @@ def _sq(r: FloatArray) -> FloatArray:
     return r[..., 0] * r[..., 0] + r[..., 1] * r[..., 1]
 
 
-def _brute(p: Positions, k_eff: int) -> tuple[IntArray, FloatArray, FloatArray]:
-    n = p.shape[0]
-    rel = p[None, :, :] - p[:, None, :]
+def _brute(p: FloatArray, k_eff: int) -> tuple[IntArray, FloatArray, FloatArray]:
+    """``E`` swarms ``p`` ``(E, n, 2)``: each robot's ``k_eff`` nearest others ``(E, n, k_eff)`` (local
+    indices), their squared distances and offsets ``p_j − p_i``, ordered by ``(distance, index)``."""
+    n = p.shape[1]
+    rel = p[:, None, :, :] - p[:, :, None, :]                 # (E, n, n, 2): p_j − p_i
     d2 = _sq(rel)
-    d2.flat[:: n + 1] = np.inf
-    # a stable sort of the whole row orders by (distance, index), like the lexsort of the tree path
-    cand = np.argsort(d2, axis=1, kind="stable")[:, :k_eff]
-    rows = np.arange(n)[:, None]
-    return cand, d2[rows, cand], rel[rows, cand]
+    idx = np.arange(n)
+    d2[:, idx, idx] = np.inf
+    cand = np.argsort(d2, axis=2, kind="stable")[:, :, :k_eff]   # stable: ties by the lower index
+    return cand, np.take_along_axis(d2, cand, 2), np.take_along_axis(rel, cand[..., None], 2)
+
+
+def _tree(p: Positions, k_eff: int) -> tuple[IntArray, FloatArray, FloatArray]:
+    """:func:`_brute` for one large swarm ``(n, 2)`` with :class:`scipy.spatial.cKDTree` (``(n, k_eff)``)."""
+    own = np.arange(p.shape[0])[:, None]
+    _, found = cKDTree(p).query(p, k=k_eff + 1)
+    keep = found != own                       # the robot itself (not always first: coincident robots)
+    keep[keep.all(axis=1), -1] = False        # where it is not among them, the farthest goes
+    cand = found[keep].reshape(-1, k_eff)
+    rel = p[cand] - p[:, None, :]
+    return cand, _sq(rel), rel
+
+
+def _slots(cand: IntArray, d2: FloatArray, rel: FloatArray, k: int, neighbour_range: float | None):
+    """Candidates ``(..., n, k_eff)`` nearest first → ``(slots, mask, rel)`` of ``k`` slots: beyond the
+    range, and past ``n − 1``, a slot holds the robot's own (local) index, masked, with a zero offset."""
+    own = np.broadcast_to(np.arange(cand.shape[-2])[:, None], cand.shape)
+    ok = np.ones(cand.shape, dtype=bool) if neighbour_range is None else d2 <= neighbour_range**2
+    if neighbour_range is not None:
+        cand, rel = np.where(ok, cand, own), np.where(ok[..., None], rel, 0.0)
+    pad = k - cand.shape[-1]
+    if pad:
+        own = np.broadcast_to(np.arange(cand.shape[-2])[:, None], (*cand.shape[:-1], pad))
+        cand = np.concatenate([cand, own], axis=-1)
+        ok = np.concatenate([ok, np.zeros(own.shape, dtype=bool)], axis=-1)
+        rel = np.concatenate([rel, np.zeros((*own.shape, 2))], axis=-2)
+    return cand.astype(np.intp, copy=False), ok, rel
 
 
 def k_nearest(positions: Positions, k: int, neighbour_range: float | None = None,
@@ -70,58 +98,42 @@ def k_nearest(positions: Positions, k: int, neighbour_range: float | None = None
     p = np.asarray(positions, dtype=np.float64)
     n = p.shape[0]
     k_eff = min(k, n - 1)
-    own = np.arange(n, dtype=np.intp)[:, None]
     if method not in ("auto", "brute", "kdtree", "grid"):
         raise ValueError(f"method must be 'auto', 'brute', 'kdtree' or 'grid', got {method!r}")
-    if k_eff <= 0:
-        return Neighbours(np.repeat(own, k, axis=1), np.zeros((n, k), dtype=bool), np.zeros((n, k, 2)))
     if method == "auto":
         method = "brute" if n <= BRUTE_MAX else ("grid" if compiled else "kdtree")
-    if compiled and method == "brute":   # the compiled brute force (its mirror)
-        slots, mask, rel = graph_kernels.knn_small(p[None], k, neighbour_range)
-        return Neighbours(slots[0].astype(np.intp, copy=False), mask[0], rel[0])
     if method == "grid":
         if not compiled:
             raise ValueError("method='grid' is the compiled mirror's search; it needs compiled=True")
-        found = graph_kernels.knn_grid(p, k, neighbour_range)
+        found = graph_kernels.knn_grid(p, k, neighbour_range) if k_eff > 0 else None
         if found is not None:
             return Neighbours(found[0].astype(np.intp, copy=False), found[1], found[2])
-        method = "kdtree"                         # a swarm too unbalanced for a grid
-    if method == "kdtree":
-        _, found = cKDTree(p).query(p, k=k_eff + 1)
-        keep = found != own                       # the robot itself (not always first: coincident robots)
-        keep[keep.all(axis=1), -1] = False        # where it is not among them, the farthest goes
-        cand = found[keep].reshape(n, k_eff)
-        rel = p[cand] - p[:, None, :]
-        d2 = _sq(rel)
-    else:
-        cand, d2, rel = _brute(p, k_eff)
-    if neighbour_range is None:
-        ok = np.ones((n, k_eff), dtype=bool)
-    else:
-        ok = d2 <= neighbour_range**2
-        cand = np.where(ok, cand, own)
-        rel[~ok] = 0.0
-    if k_eff < k:
-        pad = k - k_eff
-        cand = np.concatenate([cand, np.repeat(own, pad, axis=1)], axis=1)
-        ok = np.concatenate([ok, np.zeros((n, pad), dtype=bool)], axis=1)
-        rel = np.concatenate([rel, np.zeros((n, pad, 2))], axis=1)
-    return Neighbours(cand.astype(np.intp, copy=False), ok, rel)
+        method = "kdtree"                         # a swarm too clumped for a grid
+    if method == "kdtree" and k_eff > 0:
+        return Neighbours(*_slots(*_tree(p, k_eff), k, neighbour_range))
+    slots, mask, rel = _small(p[None], k, neighbour_range, compiled)     # brute force, one swarm
+    return Neighbours(slots[0], mask[0], rel[0])
+
+
+def _small(p: FloatArray, k: int, neighbour_range: float | None, compiled: bool):
+    """``(slots, mask, rel)`` ``(E, n, k[, 2])``, local indices, of ``E`` swarms ``(E, n, 2)`` by brute
+    force (compiled: its mirror)."""
+    E, n, _ = p.shape
+    if compiled:
+        slots, mask, rel = graph_kernels.knn_small(p, k, neighbour_range)
+        return slots.astype(np.intp, copy=False), mask, rel
+    if n > 1:
+        return _slots(*_brute(p, min(k, n - 1)), k, neighbour_range)
+    slots, _, rel = _slots(np.empty((E, n, 0), np.intp), np.empty((E, n, 0)), np.empty((E, n, 0, 2)), k, None)
+    return slots, np.zeros(slots.shape, dtype=bool), rel            # a lone robot: every slot masked
 
 
 def edges_from_slots(slots: IntArray, mask: BoolArray, compiled: bool = False) -> Edges:
     """``(E, 2)`` intp undirected edges ``(i, j)``, ``i < j``, unique, sorted lexicographically;
     ``compiled``: the compiled mirror (:mod:`envs.swarm_comm.graph_kernels`)."""
     n = slots.shape[0]
-    if compiled and n <= BRUTE_MAX:
-        return graph_kernels.edges_small(slots[None], mask[None])
     if n <= BRUTE_MAX:  # small swarms: a symmetric adjacency matrix beats sorting the pair codes
-        adj = np.zeros((n, n), dtype=bool)
-        adj[np.arange(n)[:, None], slots] = mask
-        adj |= adj.T
-        i, j = np.nonzero(np.triu(adj, 1))
-        return np.stack([i, j], axis=1).astype(np.intp, copy=False)
+        return edges_from_slots_batched(slots, mask, n, compiled=compiled)
     i = np.broadcast_to(np.arange(n, dtype=np.intp)[:, None], slots.shape)[mask]
     j = slots[mask]
     lo, hi = np.minimum(i, j).astype(np.int64), np.maximum(i, j).astype(np.int64)
@@ -134,46 +146,22 @@ def k_nearest_batched(positions: FloatArray, k: int, neighbour_range: float | No
     """:func:`k_nearest` for ``E`` swarms at once: ``positions`` ``(E, n, 2)``.
 
     Returns slots that index the *stacked* rows ``e·n + i`` (so one edge list serves the whole batch),
-    and ``(E·n, k)`` mask and ``(E·n, k, 2)`` offsets. Small swarms use one batched brute-force pass with
-    the same (distance, index) order as :func:`k_nearest`; larger ones fall back to it per swarm.
+    and ``(E·n, k)`` mask and ``(E·n, k, 2)`` offsets. Swarms up to ``BRUTE_MAX`` robots take one brute
+    force pass for all; larger ones :func:`k_nearest` each.
     """
     p = np.asarray(positions, dtype=np.float64)
     E, n, _ = p.shape
-    k_eff = min(k, n - 1)
     offset = (np.arange(E, dtype=np.intp) * n)[:, None, None]
-    if 0 < k_eff and n <= BRUTE_MAX and compiled:
-        slots, mask, rel = graph_kernels.knn_small(p, k, neighbour_range)
-        return Neighbours((slots + offset).astype(np.intp).reshape(E * n, k), mask.reshape(E * n, k),
-                          rel.reshape(E * n, k, 2))
-    if k_eff <= 0 or n > BRUTE_MAX:
-        if E == 1:  # one swarm: its local rows are the stacked rows (no stacking copies)
-            return k_nearest(p[0], k, neighbour_range, compiled=compiled)
+    if n > BRUTE_MAX:
         parts = [k_nearest(p[e], k, neighbour_range, compiled=compiled) for e in range(E)]
+        if E == 1:  # one swarm: its local rows are the stacked rows
+            return parts[0]
         slots = np.stack([q.slots for q in parts]) + offset
         return Neighbours(slots.reshape(E * n, k), np.concatenate([q.mask for q in parts]),
                           np.concatenate([q.rel for q in parts]))
-    rel = p[:, None, :, :] - p[:, :, None, :]                 # (E, n, n, 2): p_j − p_i
-    d2 = _sq(rel)
-    idx = np.arange(n)
-    d2[:, idx, idx] = np.inf
-    cand = np.argsort(d2, axis=2, kind="stable")[:, :, :k_eff]
-    e_i = np.arange(E)[:, None, None]
-    i_i = idx[None, :, None]
-    d2c, relc = d2[e_i, i_i, cand], rel[e_i, i_i, cand]
-    own = np.broadcast_to(idx[None, :, None], cand.shape)
-    if neighbour_range is None:
-        ok = np.ones(cand.shape, dtype=bool)
-    else:
-        ok = d2c <= neighbour_range**2
-        cand = np.where(ok, cand, own)
-        relc = np.where(ok[..., None], relc, 0.0)
-    if k_eff < k:
-        pad = k - k_eff
-        cand = np.concatenate([cand, np.broadcast_to(idx[None, :, None], (E, n, pad))], axis=2)
-        ok = np.concatenate([ok, np.zeros((E, n, pad), dtype=bool)], axis=2)
-        relc = np.concatenate([relc, np.zeros((E, n, pad, 2))], axis=2)
-    slots = (cand + offset).astype(np.intp).reshape(E * n, k)
-    return Neighbours(slots, ok.reshape(E * n, k), relc.reshape(E * n, k, 2))
+    slots, mask, rel = _small(p, k, neighbour_range, compiled)
+    return Neighbours((slots + offset).astype(np.intp).reshape(E * n, k), mask.reshape(E * n, k),
+                      rel.reshape(E * n, k, 2))
 
 
 def edges_from_slots_batched(slots: IntArray, mask: BoolArray, n: int, compiled: bool = False) -> Edges:
@@ -186,10 +174,9 @@ def edges_from_slots_batched(slots: IntArray, mask: BoolArray, n: int, compiled:
     E = rows // n
     if n > BRUTE_MAX:
         return edges_from_slots(slots, mask, compiled=compiled)
-    if compiled:
-        local = slots - (np.arange(rows, dtype=np.intp) // n * n)[:, None]
-        return graph_kernels.edges_small(local.reshape(E, n, -1), mask.reshape(E, n, -1))
     local = (slots - (np.arange(rows, dtype=np.intp) // n * n)[:, None]).reshape(E, n, -1)
+    if compiled:
+        return graph_kernels.edges_small(local, mask.reshape(E, n, -1))
     adj = np.zeros((E, n, n), dtype=bool)
     adj[np.arange(E)[:, None, None], np.arange(n)[None, :, None], local] = mask.reshape(E, n, -1)
     adj |= adj.transpose(0, 2, 1)

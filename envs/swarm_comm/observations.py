@@ -29,6 +29,7 @@ from gymnasium import spaces
 from ccbf_marl.types import FloatArray, States
 from envs.swarm_comm import world_kernels
 from envs.swarm_comm.graph import Neighbours
+from envs.swarm_comm.world import to_robot_frame
 
 HEAD = 7  # entries before the neighbour slots
 
@@ -106,22 +107,17 @@ def observe_all(poses: States, cos_sin: tuple[FloatArray, FloatArray], goal: Flo
     if compiled:
         return world_kernels.observe(poses, cos_sin, goal, base, link, nb, obs_clip, out)
     c, s = cos_sin
-    # World-frame offsets of goal, base and the k neighbours as complex numbers dx + i·dy, rotated by −θ
-    # (a product with e^{−iθ} = cos θ − i·sin θ) and clipped in one go.
+    # the world-frame offsets of goal, base and the k neighbours, in the robot's frame, clipped
     rel = np.empty((n, 2 + k, 2))
     rel[:, 0] = goal - poses[:, :2]
     rel[:, 1] = base - poses[:, :2]
     rel[:, 2:] = nb.rel
-    z = rel.view(np.complex128)[..., 0]
-    z *= (c - 1j * s)[:, None]
-    flat = rel.reshape(n, 2 * (2 + k))
-    np.minimum(flat, obs_clip, out=flat)  # np.clip costs several µs of Python overhead at small n
-    np.maximum(flat, -obs_clip, out=flat)
+    fx, fy = to_robot_frame(rel[..., 0], rel[..., 1], c[:, None], s[:, None], obs_clip)
     out[:, 0] = c
     out[:, 1] = s
-    out[:, 2:6] = flat[:, :4]
+    out[:, 2:6:2], out[:, 3:6:2] = fx[:, :2], fy[:, :2]
     out[:, 6] = link
-    out[:, HEAD:HEAD + 2 * k] = flat[:, 4:]
+    out[:, HEAD:HEAD + 2 * k:2], out[:, HEAD + 1:HEAD + 2 * k:2] = fx[:, 2:], fy[:, 2:]
     out[:, HEAD + 2 * k:HEAD + 3 * k] = nb.mask
     return out
 

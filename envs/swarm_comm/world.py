@@ -78,6 +78,14 @@ def requirement_met(in_range: BoolArray, link: FloatArray, cfg: SwarmCommConfig)
     return bool(-np.expm1(np.sum(np.log1p(-link))) >= cfg.min_success)
 
 
+def to_robot_frame(dx: FloatArray, dy: FloatArray, c: FloatArray, s: FloatArray, clip: float):
+    """A world-frame offset ``(dx, dy)`` in the frame of a robot with heading ``(c, s) = (cos θ, sin θ)``
+    (rotated by ``−θ``), each component clipped to ``±clip``. Arrays or scalars: the observations call it
+    on arrays, the compiled mirror (``world_kernels``) its numba twin on scalars."""
+    return (np.minimum(np.maximum(c * dx + s * dy, -clip), clip),
+            np.minimum(np.maximum(c * dy - s * dx, -clip), clip))
+
+
 def pose_terms(poses: States, goal: FloatArray, base: FloatArray, cfg: SwarmCommConfig):
     """What the env and its batched twin derive from the poses before the graph: ``(cos θ, sin θ)``,
     the distance to the goal, the base-station link (:func:`link_status`) and the squared distance to

@@ -25,6 +25,9 @@ import numpy as np
 
 from ccbf_marl.kernels import arc, wrap_angle  # the reference's formulas (ccbf_marl.dynamics), compiled
 from envs.swarm_comm.world import link_status
+from envs.swarm_comm.world import to_robot_frame as _to_robot_frame
+
+to_robot_frame = _to_robot_frame   # the reference's formula; compiled below
 
 try:
     import numba
@@ -81,18 +84,11 @@ def obs_row(out, i, x, y, c, s, goal, base, link, rel, mask, clip):
     and ``mask[i]``."""
     k = mask.shape[1]
     out[i, 0], out[i, 1] = c, s
-    # rotation by −θ as the numpy path's complex product (dx + i·dy)(c − i·s), then the clip
-    dx, dy = goal[0] - x, goal[1] - y
-    out[i, 2] = max(min(dx * c - dy * -s, clip), -clip)
-    out[i, 3] = max(min(dx * -s + dy * c, clip), -clip)
-    dx, dy = base[0] - x, base[1] - y
-    out[i, 4] = max(min(dx * c - dy * -s, clip), -clip)
-    out[i, 5] = max(min(dx * -s + dy * c, clip), -clip)
+    out[i, 2], out[i, 3] = to_robot_frame(goal[0] - x, goal[1] - y, c, s, clip)
+    out[i, 4], out[i, 5] = to_robot_frame(base[0] - x, base[1] - y, c, s, clip)
     out[i, 6] = link
     for j in range(k):
-        dx, dy = rel[i, j, 0], rel[i, j, 1]
-        out[i, 7 + 2 * j] = max(min(dx * c - dy * -s, clip), -clip)
-        out[i, 8 + 2 * j] = max(min(dx * -s + dy * c, clip), -clip)
+        out[i, 7 + 2 * j], out[i, 8 + 2 * j] = to_robot_frame(rel[i, j, 0], rel[i, j, 1], c, s, clip)
         out[i, 7 + 2 * k + j] = 1.0 if mask[i, j] else 0.0
 
 
@@ -103,6 +99,7 @@ def _observe(poses, cos, sin, goal, base, link, rel, mask, clip, out):
 
 
 if HAVE_NUMBA:
+    to_robot_frame = numba.njit(cache=True)(_to_robot_frame)
     score, obs_row = numba.njit(cache=True)(score), numba.njit(cache=True)(obs_row)
     _advance, _observe = numba.njit(cache=True)(_advance), numba.njit(cache=True)(_observe)
 
