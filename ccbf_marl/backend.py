@@ -44,7 +44,8 @@ ENV_VAR = "CCBF_BACKEND"
 # makes the mirror stale. (An edit of any code in these modules does too, through FINGERPRINTS.) The
 # env package adds its own modules (register_mirrored), so that this package imports nothing above it.
 MIRRORED: dict[str, tuple[str, ...]] = {
-    "ccbf_marl.consensus": ("mixing_weights", "mix", "ConsensusFilter.mix", "ConsensusFilter.update"),
+    "ccbf_marl.consensus": ("edge_weight", "mixing_weights", "mix", "ConsensusFilter.mix",
+                            "ConsensusFilter.update"),
     "ccbf_marl.safety_filter": ("SafetyFilter.__call__", "SafetyFilter.condition_holds",
                                 "SafetyFilter._sampled", "SafetyFilter._continuous"),
     "ccbf_marl.solvers": ("line_disc_interval", "project_box_halfspace"),

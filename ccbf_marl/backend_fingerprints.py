@@ -4,13 +4,13 @@ Written by ``python -m ccbf_marl.refresh_mirrors``; do not edit by hand.
 """
 
 FINGERPRINTS = {
-    "ccbf_marl.consensus": "95f9130eb9424521",
+    "ccbf_marl.consensus": "b6570d2cfcc03664",
     "ccbf_marl.safety_filter": "20f6d96f370a9852",
     "ccbf_marl.solvers": "72fba2ac5a892e27",
     "ccbf_marl.dynamics": "a126eb3502c2a112",
     "ccbf_marl.barriers.builtin": "0878cde1c4ee9b3c",
     "ccbf_marl.shield_core": "dfe71af8e9d5e9de",
-    "envs.swarm_comm.rewards": "5ccf96ba224fa454",
+    "envs.swarm_comm.rewards": "a5995c4678a3983f",
     "envs.swarm_comm.observations": "8d976d30170174de",
     "envs.swarm_comm.world": "f1f4bb49a02b8924",
     "envs.swarm_comm.graph": "6e55a70d3987cdca",

@@ -24,7 +24,6 @@ from collections import deque
 
 import numpy as np
 
-from ccbf_marl import consensus_kernels
 from ccbf_marl.backend import Backend
 from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.barriers import ConsensusBarrier
@@ -50,10 +49,16 @@ def degrees(edges: Edges, n: int) -> FloatArray:
     return (np.bincount(edges[:, 0], minlength=n) + np.bincount(edges[:, 1], minlength=n)).astype(float)
 
 
+def edge_weight(kdt: float, deg_i: FloatArray, deg_j: FloatArray) -> FloatArray:
+    """``ε_ij = min(k_L·dt, 1/(1 + max(deg_i, deg_j)))``; arrays or scalars (the compiled mixing of
+    :mod:`ccbf_marl.consensus_kernels` calls its numba twin)."""
+    return np.minimum(kdt, 1.0 / (1.0 + np.maximum(deg_i, deg_j)))
+
+
 def mixing_weights(edges: Edges, n: int, k_L: float, dt: float) -> FloatArray:
-    """``(E,)`` per-edge weights ``ε_ij = min(k_L·dt, 1/(1 + max(deg_i, deg_j)))`` (module docstring)."""
+    """``(E,)`` per-edge weights :func:`edge_weight` (module docstring)."""
     deg = degrees(edges, n)
-    return np.minimum(k_L * dt, 1.0 / (1.0 + np.maximum(deg[edges[:, 0]], deg[edges[:, 1]])))
+    return edge_weight(k_L * dt, deg[edges[:, 0]], deg[edges[:, 1]])
 
 
 def mix(y: Locals, edges: Edges, eps: FloatArray) -> Locals:
@@ -167,7 +172,9 @@ class ConsensusFilter:
         if (edge_mask is None and self.flows is None and self.backend.compiled
                 and isinstance(edges, np.ndarray) and edges.ndim == 2 and edges.shape[1] == 2
                 and edges.dtype == np.intp):
-            # the compiled mirror of mixing_weights + mix (numba backend)
+            # the compiled mirror of mixing_weights + mix (numba backend; it imports this module)
+            from ccbf_marl import consensus_kernels
+
             w, bad = consensus_kernels.mix(np.ascontiguousarray(self.y.reshape(n, -1)), edges,
                                            self.k_L * self.dt)
             if bad < 0:

@@ -12,10 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from ccbf_marl import consensus
+
 try:
     import numba
 except ImportError:  # pragma: no cover - exercised where numba is absent
     numba = None
+
+edge_weight = consensus.edge_weight   # the reference's formula; compiled below
 
 HAVE_NUMBA = numba is not None
 
@@ -35,7 +39,7 @@ def _mix(flat, edges, kdt, out):
     into_hi = np.zeros((n, K))
     for m in range(m_edges):
         i, j = edges[m, 0], edges[m, 1]
-        eps = min(kdt, 1.0 / (1.0 + max(deg[i], deg[j])))
+        eps = edge_weight(kdt, deg[i], deg[j])
         for c in range(K):
             f = eps * (flat[j, c] - flat[i, c])
             into_lo[i, c] += f
@@ -63,6 +67,7 @@ def _features(y, est, slots, mask, clip, out, col0):
 
 
 if HAVE_NUMBA:
+    edge_weight = numba.njit(cache=True)(consensus.edge_weight)
     _mix = numba.njit(cache=True)(_mix)
     _features = numba.njit(cache=True)(_features)
 

@@ -9,7 +9,7 @@ from envs.swarm_comm.observations import ObsLayout
 
 # the env's reference modules that its compiled mirrors (*_kernels.py) mirror (ccbf_marl.backend)
 _backend.register_mirrored({
-    "envs.swarm_comm.rewards": ("total", "progress", "arrival", "effort"),
+    "envs.swarm_comm.rewards": ("total", "progress", "arrival", "effort", "effort2"),
     "envs.swarm_comm.observations": ("observe_all",),
     "envs.swarm_comm.world": ("pose_terms", "link_status", "requirement_met", "to_robot_frame"),
     "envs.swarm_comm.graph": ("k_nearest", "k_nearest_batched", "edges_from_slots",

@@ -18,26 +18,29 @@ import numpy as np
 from ccbf_marl.types import BoolArray, Controls, FloatArray
 
 
+# Each term is a function of numpy ufuncs that works on arrays (the numpy step) and on scalars (the
+# compiled step of world_kernels calls its numba twin), so the reward is written once.
 def progress(d_prev: FloatArray, d_now: FloatArray, coef: float) -> FloatArray:
-    """``coef·(d_prev − d_now)``, ``(n,)``."""
+    """``coef·(d_prev − d_now)``."""
     return coef * (d_prev - d_now)
 
 
 def arrival(d_now: FloatArray, goal_radius: float, reached: BoolArray, bonus: float
             ) -> tuple[FloatArray, BoolArray]:
-    """The once-per-episode arrival bonus.
+    """The once-per-episode arrival bonus: the bonus paid this step and the updated ``reached`` (the
+    robots paid so far)."""
+    first = np.logical_and(d_now <= goal_radius, np.logical_not(reached))
+    return bonus * first, np.logical_or(reached, first)
 
-    Returns:
-        ``(n,)`` the bonus paid this step and the updated ``reached`` mask (robots paid so far).
-    """
-    first = (d_now <= goal_radius) & ~reached
-    return bonus * first, reached | first
+
+def effort2(zv: FloatArray, zw: FloatArray, coef: float) -> FloatArray:
+    """``−coef·(zv² + zw²)`` for the two scaled controls ``z_c = u_c / scale_c``."""
+    return -coef * (zv * zv + zw * zw)
 
 
 def effort(u: Controls, scale: FloatArray, coef: float) -> FloatArray:
-    """``−coef·Σ_c (u_c / scale_c)²``, ``(n,)``."""
-    z = u / scale
-    return -coef * np.einsum("ij,ij->i", z, z)
+    """``−coef·Σ_c (u_c / scale_c)²``, ``(n,)`` (both models have two controls)."""
+    return effort2(u[:, 0] / scale[0], u[:, 1] / scale[1], coef)
 
 
 def total(d_prev: FloatArray, d_now: FloatArray, reached: BoolArray, u: Controls, scale: FloatArray,

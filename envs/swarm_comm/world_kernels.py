@@ -24,10 +24,12 @@ import math
 import numpy as np
 
 from ccbf_marl.kernels import arc, wrap_angle  # the reference's formulas (ccbf_marl.dynamics), compiled
+from envs.swarm_comm import rewards
 from envs.swarm_comm.world import link_status
 from envs.swarm_comm.world import to_robot_frame as _to_robot_frame
 
-to_robot_frame = _to_robot_frame   # the reference's formula; compiled below
+to_robot_frame = _to_robot_frame   # the reference's formulas; compiled below
+progress, arrival, effort2 = rewards.progress, rewards.arrival, rewards.effort2
 
 try:
     import numba
@@ -41,12 +43,11 @@ def score(x, y, v, w, d_prev, reached, P):
     """One robot at its new position ``(x, y)`` after moving with ``(v, w)``: ``(distance to the goal, q²
     to the base station, first arrival, reward)``; ``P`` = :func:`advance_params`."""
     vmax, wmax, goal_radius, progress_coef, bonus, effort_coef = P[1], P[2], P[5], P[6], P[7], P[8]
-    d = np.hypot(x - P[9], y - P[10])   # np.hypot: libm, compiled or not (math.hypot is not)
+    d = np.hypot(x - P[9], y - P[10])
     rx, ry = x - P[11], y - P[12]
-    first = d <= goal_radius and not reached
-    zv, zw = v / vmax, w / wmax
-    reward = progress_coef * (d_prev - d) + (bonus if first else 0.0) + (-effort_coef) * (zv * zv + zw * zw)
-    return d, rx * rx + ry * ry, first, reward
+    paid, now_reached = arrival(d, goal_radius, reached, bonus)      # (rewards.total's terms, in its order)
+    reward = progress(d_prev, d, progress_coef) + paid + effort2(v / vmax, w / wmax, effort_coef)
+    return d, rx * rx + ry * ry, now_reached, reward
 
 
 def _advance(poses, u, frozen, d_prev, reached, P, out_poses, out_f, out_b):
@@ -70,9 +71,9 @@ def _advance(poses, u, frozen, d_prev, reached, P, out_poses, out_f, out_b):
         th = wrap_angle(th + w * dt)
         out_poses[i, 0], out_poses[i, 1], out_poses[i, 2] = x, y, th
         out_f[0, i], out_f[1, i] = math.cos(th), math.sin(th)
-        d, q2, first, reward = score(x, y, v, w, d_prev[i], reached[i], P)
+        d, q2, now_reached, reward = score(x, y, v, w, d_prev[i], reached[i], P)
         out_f[2, i], out_f[4, i], out_f[5, i] = d, reward, q2
-        reached[i] = reached[i] or first
+        reached[i] = now_reached
         if disk:   # (probability: the caller turns q² into p = p_max·exp(−q²/R²) with numpy's exp)
             inside = q2 <= r2
             out_b[0, i], out_f[3, i] = inside, 1.0 if inside else 0.0
@@ -100,6 +101,8 @@ def _observe(poses, cos, sin, goal, base, link, rel, mask, clip, out):
 
 if HAVE_NUMBA:
     to_robot_frame = numba.njit(cache=True)(_to_robot_frame)
+    progress, arrival = numba.njit(cache=True)(rewards.progress), numba.njit(cache=True)(rewards.arrival)
+    effort2 = numba.njit(cache=True)(rewards.effort2)
     score, obs_row = numba.njit(cache=True)(score), numba.njit(cache=True)(obs_row)
     _advance, _observe = numba.njit(cache=True)(_advance), numba.njit(cache=True)(_observe)
 
