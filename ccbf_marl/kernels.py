@@ -67,7 +67,6 @@ def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mo
     # estimate Σ_m Φ_m(n·w) and the fallback's verdict (it keeps φ: Φ(nw) ≥ ρΦ(nw) ⟺ Φ(nw) ≥ 0)
     est = _outer_k(n * w, P)[0]
     rhs = rho * est
-    zero_ok = _holds(x, y, 0.0, 0.0, 0.0, w, phi, n, rhs, P)   # the fallback keeps φ: Φ(nw) ≥ ρΦ(nw)
     om_ok = math.isfinite(om_raw)
     om = min(max(om_raw if om_ok else 0.0, -wmax), wmax)
     if not (om_ok and math.isfinite(v_raw)):
@@ -125,7 +124,7 @@ def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mo
         ok = _holds(x, y, v, dx, dy, w, phi, n, rhs, P)
     if not ok:
         v = 0.0
-        if not zero_ok:
+        if not _holds(x, y, 0.0, 0.0, 0.0, w, phi, n, rhs, P):   # the fallback keeps φ: Φ(nw) ≥ ρΦ(nw)
             status = INFEASIBLE
     if v != v_nom and _holds(x, y, v_nom, dx, dy, w, phi, n, rhs, P):
         v = v_nom  # a nominal that meets the condition is kept (the closed form may round a boundary case)

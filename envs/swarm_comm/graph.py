@@ -134,6 +134,8 @@ def edges_from_slots(slots: IntArray, mask: BoolArray, compiled: bool = False) -
     n = slots.shape[0]
     if n <= BRUTE_MAX:  # small swarms: a symmetric adjacency matrix beats sorting the pair codes
         return edges_from_slots_batched(slots, mask, n, compiled=compiled)
+    if compiled:
+        return graph_kernels.edges_large(slots, mask)
     i = np.broadcast_to(np.arange(n, dtype=np.intp)[:, None], slots.shape)[mask]
     j = slots[mask]
     lo, hi = np.minimum(i, j).astype(np.int64), np.maximum(i, j).astype(np.int64)

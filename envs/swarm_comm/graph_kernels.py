@@ -5,7 +5,8 @@ Both searches select each robot's k nearest by the key ``(squared distance, inde
 reference's stable argsort, with the reference's distance formula (:func:`_insert`, :func:`_fill`):
 
 * :func:`knn_small` (n ≤ ``BRUTE_MAX`` = 64, often thousands of copies in training): every pair;
-  :func:`edges_small` reads the undirected union off an adjacency matrix.
+  :func:`edges_small` reads the undirected union off an adjacency matrix (:func:`edges_large`, for one
+  large swarm, buckets the pairs by their ends instead).
 * :func:`knn_grid` (one large swarm): a cell grid over the bounding box (uniform lines, or the
   coordinates' quantiles for a clumped swarm), searched in square rings of cells around the robot's own
   until the k-th distance is inside the searched block. Why hand-written: at n = 1000, k = 3 scipy's
@@ -77,14 +78,31 @@ def _knn(p, k, r2, slots, mask, rel):
     best_d = np.empty(max(k_eff, 1))
     best_j = np.empty(max(k_eff, 1), dtype=np.int64)
     for e in range(E):
+        pe, se, me, re = p[e], slots[e], mask[e], rel[e]
         for i in range(n):
             cnt = 0
             for j in range(n):
-                if j != i:
-                    dx = p[e, j, 0] - p[e, i, 0]
-                    dy = p[e, j, 1] - p[e, i, 1]
-                    cnt = _insert(best_d, best_j, cnt, k_eff, dx * dx + dy * dy, j)
-            _fill(p[e], i, k, cnt, r2, best_d, best_j, slots[e], mask[e], rel[e])
+                if j == i:
+                    continue
+                dx = pe[j, 0] - pe[i, 0]
+                dy = pe[j, 1] - pe[i, 1]
+                d = dx * dx + dy * dy
+                # _insert for candidates in increasing j (an equal distance keeps the lower index), which
+                # needs no index comparison: 1.6× faster at 1024 × 8 than calling _insert
+                if cnt < k_eff:
+                    pos = cnt
+                    cnt += 1
+                elif d < best_d[k_eff - 1]:
+                    pos = k_eff - 1
+                else:
+                    continue
+                while pos > 0 and best_d[pos - 1] > d:
+                    best_d[pos] = best_d[pos - 1]
+                    best_j[pos] = best_j[pos - 1]
+                    pos -= 1
+                best_d[pos] = d
+                best_j[pos] = j
+            _fill(pe, i, k, cnt, r2, best_d, best_j, se, me, re)
 
 
 def _edges(slots, mask, out):
@@ -108,6 +126,65 @@ def _edges(slots, mask, out):
                     out[m, 1] = e * n + j
                     m += 1
     return m
+
+
+def _edges_large(slots, mask, out):
+    """Undirected edges of one swarm from ``slots``/``mask`` ``(n, k)`` into ``out`` ``(n·k, 2)``:
+    ``(lo, hi)`` unique and lexicographic — what ``np.unique`` of the pair codes gives — in O(n·k) with
+    two counting sorts instead of a comparison sort: the pairs are bucketed by ``hi``; walking the
+    ``hi`` in ascending order and appending each pair to its ``lo``'s bucket leaves every ``lo`` bucket
+    sorted, with duplicates adjacent, so one branch-free pass emits them. Returns the edge count, or
+    −1 if a slot is out of ``[0, n)``."""
+    n, k = slots.shape
+    sf = slots.ravel()
+    mf = mask.ravel()
+    lo_a = np.empty(n * k, dtype=np.uint64)
+    hi_a = np.empty(n * k, dtype=np.uint64)
+    by_hi = np.zeros(n + 1, dtype=np.int64)
+    by_lo = np.zeros(n + 1, dtype=np.int64)
+    u1 = np.uint64(1)
+    npair = np.uint64(0)
+    t = np.uint64(0)
+    for i in range(n):
+        for _ in range(k):
+            if mf[t]:
+                j = sf[t]
+                if j < 0 or j >= n:
+                    return -1
+                a = np.uint64(min(i, j))
+                b = np.uint64(max(i, j))
+                lo_a[npair] = a
+                hi_a[npair] = b
+                by_lo[a + u1] += 1
+                by_hi[b + u1] += 1
+                npair += u1
+            t += u1
+    for i in range(n):
+        by_hi[i + 1] += by_hi[i]
+        by_lo[i + 1] += by_lo[i]
+    lo_of = np.empty(npair, dtype=np.uint64)        # the lo ends, grouped by hi
+    fill = by_hi[:n].astype(np.uint64)
+    for t in range(npair):
+        b = hi_a[t]
+        lo_of[fill[b]] = lo_a[t]
+        fill[b] += u1
+    hi_of = np.empty(npair, dtype=np.int64)         # the hi ends, grouped by lo, ascending
+    fill = by_lo[:n].astype(np.uint64)
+    for h in range(n):
+        for t in range(np.uint64(by_hi[h]), np.uint64(by_hi[h + 1])):
+            a = lo_of[t]
+            hi_of[fill[a]] = h
+            fill[a] += u1
+    m = np.uint64(0)
+    for lo in range(n):
+        prev = -1
+        for t in range(np.uint64(by_lo[lo]), np.uint64(by_lo[lo + 1])):
+            h = hi_of[t]
+            out[m, 0] = lo
+            out[m, 1] = h
+            m += np.uint64(h != prev)
+            prev = h
+    return np.int64(m)
 
 
 def _lines(v, g, quantile):
@@ -184,9 +261,12 @@ def _knn_grid(p, k, r2, ppc, give_up, slots, mask, rel):
 
 HAVE_NUMBA = numba is not None
 if HAVE_NUMBA:
-    _insert, _fill = numba.njit(cache=True)(_insert), numba.njit(cache=True)(_fill)
+    # (inlined into the loops: a call per candidate would cost more than the candidate)
+    _insert = numba.njit(cache=True, inline="always")(_insert)
+    _fill = numba.njit(cache=True, inline="always")(_fill)
     _knn, _edges = numba.njit(cache=True)(_knn), numba.njit(cache=True)(_edges)
     _lines, _knn_grid = numba.njit(cache=True)(_lines), numba.njit(cache=True)(_knn_grid)
+    _edges_large = numba.njit(cache=True)(_edges_large)
 
 
 def edges_small(slots: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -223,3 +303,16 @@ def knn_grid(p: np.ndarray, k: int, neighbour_range: float | None, points_per_ce
     if not _knn_grid(p, int(k), r2, float(points_per_cell), float(give_up), slots, mask, rel):
         return None
     return slots, mask, rel
+
+
+def edges_large(slots: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``(E, 2)`` intp edges ``i < j`` (unique, lexicographic) of one swarm's ``slots``/``mask`` ``(n, k)``:
+    the ``np.unique`` pair-code result of :func:`envs.swarm_comm.graph.edges_from_slots` (10× faster at
+    n = 1000, where ``np.unique`` took a third of the shielded step)."""
+    n, k = slots.shape
+    out = np.empty((n * k, 2), dtype=np.intp)
+    m = _edges_large(np.ascontiguousarray(slots, dtype=np.int64), np.ascontiguousarray(mask, dtype=np.bool_),
+                     out)
+    if m < 0:
+        raise ValueError(f"slots must lie in [0, {n})")
+    return out[:m]

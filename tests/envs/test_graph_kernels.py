@@ -124,3 +124,15 @@ def test_auto_dispatch_takes_the_grid_above_brute_max_with_the_same_graph():
     p[5, 1] = np.nan                                        # like the KD-tree: finite positions only
     with pytest.raises(ValueError, match="finite"):
         graph_kernels.knn_grid(p, 3, None)
+
+
+def test_large_edges_equal_np_unique_for_any_slots():
+    rng = np.random.default_rng(6)
+    for _ in range(100):                                    # arbitrary slots: self-loops, repeats, masks
+        n, k = int(rng.integers(1, 400)), int(rng.integers(0, 9))
+        slots, mask = rng.integers(0, n, (n, k)), rng.uniform(size=(n, k)) < 0.7
+        got = graph_kernels.edges_large(slots, mask)
+        assert got.dtype == np.intp
+        np.testing.assert_array_equal(got, _numpy_edges(slots, mask))
+    with pytest.raises(ValueError, match="slots must lie"):
+        graph_kernels.edges_large(np.full((80, 2), 80), np.ones((80, 2), dtype=bool))
