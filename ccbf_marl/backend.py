@@ -29,11 +29,14 @@ import ast
 import hashlib
 import importlib
 import importlib.util
+import math
 import os
 import sys
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from ccbf_marl.errors import CCBFWarning, ConfigError, check_choice
 
@@ -191,3 +194,38 @@ def refresh(path: Path | None = None) -> dict[str, str]:
     lines += ["}", ""]
     path.write_text("\n".join(lines), encoding="utf-8")
     return hashes
+
+
+# -- where the compiled filter applies: a barrier's own formulas are the kernel's ---------------------
+def formulas_match(params, phi, outer) -> bool:
+    """Whether the compiled filter's φ and Φ for ``params`` (``kernels._phi_k``, ``_outer_k``) are those
+    of ``phi`` (states ``(m, 3)`` → ``(m, 1, 1)``) and ``outer`` (``(m, 1, 1)`` → ``(m, 1)``), a barrier
+    object's own.
+
+    Checked on a fixed battery: positions uniform in the disc of 3 radii about the centre, on the circle
+    itself, and far away; values of ``c`` of both signs at the scales ``n·y`` takes. Equal to the rounding
+    (numpy's ``exp`` may differ from libm's by an ulp): a barrier whose formulas differ (a subclass that
+    declares the closed form but changes φ, parameters edited after construction) fails by far more.
+    """
+    rng = np.random.default_rng(0)
+    r = math.sqrt(params[3])
+    ang = rng.uniform(-math.pi, math.pi, 320)
+    rad = np.concatenate([3.0 * r * np.sqrt(rng.uniform(0.0, 1.0, 192)), np.full(64, r),
+                          rng.uniform(10.0, 1e3, 64) * r])
+    xs = np.column_stack([params[1] + rad * np.cos(ang), params[2] + rad * np.sin(ang), ang])
+    c = np.concatenate([rng.uniform(-30.0, 1.0, 128), rng.uniform(-1.0, 1.0, 64) * params[3] * 100.0])
+    try:
+        b_phi = np.asarray(phi(xs), dtype=np.float64).reshape(len(xs))
+        b_out = np.asarray(outer(c[:, None, None]), dtype=np.float64).reshape(len(c))
+    except (ValueError, TypeError):          # a shape other than one scalar term: not this kernel's barrier
+        return False
+    from ccbf_marl import kernels
+
+    k_phi = np.array([kernels._phi_k(float(x), float(y), params) for x, y in xs[:, :2]])
+    k_out = np.array([kernels._outer_k(float(v), params)[0] for v in c])
+    eps = float(np.finfo(np.float64).eps)
+
+    def close(a, b):
+        return bool(np.all(np.abs(a - b) <= 8.0 * eps * (np.abs(a) + np.abs(b)) + 1e-300))
+
+    return close(k_phi, b_phi) and close(k_out, b_out)

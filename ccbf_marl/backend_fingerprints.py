@@ -5,7 +5,7 @@ Written by ``python -m ccbf_marl.refresh_mirrors``; do not edit by hand.
 
 FINGERPRINTS = {
     "ccbf_marl.consensus": "b6570d2cfcc03664",
-    "ccbf_marl.safety_filter": "20f6d96f370a9852",
+    "ccbf_marl.safety_filter": "211fd7b508a32a50",
     "ccbf_marl.solvers": "72fba2ac5a892e27",
     "ccbf_marl.dynamics": "a126eb3502c2a112",
     "ccbf_marl.barriers.builtin": "0878cde1c4ee9b3c",

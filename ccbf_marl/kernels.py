@@ -1,9 +1,8 @@
-"""Fused filter (sampled, continuous and off modes) for the unicycle under the built-in radial barriers.
+"""The compiled filter (sampled, continuous and off modes) for the unicycle under the built-in barriers.
 
-The general filter (:mod:`ccbf_marl.safety_filter`) is written for any barrier and model and spends most
-of its time in numpy's per-call overhead (tens of small array operations per call). For the case that
-matters most — sampled mode, unicycle, the OR or Gaussian-probability barrier — this module does the same
-computation robot by robot in one pass:
+The general filter (:mod:`ccbf_marl.safety_filter`) works for any barrier and model and spends most of
+its time in numpy's per-call overhead. For sampled mode, the unicycle and the OR or Gaussian-probability
+barrier this module does the same computation robot by robot in one pass:
 
     ω ← clip(ω_nom);  d ← displacement(θ, ω);  D² ← the admissible disc of the barrier;
     [v_lo, v_hi] ← {v : ‖p − o + v·d‖² ≤ D²} ∩ [0, v_max];  v ← clip(v_nom, v_lo, v_hi);
@@ -43,7 +42,7 @@ MODE_CODES = {"off": OFF, "sampled": SAMPLED, "continuous": CONTINUOUS}   # the 
 def _phi_k(x, y, P):
     """φ at the position ``(x, y)`` of the radial barrier with parameters ``P`` (``OrBarrier.phi``:
     ``max(r² − ‖p − o‖², 0)``; ``RadialProbabilityBarrier.phi``: ``log(1 − p_max·e^{−‖p − o‖²/R²})``).
-    :func:`formulas_match` holds it to the barrier object's own ``phi``."""
+    :func:`ccbf_marl.backend.formulas_match` holds it to the barrier object's own ``phi``."""
     if P[0] == 0.0:
         return disc_phi(x - P[1], y - P[2], P[3])
     return gaussian_log_failure(x - P[1], y - P[2], P[3], P[5])
@@ -51,7 +50,7 @@ def _phi_k(x, y, P):
 
 def _outer_k(c, P):
     """Φ(c) of the radial barrier with parameters ``P`` (``c − ε``, or ``1 − q − ε − e^c``), and |Φ'(c)|.
-    :func:`formulas_match` holds it to the barrier object's own ``outer``."""
+    :func:`ccbf_marl.backend.formulas_match` holds it to the barrier object's own ``outer``."""
     if P[0] == 0.0:
         return c - P[4], 1.0
     e = math.exp(c)
@@ -233,37 +232,6 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, mode=S
          float(n), float(rho), float(gamma), float(dt), float(vmax), float(wmax), params, int(mode), out_u,
          out_status, out_est, out_delta, out_flags)
     return out_u, out_status, out_est, out_delta, out_flags[:, 0], out_flags[:, 1]
-
-
-def formulas_match(params, phi, outer) -> bool:
-    """Whether the kernel's φ and Φ for ``params`` (:func:`_phi_k`, :func:`_outer_k`) are those of ``phi``
-    (states ``(m, 3)`` → ``(m, 1, 1)``) and ``outer`` (``(m, 1, 1)`` → ``(m, 1)``), a barrier object's own.
-
-    Checked on a fixed battery: positions uniform in the disc of 3 radii about the centre, on the circle
-    itself, and far away; values of ``c`` of both signs at the scales ``n·y`` takes. Equal to the rounding
-    (numpy's ``exp`` may differ from libm's by an ulp): a barrier whose formulas differ (a subclass that
-    declares the closed form but changes φ, parameters edited after construction) fails by far more.
-    """
-    rng = np.random.default_rng(0)
-    r = math.sqrt(params[3])
-    ang = rng.uniform(-math.pi, math.pi, 320)
-    rad = np.concatenate([3.0 * r * np.sqrt(rng.uniform(0.0, 1.0, 192)), np.full(64, r),
-                          rng.uniform(10.0, 1e3, 64) * r])
-    xs = np.column_stack([params[1] + rad * np.cos(ang), params[2] + rad * np.sin(ang), ang])
-    c = np.concatenate([rng.uniform(-30.0, 1.0, 128), rng.uniform(-1.0, 1.0, 64) * params[3] * 100.0])
-    try:
-        b_phi = np.asarray(phi(xs), dtype=np.float64).reshape(len(xs))
-        b_out = np.asarray(outer(c[:, None, None]), dtype=np.float64).reshape(len(c))
-    except (ValueError, TypeError):          # a shape other than one scalar term: not this kernel's barrier
-        return False
-    k_phi = np.array([_phi_k(float(x), float(y), params) for x, y in xs[:, :2]])
-    k_out = np.array([_outer_k(float(v), params)[0] for v in c])
-    eps = float(np.finfo(np.float64).eps)
-
-    def close(a, b):
-        return bool(np.all(np.abs(a - b) <= 8.0 * eps * (np.abs(a) + np.abs(b)) + 1e-300))
-
-    return close(k_phi, b_phi) and close(k_out, b_out)
 
 
 HAVE_NUMBA = numba is not None   # whether the compiled mirror can run here (ccbf_marl.backend decides)

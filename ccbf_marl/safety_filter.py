@@ -25,7 +25,7 @@ model's fallback (unicycle: stop and keep turning; single integrator: stand stil
 general path verifies on the barrier object itself (its ``phi`` and ``outer``). The compiled kernel runs
 only for a barrier whose class declares its closed form
 (:attr:`~ccbf_marl.barriers.ConsensusBarrier.has_closed_form`, not inherited by subclasses) and whose
-``phi`` and ``outer`` the kernel's formulas are shown to equal (:func:`ccbf_marl.kernels.formulas_match`,
+``phi`` and ``outer`` the kernel's formulas are shown to equal (:func:`ccbf_marl.backend.formulas_match`,
 at construction and again whenever the barrier's parameters change); it verifies every answer inside
 the loop with those formulas. (Verifying each call in numpy instead, as commit ef01c42 did, cost 88–90 µs
 per n = 8 call against 9–11 µs: ``scripts/bench_filter.py --sizes 8 1000``.)
@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ccbf_marl import backend as backend_mod
 from ccbf_marl import kernels
 from ccbf_marl.backend import Backend
 from ccbf_marl.backend import resolve as resolve_backend
@@ -245,10 +246,10 @@ class SafetyFilter:
 
     def _kernel_matches(self) -> bool:
         """Whether the compiled kernel's φ and Φ for the barrier's ``radial_params`` are the barrier object's
-        own ``phi`` and ``outer`` (:func:`ccbf_marl.kernels.formulas_match`); remembers the parameters."""
+        own ``phi`` and ``outer`` (:func:`ccbf_marl.backend.formulas_match`); remembers the parameters."""
         params = self.barrier.radial_params
         self._checked_params = np.asarray(params, dtype=np.float64).tobytes()
-        return kernels.formulas_match(params, self.barrier.phi, self.barrier.outer)
+        return backend_mod.formulas_match(params, self.barrier.phi, self.barrier.outer)
 
     def _kernel_stale(self) -> bool:
         """True (and the general path from now on, with a warning) if the barrier's parameters changed

@@ -168,7 +168,7 @@ def test_the_kernel_is_dropped_when_the_barrier_no_longer_matches_it(mode):
 
 
 def test_the_kernels_formulas_match_both_built_in_barriers():
-    from ccbf_marl.kernels import formulas_match
+    from ccbf_marl.backend import formulas_match
     link = GaussianLink((1.0, 2.0), 0.7, 0.8)
     for b in (or_constraint((0.3, -0.2), 0.5, 1e-6), probability_constraint(link, 0.2)):
         assert formulas_match(b.radial_params, b.phi, b.outer)
