@@ -467,7 +467,7 @@ def targets(rows: list[dict], args: Args, spread_name: str, agreement: list[dict
 
     lines, _ = compiled_lines()
     return [
-        check("compiled (numba) code, lines in all", float(lines), TARGET_COMPILED_LINES, "<=", ""),
+        check("compiled (numba) code, lines in all", float(lines), TARGET_COMPILED_LINES, "<=", "lines"),
         check("shielded dict env (sampled) n=10 / MPE2 N=10, agent-steps/s (interleaved)",
               vs_mpe, TARGET_VS_MPE, ">=", "x"),
         check("SwarmVecEnv 1024 x 8, shield sampled, agent-steps/s",
@@ -496,7 +496,8 @@ def markdown(rows: list[dict], checks: list[dict]) -> str:
     out += ["", "| target | value | threshold | |", "|---|---:|---:|---|"]
     for t in checks:
         state = {True: "met", False: "**not met**", None: "not measured"}[t["met"]]
-        out.append(f"| {t['target']} | {fmt(t['value'], t['unit'])} | {t['op']} "
+        target = t["target"].replace("|", "\\|")
+        out.append(f"| {target} | {fmt(t['value'], t['unit'])} | {t['op']} "
                    f"{fmt(t['threshold'], t['unit'])} | {state} |")
     return "\n".join(out) + "\n"
 
@@ -512,6 +513,8 @@ def fmt(value, unit: str) -> str:
         return f"{value:,.0f} µs"
     if unit == "e":
         return f"{value:.1e}"
+    if unit == "lines":
+        return f"{value:,.0f} lines"
     return f"{value:.3f}"
 
 

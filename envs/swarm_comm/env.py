@@ -213,7 +213,8 @@ random stream does not depend on it); other option keys are ignored.
   Revised without a version bump (dynamics, rewards, spaces and fault-free graphs unchanged): margins
   below the arithmetic's floor, non-real actions and overflowing configs are refused;
   ``reset(options={"poses": p})``; ``pose_epoch``; with failures, ``graph="knn_connected"`` reconnects the
-  live robots among themselves.
+  live robots among themselves; ``backend=`` chooses the numpy reference or its compiled
+  mirror (the same values within 1e-10).
 """
 
 from __future__ import annotations
