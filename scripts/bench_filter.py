@@ -114,8 +114,7 @@ def make_inputs(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarra
 
 
 # -- timing ------------------------------------------------------------------------------------------
-# untimed calls before timing: numba's compile or cache load, and ccbf_marl.kernels.BuildChooser's first
-# calls of the serial and the threaded build (it runs each twice before it picks, each first call untimed)
+# untimed calls before timing: numba's compile or cache load, and warm caches
 WARMUP_CALLS = 5
 
 

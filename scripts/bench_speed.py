@@ -163,7 +163,7 @@ def dict_stepper(make, seed: int):
         u = rng.uniform(lo, hi).astype(np.float32)
         return {a: u[row[a]] for a in env.agents}
 
-    for _ in range(bench_filter.WARMUP_CALLS):  # warm-up: numba load, the BuildChooser's first runs
+    for _ in range(bench_filter.WARMUP_CALLS):  # warm-up: numba load
         env.step(actions())
 
     def run(seconds: float) -> float:
@@ -206,7 +206,7 @@ def array_stepper(n_envs: int, n_robots: int, shield: str, seed: int):
     venv.reset()
     rng = np.random.default_rng(seed)
     lo, hi = venv.action_space.low, venv.action_space.high
-    for _ in range(bench_filter.WARMUP_CALLS):  # warm-up: numba load, the BuildChooser's first runs
+    for _ in range(bench_filter.WARMUP_CALLS):  # warm-up: numba load
         venv.step(rng.uniform(lo, hi, size=(venv.num_envs, len(lo))))
 
     def run(seconds: float) -> float:
