@@ -15,9 +15,10 @@ The environment variable ``CCBF_BACKEND`` sets the default (CI runs the suite on
 
 **Stale mirrors.** A compiled mirror computes what its reference computed when the mirror was written.
 :data:`FINGERPRINTS` records, for every reference module, a hash of its code (its AST, docstrings left
-out, so comments and docs do not count), and :data:`MIRRORED` lists the functions the compiled code
-mirrors. When a reference module's code no longer has its recorded hash (a reader edited the reference),
-or a mirrored function was replaced at run time (a monkeypatch), the mirror is stale: ``auto`` runs numpy
+out, so comments and docs do not count), and :data:`MIRRORED` lists those modules. When a reference
+module's code no longer has its recorded hash (a reader edited the reference), or any function it defines
+was replaced at run time (a monkeypatch; a helper counts as much as the formulas it serves), the mirror
+is stale: ``auto`` runs numpy
 and warns once, naming what changed; ``numba`` refuses. So an edit of the reference always changes the
 run. After editing a reference *and* its mirror, run the equality test
 (``tests/test_backends.py``) and record the new hashes: ``python -m ccbf_marl.refresh_mirrors``.
@@ -29,6 +30,7 @@ import ast
 import hashlib
 import importlib
 import importlib.util
+import inspect
 import math
 import os
 import sys
@@ -43,9 +45,9 @@ from ccbf_marl.errors import CCBFWarning, ConfigError, check_choice
 BACKENDS = ("auto", "numpy", "numba")
 ENV_VAR = "CCBF_BACKEND"
 
-# The functions the compiled code mirrors, by reference module: replacing one at run time (a monkeypatch)
-# makes the mirror stale. (An edit of any code in these modules does too, through FINGERPRINTS.) The
-# env package adds its own modules (register_mirrored), so that this package imports nothing above it.
+# The reference modules the compiled code mirrors, with the functions it mirrors (for the reader; every
+# function these modules define is checked, see stale_mirrors). The env package adds its own modules
+# (register_mirrored), so that this package imports nothing above it.
 MIRRORED: dict[str, tuple[str, ...]] = {
     "ccbf_marl.consensus": ("edge_weight", "mixing_weights", "mix", "ConsensusFilter.mix",
                             "ConsensusFilter.update"),
@@ -87,36 +89,64 @@ def _module_path(module: str) -> Path:
     return Path(spec.origin)
 
 
-_FILE_HASHES: dict[tuple[str, int, int], str] = {}
+_FILE_HASHES: dict[tuple[str, int, int], tuple[str, tuple[str, ...]]] = {}
 
 
-def module_hash(module: str) -> str:
-    """:func:`_code_hash` of a reference module's file (cached by path, size and modification time)."""
+def _defined(tree: ast.Module) -> tuple[str, ...]:
+    """The functions a module's source defines: top-level ``f`` and methods ``Class.f``."""
+    names = []
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef):
+            names.append(node.name)
+        elif isinstance(node, ast.ClassDef):
+            names += [f"{node.name}.{m.name}" for m in node.body if isinstance(m, ast.FunctionDef)]
+    return tuple(names)
+
+
+def _module_code(module: str) -> tuple[str, tuple[str, ...]]:
+    """A reference module's :func:`_code_hash` and the functions it defines (cached by path, size and
+    modification time)."""
     path = _module_path(module)
     st = path.stat()
     key = (str(path), st.st_size, st.st_mtime_ns)
     if key not in _FILE_HASHES:
-        _FILE_HASHES[key] = _code_hash(path.read_text(encoding="utf-8"))
+        source = path.read_text(encoding="utf-8")
+        _FILE_HASHES[key] = (_code_hash(source), _defined(ast.parse(source)))
     return _FILE_HASHES[key]
 
 
-def _resolve_attr(module: str, qualname: str):
+def module_hash(module: str) -> str:
+    """:func:`_code_hash` of a reference module's file."""
+    return _module_code(module)[0]
+
+
+def _function(module: str, qualname: str):
+    """What ``module.qualname`` is now, as a plain function where it is one (a method's entry in its
+    class, a property's getter, a static or class method unwrapped); ``None`` if it is gone."""
     obj = sys.modules.get(module) or importlib.import_module(module)
     for part in qualname.split("."):
-        obj = getattr(obj, part)
-    return obj
+        obj = vars(obj).get(part) if isinstance(obj, type) else getattr(obj, part, None)
+        if obj is None:
+            return None
+    if isinstance(obj, property):
+        obj = obj.fget
+    return inspect.unwrap(getattr(obj, "__func__", obj))   # (through functools.wraps decorators)
 
 
 def stale_mirrors() -> list[str]:
-    """What makes the compiled mirror stale (module docstring), one line per cause; empty if none."""
+    """What makes the compiled mirror stale (module docstring), one line per cause; empty if none.
+
+    Every function a mirrored module defines counts, not only those the mirror copies (a helper they
+    call is part of what they compute): each must still be the function of that name in that file."""
     causes = []
-    for module, names in MIRRORED.items():
-        if FINGERPRINTS.get(module) != module_hash(module):
+    for module in MIRRORED:
+        digest, defined = _module_code(module)
+        if FINGERPRINTS.get(module) != digest:
             causes.append(f"{module} was edited since its compiled mirror was written")
             continue
         path = _module_path(module)
-        for name in names:
-            fn = getattr(_resolve_attr(module, name), "__func__", _resolve_attr(module, name))
+        for name in defined:
+            fn = _function(module, name)
             code = getattr(fn, "__code__", None)
             if code is None or Path(code.co_filename) != path or fn.__qualname__ != name:
                 causes.append(f"{module}.{name} was replaced at run time")

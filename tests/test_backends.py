@@ -162,6 +162,29 @@ def test_a_reference_replaced_at_run_time_is_what_runs(monkeypatch):
 
 
 @needs_numba
+@pytest.mark.parametrize(("owner", "name"), [("consensus", "degrees"), ("rewards", "progress"),
+                                             ("Unicycle", "clip"), ("graph", "_brute"),
+                                             ("solvers", "quiet_c_stdout")])
+def test_replacing_any_function_of_a_mirrored_module_makes_auto_run_numpy(monkeypatch, owner, name):
+    """Not only the functions the mirror copies: a helper they call (degrees for the weights) counts too."""
+    from ccbf_marl import dynamics, solvers
+    from envs.swarm_comm import graph
+
+    where = {"consensus": consensus, "rewards": rewards, "Unicycle": dynamics.Unicycle, "graph": graph,
+             "solvers": solvers}[owner]
+    original = getattr(where, name)
+
+    def replaced(*args, **kwargs):
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(where, name, replaced)
+    with pytest.warns(CCBFWarning, match=rf"{name} was replaced at run time"):
+        assert swarm_comm_v0.parallel_env(backend="auto").backend.name == "numpy"
+    with pytest.raises(ConfigError, match=rf"{name} was replaced"):
+        CCBFShield(swarm_comm_v0.parallel_env(backend="numpy"), backend="numba")
+
+
+@needs_numba
 def test_a_reference_edited_on_disk_is_what_runs(tmp_path):
     """E2 with a real source edit: doubling ``progress()`` in a copy of the package doubles the progress
     reward of a default run, and the copy says that it runs numpy."""
