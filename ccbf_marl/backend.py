@@ -18,9 +18,8 @@ The environment variable ``CCBF_BACKEND`` sets the default (CI runs the suite on
 out, so comments and docs do not count), and :data:`MIRRORED` lists those modules. When a reference
 module's code no longer has its recorded hash (a reader edited the reference), or any function it defines
 was replaced at run time (a monkeypatch; a helper counts as much as the formulas it serves), the mirror
-is stale: ``auto`` runs numpy
-and warns once, naming what changed; ``numba`` refuses. So an edit of the reference always changes the
-run. After editing a reference *and* its mirror, run the equality test
+is stale: ``auto`` runs numpy and warns once, naming what changed; ``numba`` refuses. So an edit of the
+reference always changes the run. After editing a reference *and* its mirror, run the equality test
 (``tests/test_backends.py``) and record the new hashes: ``python -m ccbf_marl.refresh_mirrors``.
 """
 
@@ -45,27 +44,17 @@ from ccbf_marl.errors import CCBFWarning, ConfigError, check_choice
 BACKENDS = ("auto", "numpy", "numba")
 ENV_VAR = "CCBF_BACKEND"
 
-# The reference modules the compiled code mirrors, with the functions it mirrors (for the reader; every
-# function these modules define is checked, see stale_mirrors). The env package adds its own modules
-# (register_mirrored), so that this package imports nothing above it.
-MIRRORED: dict[str, tuple[str, ...]] = {
-    "ccbf_marl.consensus": ("edge_weight", "mixing_weights", "mix", "ConsensusFilter.mix",
-                            "ConsensusFilter.update"),
-    "ccbf_marl.safety_filter": ("SafetyFilter.__call__", "SafetyFilter.condition_holds",
-                                "SafetyFilter._sampled", "SafetyFilter._continuous"),
-    "ccbf_marl.solvers": ("line_disc_interval", "project_box_halfspace"),
-    "ccbf_marl.dynamics": ("Unicycle.step", "Unicycle.displacement", "Unicycle.clip", "wrap_angle", "arc"),
-    "ccbf_marl.barriers.builtin": ("disc_phi", "gaussian_log_failure", "OrBarrier.phi",
-                                   "OrBarrier.sampled_sq_radius",
-                                   "RadialProbabilityBarrier.phi",
-                                   "RadialProbabilityBarrier.sampled_sq_radius"),
-    "ccbf_marl.shield_core": ("ShieldCore.decide", "ShieldCore.observe", "ShieldCore.features"),
-}
+# The reference modules the compiled code mirrors (each compiled module's docstring names the functions it
+# mirrors; every function these modules define is checked, see stale_mirrors). The env package adds its
+# own (register_mirrored), so that this package imports nothing above it.
+MIRRORED: list[str] = ["ccbf_marl.consensus", "ccbf_marl.safety_filter", "ccbf_marl.solvers",
+                       "ccbf_marl.dynamics", "ccbf_marl.barriers.builtin", "ccbf_marl.shield_core"]
 
 
-def register_mirrored(modules: dict[str, tuple[str, ...]]) -> None:
-    """Add reference modules (and their mirrored functions) of another package, e.g. the env's."""
-    MIRRORED.update(modules)
+def register_mirrored(*modules: str) -> None:
+    """Add reference modules of another package (the env's)."""
+    MIRRORED.extend(m for m in modules if m not in MIRRORED)
+
 
 from ccbf_marl.backend_fingerprints import FINGERPRINTS  # noqa: E402  (written by ccbf_marl.refresh_mirrors)
 

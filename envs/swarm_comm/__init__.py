@@ -8,12 +8,7 @@ from envs.swarm_comm.env import SwarmCommEnv, env, parallel_env, raw_env
 from envs.swarm_comm.observations import ObsLayout
 
 # the env's reference modules that its compiled mirrors (*_kernels.py) mirror (ccbf_marl.backend)
-_backend.register_mirrored({
-    "envs.swarm_comm.rewards": ("total", "progress", "arrival", "effort", "effort2"),
-    "envs.swarm_comm.observations": ("observe_all",),
-    "envs.swarm_comm.world": ("pose_terms", "link_status", "requirement_met", "to_robot_frame"),
-    "envs.swarm_comm.graph": ("k_nearest", "k_nearest_batched", "edges_from_slots",
-                              "edges_from_slots_batched"),
-})
+_backend.register_mirrored("envs.swarm_comm.rewards", "envs.swarm_comm.observations",
+                           "envs.swarm_comm.world", "envs.swarm_comm.graph")
 
 __all__ = ["ObsLayout", "SwarmCommConfig", "SwarmCommEnv", "env", "make_config", "parallel_env", "raw_env"]

@@ -64,9 +64,8 @@ class BatchedSwarmComm:
         self.poses: States = np.zeros((self.rows, 3))
         self.t = np.zeros(self.n_envs, dtype=np.int64)
         self.backend = resolve_backend(cfg.backend)     # (ccbf_marl.backend)
-        self._fast = self.backend.compiled              # the compiled mirror for the graph and observations
-        # the compiled step of world_kernels (its mirror of dynamics + rewards); unicycle only
-        self._compiled = self._fast and cfg.dynamics == "unicycle"
+        # the compiled mirror for the graph, the observations and (for the Unicycle itself) the move
+        self._compiled = self.backend.compiled
         self._frozen = np.zeros(self.rows, dtype=bool)   # no failures in the batch: nobody is frozen
         self._advance_params = world_kernels.advance_params(cfg, self.goal, self.base_station)
         self.render_mode = None  # SB3 asks; the batch does not render (use the dict env for that)
@@ -127,12 +126,12 @@ class BatchedSwarmComm:
         t = pose_terms(p, self.goal, self.base_station, cfg) if terms is None else terms
         self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = t
         self._nb = k_nearest_batched(p[:, :2].reshape(self.n_envs, self.n_robots, 2), cfg.neighbours,
-                                     cfg.neighbour_range, compiled=self._fast)
+                                     cfg.neighbour_range, compiled=self._compiled)
         self._edges = None
 
     def _observations(self, out: np.ndarray | None = None) -> np.ndarray:
         return obs_mod.observe_all(self.poses, self._cos_sin, self.goal, self.base_station, self._link,
-                                   self._nb, self.config.obs_clip, out=out, compiled=self._fast)
+                                   self._nb, self.config.obs_clip, out=out, compiled=self._compiled)
 
     def observe(self, extra: int = 0) -> np.ndarray:
         """``(E·n, D + extra)`` float32: the current observations in the first ``D`` columns, ``extra``
@@ -147,7 +146,7 @@ class BatchedSwarmComm:
         self._require_started("communication_edges()")
         if self._edges is None:
             edges = edges_from_slots_batched(self._nb.slots, self._nb.mask, self.n_robots,
-                                             compiled=self._fast)
+                                             compiled=self._compiled)
             if self.config.graph == "knn_connected":  # per copy (copies never connect)
                 n = self.n_robots
                 parts = []

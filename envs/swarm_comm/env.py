@@ -292,9 +292,8 @@ class SwarmCommEnv(ParallelEnv):
         self._low, self._high = self.dynamics.control_low, self.dynamics.control_high
         self._no_clip = np.zeros(cfg.n_robots, dtype=bool)
         self.backend = resolve_backend(cfg.backend)     # (ccbf_marl.backend)
-        self._fast = self.backend.compiled              # the compiled mirror for the graph and observations
-        # the compiled step of world_kernels (its mirror of dynamics + rewards); unicycle only
-        self._compiled = self._fast and cfg.dynamics == "unicycle"
+        # the compiled mirror for the graph, the observations and (for the Unicycle itself) the move
+        self._compiled = self.backend.compiled
         self._any_faults, self._can_fail = cfg.faults, cfg.failure_model   # config is frozen: read once
         self._advance_params = world_kernels.advance_params(cfg, self.goal, self.base_station)
         if cfg.dynamics == "single_integrator":
@@ -401,7 +400,7 @@ class SwarmCommEnv(ParallelEnv):
         return self._edges
 
     def _graph_edges(self) -> Edges:
-        edges = edges_from_slots(self._nb.slots, self._nb.mask, compiled=self._fast)
+        edges = edges_from_slots(self._nb.slots, self._nb.mask, compiled=self._compiled)
         failed = self.faults.failed
         if not (self._can_fail and failed.any()):
             if self.config.graph == "knn_connected":
@@ -433,7 +432,8 @@ class SwarmCommEnv(ParallelEnv):
         p, cfg = self._poses, self.config
         t = pose_terms(p, self.goal, self.base_station, cfg) if terms is None else terms
         self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = t
-        self._nb: Neighbours = k_nearest(p[:, :2], cfg.neighbours, cfg.neighbour_range, compiled=self._fast)
+        self._nb: Neighbours = k_nearest(p[:, :2], cfg.neighbours, cfg.neighbour_range,
+                                         compiled=self._compiled)
         self._edges = None
         if self._any_faults:
             # links of failed robots leave the graph; the rest may drop this step
@@ -450,7 +450,7 @@ class SwarmCommEnv(ParallelEnv):
 
     def _observation_array(self) -> np.ndarray:
         o = obs_mod.observe_all(self._poses, self._cos_sin, self.goal, self.base_station, self._link,
-                                self._nb, self.config.obs_clip, compiled=self._fast)
+                                self._nb, self.config.obs_clip, compiled=self._compiled)
         if self._can_fail:
             o = np.concatenate([o, self.faults.failed[:, None].astype(np.float32)], axis=1)
         self.observation_array = o

@@ -8,9 +8,9 @@ a range cut every robot has degree ≥ ``min(k, n − 1)``.
 The reference searches by brute-force squared distances for ``n ≤ BRUTE_MAX`` and with
 :class:`scipy.spatial.cKDTree` above. The compiled mirror (the numba backend,
 :mod:`envs.swarm_comm.graph_kernels`) runs the same brute force compiled and, above ``BRUTE_MAX``, an exact
-cell-grid search: 5.8× faster than the KD-tree at n = 1000, which makes the shielded n = 1000 step 2.4×
-faster (``scripts/bench_speed.py``). The paths agree except at exact distance ties, which the reference
-breaks by index in the brute force and as the tree finds them above it.
+cell-grid search (its speed against the KD-tree: the ``k-NN`` rows of ``scripts/bench_speed.py``). The
+paths agree except at exact distance ties, which the reference breaks by index in the brute force and as
+the tree finds them above it.
 """
 
 from __future__ import annotations
@@ -70,13 +70,15 @@ def _tree(p: Positions, k_eff: int) -> tuple[IntArray, FloatArray, FloatArray]:
 def _slots(cand: IntArray, d2: FloatArray, rel: FloatArray, k: int, neighbour_range: float | None):
     """Candidates ``(..., n, k_eff)`` nearest first → ``(slots, mask, rel)`` of ``k`` slots: beyond the
     range, and past ``n − 1``, a slot holds the robot's own (local) index, masked, with a zero offset."""
-    own = np.broadcast_to(np.arange(cand.shape[-2])[:, None], cand.shape)
-    ok = np.ones(cand.shape, dtype=bool) if neighbour_range is None else d2 <= neighbour_range**2
-    if neighbour_range is not None:
+    own = np.arange(cand.shape[-2])[:, None]      # each row's own local index, broadcast over slots
+    if neighbour_range is None:
+        ok = np.ones(cand.shape, dtype=bool)
+    else:
+        ok = d2 <= neighbour_range**2
         cand, rel = np.where(ok, cand, own), np.where(ok[..., None], rel, 0.0)
     pad = k - cand.shape[-1]
     if pad:
-        own = np.broadcast_to(np.arange(cand.shape[-2])[:, None], (*cand.shape[:-1], pad))
+        own = np.broadcast_to(own, (*cand.shape[:-1], pad))
         cand = np.concatenate([cand, own], axis=-1)
         ok = np.concatenate([ok, np.zeros(own.shape, dtype=bool)], axis=-1)
         rel = np.concatenate([rel, np.zeros((*own.shape, 2))], axis=-2)

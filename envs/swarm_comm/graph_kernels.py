@@ -88,7 +88,7 @@ def _knn(p, k, r2, slots, mask, rel):
                 dy = pe[j, 1] - pe[i, 1]
                 d = dx * dx + dy * dy
                 # _insert for candidates in increasing j (an equal distance keeps the lower index), which
-                # needs no index comparison: 1.6× faster at 1024 × 8 than calling _insert
+                # needs no index comparison (measurably faster at 1024 × 8 than calling _insert)
                 if cnt < k_eff:
                     pos = cnt
                     cnt += 1
@@ -307,8 +307,8 @@ def knn_grid(p: np.ndarray, k: int, neighbour_range: float | None, points_per_ce
 
 def edges_large(slots: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """``(E, 2)`` intp edges ``i < j`` (unique, lexicographic) of one swarm's ``slots``/``mask`` ``(n, k)``:
-    the ``np.unique`` pair-code result of :func:`envs.swarm_comm.graph.edges_from_slots` (10× faster at
-    n = 1000, where ``np.unique`` took a third of the shielded step)."""
+    the ``np.unique`` pair-code result of :func:`envs.swarm_comm.graph.edges_from_slots`, by bucketing
+    instead of sorting (the sort of ``np.unique`` was a large part of the shielded n = 1000 step)."""
     n, k = slots.shape
     out = np.empty((n * k, 2), dtype=np.intp)
     m = _edges_large(np.ascontiguousarray(slots, dtype=np.int64), np.ascontiguousarray(mask, dtype=np.bool_),

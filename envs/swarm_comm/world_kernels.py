@@ -24,12 +24,12 @@ import math
 import numpy as np
 
 from ccbf_marl.kernels import arc, wrap_angle  # the reference's formulas (ccbf_marl.dynamics), compiled
-from envs.swarm_comm import rewards
+from envs.swarm_comm import rewards, world
 from envs.swarm_comm.world import link_status
-from envs.swarm_comm.world import to_robot_frame as _to_robot_frame
 
-to_robot_frame = _to_robot_frame   # the reference's formulas; compiled below
-progress, arrival, effort2 = rewards.progress, rewards.arrival, rewards.effort2
+# the reference's formulas, compiled below
+to_robot_frame, progress, arrival, effort2 = world.to_robot_frame, rewards.progress, rewards.arrival, \
+    rewards.effort2
 
 try:
     import numba
@@ -100,7 +100,7 @@ def _observe(poses, cos, sin, goal, base, link, rel, mask, clip, out):
 
 
 if HAVE_NUMBA:
-    to_robot_frame = numba.njit(cache=True)(_to_robot_frame)
+    to_robot_frame = numba.njit(cache=True)(world.to_robot_frame)
     progress, arrival = numba.njit(cache=True)(rewards.progress), numba.njit(cache=True)(rewards.arrival)
     effort2 = numba.njit(cache=True)(rewards.effort2)
     score, obs_row = numba.njit(cache=True)(score), numba.njit(cache=True)(obs_row)
