@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ccbf_marl import consensus
+from ccbf_marl import consensus, threads
 
 try:
     import numba
@@ -50,11 +50,12 @@ def _mix(flat, edges, kdt, out):
     return -1
 
 
-def _features(y, est, slots, mask, clip, out, col0):
-    """``ShieldCore.features`` into ``out[:, col0:]``: own y, own estimate, neighbours' y (0 if masked)."""
-    rows, K = y.shape
+def _features(lo, hi, y, est, slots, mask, clip, out, col0):
+    """``ShieldCore.features`` of rows ``lo:hi`` into ``out[:, col0:]``: own y, own estimate, neighbours' y
+    (0 if masked)."""
+    K = y.shape[1]
     k = slots.shape[1]
-    for i in range(rows):
+    for i in range(lo, hi):
         for c in range(K):
             out[i, col0 + c] = min(max(y[i, c], -clip), clip)
         out[i, col0 + K] = min(max(est[i], -clip), clip)
@@ -66,10 +67,18 @@ def _features(y, est, slots, mask, clip, out, col0):
                 out[i, base + s * K + c] = min(max(y[j, c] * on, -clip), clip)
 
 
+def _features_blocks(blocks, lo, hi, y, est, slots, mask, clip, out, col0):
+    """:func:`_features` on ``blocks`` contiguous blocks of rows, one per thread (ccbf_marl.threads)."""
+    size = -(-(hi - lo) // blocks)
+    for b in numba.prange(blocks):
+        _features(lo + b * size, min(lo + (b + 1) * size, hi), y, est, slots, mask, clip, out, col0)
+
+
 if HAVE_NUMBA:
-    edge_weight = numba.njit(cache=True)(consensus.edge_weight)
+    edge_weight = numba.njit(cache=True, inline="always")(consensus.edge_weight)
     _mix = numba.njit(cache=True)(_mix)
     _features = numba.njit(cache=True)(_features)
+    _features_blocks = numba.njit(cache=True, parallel=True)(_features_blocks)
 
 
 def mix(flat: np.ndarray, edges: np.ndarray, kdt: float) -> tuple[np.ndarray, int]:
@@ -82,5 +91,7 @@ def mix(flat: np.ndarray, edges: np.ndarray, kdt: float) -> tuple[np.ndarray, in
 
 def features(y, est, slots, mask, clip, out, col0=0) -> np.ndarray:
     """Fill ``out[:, col0:col0 + K(1 + k) + 1]`` (float32) with the shield's fields; returns ``out``."""
-    _features(y, est, slots, mask, float(clip), out, int(col0))
+    rows = y.shape[0]
+    threads.run(_features, _features_blocks, rows, (0, rows, y, est, slots, mask, float(clip), out,
+                                                    int(col0)))
     return out

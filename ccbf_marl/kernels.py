@@ -1,18 +1,15 @@
-"""The compiled filter (sampled, continuous and off modes) for the unicycle under the built-in barriers.
-
-The general filter (:mod:`ccbf_marl.safety_filter`) works for any barrier and model and spends most of
-its time in numpy's per-call overhead. For sampled mode, the unicycle and the OR or Gaussian-probability
-barrier this module does the same computation robot by robot in one pass:
+"""The compiled filter (sampled, continuous and off modes) for the unicycle under the built-in barriers,
+robot by robot in one pass (sampled mode):
 
     ω ← clip(ω_nom);  d ← displacement(θ, ω);  D² ← the admissible disc of the barrier;
     [v_lo, v_hi] ← {v : ‖p − o + v·d‖² ≤ D²} ∩ [0, v_max];  v ← clip(v_nom, v_lo, v_hi);
     verify the exact condition at v; else fall back to v = 0 if that verifies, else report infeasible.
 
-It is the numba backend's mirror (docs/design.md §4) of :class:`ccbf_marl.safety_filter.SafetyFilter`
+The numba backend's mirror (docs/design.md §4) of :class:`ccbf_marl.safety_filter.SafetyFilter`
 (``_sampled``, ``_continuous``, ``condition_holds``), :func:`ccbf_marl.solvers.line_disc_interval` and the
-built-in barriers' ``phi`` and ``sampled_sq_radius``; ``tests/ccbf_marl/test_kernels.py`` and
-``tests/test_backends.py`` hold it to them. Why compiled: at n = 8 numpy's ~1 µs per call alone exceeds
-the 10 µs budget of a whole call; a compiled loop costs ~10 ns per robot.
+built-in barriers' ``phi`` and ``sampled_sq_radius``, held to them by ``tests/ccbf_marl/test_kernels.py``
+and ``tests/test_backends.py``. Why compiled: at n = 8 numpy's per-call overhead alone exceeds a budget
+of 10 µs for the whole call.
 """
 
 from __future__ import annotations
@@ -21,7 +18,7 @@ import math
 
 import numpy as np
 
-from ccbf_marl import dynamics
+from ccbf_marl import dynamics, threads
 from ccbf_marl.barriers import builtin
 from ccbf_marl.solvers import CLIPPED, INFEASIBLE, INVALID_NOMINAL, OK, SHRINK
 
@@ -187,21 +184,31 @@ def _run(x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status
         out_flags[i, 1] = dv > 0.0 and st != INVALID_NOMINAL   # intervened
 
 
+def _run_blocks(blocks, x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status, out_est,
+                out_delta, out_flags):
+    """:func:`_run` on ``blocks`` contiguous blocks of rows, one per thread (:mod:`ccbf_marl.threads`)."""
+    size = -(-x.shape[0] // blocks)
+    for b in numba.prange(blocks):
+        r = slice(b * size, (b + 1) * size)
+        _run(x[r], w[r], phi[r], u[r], n, rho, gamma, dt, vmax, wmax, P, mode, out_u[r], out_status[r],
+             out_est[r], out_delta[r], out_flags[r])
+
+
 # the unicycle's formulas, the reference's own functions (compiled below): the filter predicts with
 # exactly the move the env's compiled step makes (envs.swarm_comm.world_kernels uses these too)
 arc, wrap_angle = dynamics.arc, dynamics.wrap_angle
 disc_phi, gaussian_log_failure = builtin.disc_phi, builtin.gaussian_log_failure   # the barriers' φ
 
 if numba is not None:
-    arc, wrap_angle = numba.njit(cache=True)(dynamics.arc), numba.njit(cache=True)(dynamics.wrap_angle)
-    disc_phi = numba.njit(cache=True)(builtin.disc_phi)
-    gaussian_log_failure = numba.njit(cache=True)(builtin.gaussian_log_failure)
-    _phi_k = numba.njit(cache=True)(_phi_k)
-    _outer_k = numba.njit(cache=True)(_outer_k)
-    _holds = numba.njit(cache=True)(_holds)
-    _continuous = numba.njit(cache=True)(_continuous)
-    _robot = numba.njit(cache=True)(_robot)
+    # (inlined: numba's calls between compiled functions are not inlined by default, and a call per robot
+    # and helper cost the loop several times its arithmetic)
+    inline = numba.njit(cache=True, inline="always")
+    arc, wrap_angle = inline(dynamics.arc), inline(dynamics.wrap_angle)
+    disc_phi, gaussian_log_failure = inline(builtin.disc_phi), inline(builtin.gaussian_log_failure)
+    _phi_k, _outer_k, _holds, _continuous, _robot = map(inline, (_phi_k, _outer_k, _holds, _continuous,
+                                                                 _robot))
     _run = numba.njit(cache=True)(_run)
+    _run_blocks = numba.njit(cache=True, parallel=True)(_run_blocks)
 
 
 def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, mode=SAMPLED, gamma=0.0):
@@ -227,10 +234,11 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, mode=S
     out_delta = np.empty(N)
     out_flags = np.empty((N, 2), dtype=np.bool_)
     # (writable: an env's poses may come as a read-only view, a type of its own to numba, compiled again)
-    _run(np.require(x, np.float64, ("C", "W")), np.ascontiguousarray(w, dtype=np.float64),
-         np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
-         float(n), float(rho), float(gamma), float(dt), float(vmax), float(wmax), params, int(mode), out_u,
-         out_status, out_est, out_delta, out_flags)
+    args = (np.require(x, np.float64, ("C", "W")), np.ascontiguousarray(w, dtype=np.float64),
+            np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
+            float(n), float(rho), float(gamma), float(dt), float(vmax), float(wmax), params, int(mode), out_u,
+            out_status, out_est, out_delta, out_flags)
+    threads.run(_run, _run_blocks, N, args)
     return out_u, out_status, out_est, out_delta, out_flags[:, 0], out_flags[:, 1]
 
 

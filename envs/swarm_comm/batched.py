@@ -207,11 +207,10 @@ class BatchedSwarmComm:
         cfg = self.config
         if self._compiled and type(self.dynamics) is Unicycle:
             # the compiled mirror of dynamics.step + rewards.total (world_kernels), in one pass
-            terms = world_kernels.advance(self.poses, u, self._frozen, cfg, self._advance_params,
-                                          self._d_goal, self._reached)
-            clipped, r = terms.clipped, terms.reward
-            self.poses = terms.poses
-            self._update(terms.pose_terms)
+            self.poses, terms, r, clipped = world_kernels.advance(self.poses, u, self._frozen, cfg,
+                                                                  self._advance_params, self._d_goal,
+                                                                  self._reached)
+            self._update(terms)
         else:
             u, clipped = self.dynamics.clip(u)
             d_prev = self._d_goal

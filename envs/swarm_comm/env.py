@@ -557,11 +557,10 @@ class SwarmCommEnv(ParallelEnv):
             self.faults.fail(self.num_moves, self.np_random)
         if self._compiled and type(self.dynamics) is Unicycle:
             # the compiled mirror of dynamics.step + rewards.total (world_kernels), in one pass
-            terms = world_kernels.advance(self._poses, u, self.faults.failed, cfg, self._advance_params,
-                                          self._d_goal, self._reached)
-            clipped, r = terms.clipped, terms.reward
-            self._poses = terms.poses
-            self._update(terms.pose_terms)
+            self._poses, terms, r, clipped = world_kernels.advance(self._poses, u, self.faults.failed, cfg,
+                                                                  self._advance_params, self._d_goal,
+                                                                  self._reached)
+            self._update(terms)
         else:
             u, clipped = self._clip(u)
             d_prev = self._d_goal

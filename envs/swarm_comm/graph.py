@@ -118,30 +118,33 @@ def k_nearest(positions: Positions, k: int, neighbour_range: float | None = None
 
 
 def _small(p: FloatArray, k: int, neighbour_range: float | None, compiled: bool):
-    """``(slots, mask, rel)`` ``(E, n, k[, 2])``, local indices, of ``E`` swarms ``(E, n, 2)`` by brute
-    force (compiled: its mirror)."""
+    """``(slots, mask, rel)`` ``(E, n, k[, 2])`` of ``E`` swarms ``(E, n, 2)`` by brute force (compiled:
+    its mirror); slots index the stacked rows ``e·n + j``."""
     E, n, _ = p.shape
     if compiled:
         slots, mask, rel = graph_kernels.knn_small(p, k, neighbour_range)
         return slots.astype(np.intp, copy=False), mask, rel
     if n > 1:
-        return _slots(*_brute(p, min(k, n - 1)), k, neighbour_range)
-    slots, _, rel = _slots(np.empty((E, n, 0), np.intp), np.empty((E, n, 0)), np.empty((E, n, 0, 2)), k, None)
-    return slots, np.zeros(slots.shape, dtype=bool), rel            # a lone robot: every slot masked
+        slots, mask, rel = _slots(*_brute(p, min(k, n - 1)), k, neighbour_range)
+    else:
+        slots, _, rel = _slots(np.empty((E, n, 0), np.intp), np.empty((E, n, 0)), np.empty((E, n, 0, 2)), k,
+                               None)
+        mask = np.zeros(slots.shape, dtype=bool)                    # a lone robot: every slot masked
+    return slots + (np.arange(E, dtype=np.intp) * n)[:, None, None], mask, rel
 
 
 def edges_from_slots(slots: IntArray, mask: BoolArray, compiled: bool = False) -> Edges:
     """``(E, 2)`` intp undirected edges ``(i, j)``, ``i < j``, unique, sorted lexicographically;
-    ``compiled``: the compiled mirror (:mod:`envs.swarm_comm.graph_kernels`)."""
+    ``compiled``: the compiled mirror (:mod:`envs.swarm_comm.graph_kernels`) for small swarms."""
     n = slots.shape[0]
     if n <= BRUTE_MAX:  # small swarms: a symmetric adjacency matrix beats sorting the pair codes
         return edges_from_slots_batched(slots, mask, n, compiled=compiled)
-    if compiled:
-        return graph_kernels.edges_large(slots, mask)
-    i = np.broadcast_to(np.arange(n, dtype=np.intp)[:, None], slots.shape)[mask]
-    j = slots[mask]
-    lo, hi = np.minimum(i, j).astype(np.int64), np.maximum(i, j).astype(np.int64)
-    code = np.unique(lo * n + hi)
+    keep = np.asarray(mask, dtype=bool).ravel()
+    i = np.repeat(np.arange(n, dtype=np.int64), slots.shape[1])[keep]
+    j = np.asarray(slots, dtype=np.int64).ravel()[keep]
+    # the pair codes, sorted, each once (np.unique's own steps without its overhead, ~2.5× faster at n = 1000)
+    code = np.sort(np.minimum(i, j) * n + np.maximum(i, j))
+    code = code[np.r_[True, code[1:] != code[:-1]]] if code.size else code
     return np.stack([code // n, code % n], axis=1).astype(np.intp)
 
 
@@ -155,17 +158,15 @@ def k_nearest_batched(positions: FloatArray, k: int, neighbour_range: float | No
     """
     p = np.asarray(positions, dtype=np.float64)
     E, n, _ = p.shape
-    offset = (np.arange(E, dtype=np.intp) * n)[:, None, None]
     if n > BRUTE_MAX:
         parts = [k_nearest(p[e], k, neighbour_range, compiled=compiled) for e in range(E)]
         if E == 1:  # one swarm: its local rows are the stacked rows
             return parts[0]
-        slots = np.stack([q.slots for q in parts]) + offset
+        slots = np.stack([q.slots for q in parts]) + (np.arange(E, dtype=np.intp) * n)[:, None, None]
         return Neighbours(slots.reshape(E * n, k), np.concatenate([q.mask for q in parts]),
                           np.concatenate([q.rel for q in parts]))
     slots, mask, rel = _small(p, k, neighbour_range, compiled)
-    return Neighbours((slots + offset).astype(np.intp).reshape(E * n, k), mask.reshape(E * n, k),
-                      rel.reshape(E * n, k, 2))
+    return Neighbours(slots.reshape(E * n, k), mask.reshape(E * n, k), rel.reshape(E * n, k, 2))
 
 
 def edges_from_slots_batched(slots: IntArray, mask: BoolArray, n: int, compiled: bool = False) -> Edges:
@@ -178,9 +179,9 @@ def edges_from_slots_batched(slots: IntArray, mask: BoolArray, n: int, compiled:
     E = rows // n
     if n > BRUTE_MAX:
         return edges_from_slots(slots, mask, compiled=compiled)
-    local = (slots - (np.arange(rows, dtype=np.intp) // n * n)[:, None]).reshape(E, n, -1)
     if compiled:
-        return graph_kernels.edges_small(local, mask.reshape(E, n, -1))
+        return graph_kernels.edges_small(slots.reshape(E, n, -1), mask.reshape(E, n, -1))
+    local = (slots - (np.arange(rows, dtype=np.intp) // n * n)[:, None]).reshape(E, n, -1)
     adj = np.zeros((E, n, n), dtype=bool)
     adj[np.arange(E)[:, None, None], np.arange(n)[None, :, None], local] = mask.reshape(E, n, -1)
     adj |= adj.transpose(0, 2, 1)

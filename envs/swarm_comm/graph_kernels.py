@@ -1,12 +1,12 @@
 """Compiled k-nearest-neighbour selection and edge extraction: the numba backend's mirror (docs/design.md §4)
-of :func:`envs.swarm_comm.graph.k_nearest` and :func:`~envs.swarm_comm.graph.edges_from_slots_batched`.
+of :func:`envs.swarm_comm.graph.k_nearest` and :func:`~envs.swarm_comm.graph.edges_from_slots_batched`
+(one large swarm's edges are numpy's: :func:`~envs.swarm_comm.graph.edges_from_slots`).
 
 Both searches select each robot's k nearest by the key ``(squared distance, index)``, the order of the
 reference's stable argsort, with the reference's distance formula (:func:`_insert`, :func:`_fill`):
 
 * :func:`knn_small` (n ≤ ``BRUTE_MAX`` = 64, often thousands of copies in training): every pair;
-  :func:`edges_small` reads the undirected union off an adjacency matrix (:func:`edges_large`, for one
-  large swarm, buckets the pairs by their ends instead).
+  :func:`edges_small` reads the undirected union off an adjacency matrix.
 * :func:`knn_grid` (one large swarm): a cell grid over the bounding box (uniform lines, or the
   coordinates' quantiles for a clumped swarm), searched in square rings of cells around the robot's own
   until the k-th distance is inside the searched block. Why hand-written: at n = 1000, k = 3 scipy's
@@ -22,6 +22,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from ccbf_marl import threads
 
 try:
     import numba
@@ -53,39 +55,40 @@ def _insert(best_d, best_j, cnt, k_eff, d, j):
     return cnt
 
 
-def _fill(p, i, k, cnt, r2, best_d, best_j, slots, mask, rel):
-    """Robot i's slots from its top ``cnt`` candidates: beyond the range (``r2 ≥ 0``) or past them the
-    slot holds the robot itself, masked, with a zero offset."""
+def _fill(p, i, k, cnt, r2, best_d, best_j, slots, mask, rel, row0):
+    """Robot i's slots (as rows ``row0 + j`` of the caller's stack) from its top ``cnt`` candidates: beyond
+    the range (``r2 ≥ 0``) or past them the slot holds the robot itself, masked, with a zero offset."""
     for s in range(k):
         if s < cnt and (r2 < 0.0 or best_d[s] <= r2):
             j = best_j[s]
-            slots[i, s] = j
+            slots[i, s] = row0 + j
             mask[i, s] = True
             rel[i, s, 0] = p[j, 0] - p[i, 0]
             rel[i, s, 1] = p[j, 1] - p[i, 1]
         else:
-            slots[i, s] = i
+            slots[i, s] = row0 + i
             mask[i, s] = False
             rel[i, s, 0] = 0.0
             rel[i, s, 1] = 0.0
 
 
-def _knn(p, k, r2, slots, mask, rel):
-    """``p`` ``(E, n, 2)``; fills ``slots`` (local indices), ``mask`` and ``rel`` ``(E, n, k[, 2])`` by
-    brute force. ``r2 < 0`` means no range cut."""
+def _knn(p, k, r2, e0, slots, mask, rel):
+    """``p`` ``(E, n, 2)``, swarms ``e0…e0 + E − 1`` of a stack; fills ``slots`` (stacked-row indices
+    ``e·n + j``), ``mask`` and ``rel`` ``(E, n, k[, 2])`` by brute force. ``r2 < 0`` means no range cut."""
     E, n = p.shape[0], p.shape[1]
     k_eff = min(k, n - 1)
     best_d = np.empty(max(k_eff, 1))
     best_j = np.empty(max(k_eff, 1), dtype=np.int64)
     for e in range(E):
-        pe, se, me, re = p[e], slots[e], mask[e], rel[e]
+        pe = p[e]
         for i in range(n):
+            xi, yi = pe[i, 0], pe[i, 1]
             cnt = 0
             for j in range(n):
                 if j == i:
                     continue
-                dx = pe[j, 0] - pe[i, 0]
-                dy = pe[j, 1] - pe[i, 1]
+                dx = pe[j, 0] - xi
+                dy = pe[j, 1] - yi
                 d = dx * dx + dy * dy
                 # _insert for candidates in increasing j (an equal distance keeps the lower index), which
                 # needs no index comparison (measurably faster at 1024 × 8 than calling _insert)
@@ -102,12 +105,20 @@ def _knn(p, k, r2, slots, mask, rel):
                     pos -= 1
                 best_d[pos] = d
                 best_j[pos] = j
-            _fill(pe, i, k, cnt, r2, best_d, best_j, se, me, re)
+            _fill(pe, i, k, cnt, r2, best_d, best_j, slots[e], mask[e], rel[e], (e0 + e) * n)
+
+
+def _knn_blocks(blocks, p, k, r2, e0, slots, mask, rel):
+    """:func:`_knn` on ``blocks`` contiguous blocks of swarms, one per thread (:mod:`ccbf_marl.threads`)."""
+    size = -(-p.shape[0] // blocks)
+    for b in numba.prange(blocks):
+        r = slice(b * size, (b + 1) * size)
+        _knn(p[r], k, r2, e0 + b * size, slots[r], mask[r], rel[r])
 
 
 def _edges(slots, mask, out):
-    """Undirected edges of ``E`` stacked swarms from local ``slots``/``mask`` ``(E, n, k)`` into ``out``
-    ``(E·n·k, 2)`` (stacked-row indices, ``i < j``, unique, lexicographic); returns how many."""
+    """Undirected edges of ``E`` stacked swarms from ``slots``/``mask`` ``(E, n, k)`` (stacked-row indices)
+    into ``out`` ``(E·n·k, 2)`` (stacked-row indices, ``i < j``, unique, lexicographic); returns how many."""
     E, n, k = slots.shape
     adj = np.zeros((n, n), dtype=np.bool_)
     m = 0
@@ -116,7 +127,7 @@ def _edges(slots, mask, out):
         for i in range(n):
             for s in range(k):
                 if mask[e, i, s]:
-                    j = slots[e, i, s]
+                    j = slots[e, i, s] - e * n
                     adj[i, j] = True
                     adj[j, i] = True
         for i in range(n):
@@ -126,65 +137,6 @@ def _edges(slots, mask, out):
                     out[m, 1] = e * n + j
                     m += 1
     return m
-
-
-def _edges_large(slots, mask, out):
-    """Undirected edges of one swarm from ``slots``/``mask`` ``(n, k)`` into ``out`` ``(n·k, 2)``:
-    ``(lo, hi)`` unique and lexicographic — what ``np.unique`` of the pair codes gives — in O(n·k) with
-    two counting sorts instead of a comparison sort: the pairs are bucketed by ``hi``; walking the
-    ``hi`` in ascending order and appending each pair to its ``lo``'s bucket leaves every ``lo`` bucket
-    sorted, with duplicates adjacent, so one branch-free pass emits them. Returns the edge count, or
-    −1 if a slot is out of ``[0, n)``."""
-    n, k = slots.shape
-    sf = slots.ravel()
-    mf = mask.ravel()
-    lo_a = np.empty(n * k, dtype=np.uint64)
-    hi_a = np.empty(n * k, dtype=np.uint64)
-    by_hi = np.zeros(n + 1, dtype=np.int64)
-    by_lo = np.zeros(n + 1, dtype=np.int64)
-    u1 = np.uint64(1)
-    npair = np.uint64(0)
-    t = np.uint64(0)
-    for i in range(n):
-        for _ in range(k):
-            if mf[t]:
-                j = sf[t]
-                if j < 0 or j >= n:
-                    return -1
-                a = np.uint64(min(i, j))
-                b = np.uint64(max(i, j))
-                lo_a[npair] = a
-                hi_a[npair] = b
-                by_lo[a + u1] += 1
-                by_hi[b + u1] += 1
-                npair += u1
-            t += u1
-    for i in range(n):
-        by_hi[i + 1] += by_hi[i]
-        by_lo[i + 1] += by_lo[i]
-    lo_of = np.empty(npair, dtype=np.uint64)        # the lo ends, grouped by hi
-    fill = by_hi[:n].astype(np.uint64)
-    for t in range(npair):
-        b = hi_a[t]
-        lo_of[fill[b]] = lo_a[t]
-        fill[b] += u1
-    hi_of = np.empty(npair, dtype=np.int64)         # the hi ends, grouped by lo, ascending
-    fill = by_lo[:n].astype(np.uint64)
-    for h in range(n):
-        for t in range(np.uint64(by_hi[h]), np.uint64(by_hi[h + 1])):
-            a = lo_of[t]
-            hi_of[fill[a]] = h
-            fill[a] += u1
-    m = np.uint64(0)
-    for lo in range(n):
-        prev = -1
-        for t in range(np.uint64(by_lo[lo]), np.uint64(by_lo[lo + 1])):
-            h = hi_of[t]
-            out[m, 0] = lo
-            out[m, 1] = h
-            m += np.uint64(h != prev)
-            prev = h
-    return np.int64(m)
 
 
 def _lines(v, g, quantile):
@@ -203,9 +155,10 @@ def _lines(v, g, quantile):
     return lines
 
 
-def _knn_grid(p, k, r2, ppc, give_up, slots, mask, rel):
+def _knn_grid(p, k, r2, ppc, give_up, blocks, slots, mask, rel):
     """The ring search on a grid (module docstring): uniform lines, or quantile lines where a uniform cell
-    holds more than ``give_up·ppc`` robots; False (nothing filled) where both do."""
+    holds more than ``give_up·ppc`` robots; False (nothing filled) where both do. The robots are searched
+    in ``blocks`` contiguous blocks, one per thread (:mod:`ccbf_marl.threads`)."""
     n = p.shape[0]
     k_eff = min(k, n - 1)
     wx, wy = p[:, 0].max() - p[:, 0].min(), p[:, 1].max() - p[:, 1].min()
@@ -230,32 +183,34 @@ def _knn_grid(p, k, r2, ppc, give_up, slots, mask, rel):
     for i in range(n):
         items[fill[cell[i]]] = i
         fill[cell[i]] += 1
-    best_d = np.empty(max(k_eff, 1))
-    best_j = np.empty(max(k_eff, 1), dtype=np.int64)
-    for i in range(n):
-        cx, cy = cell[i] % gx, cell[i] // gx
-        cnt, r = 0, 0
-        while True:
-            for qy in range(max(cy - r, 0), min(cy + r, gy - 1) + 1):
-                edge_row = qy == cy - r or qy == cy + r
-                for qx in range(max(cx - r, 0), min(cx + r, gx - 1) + 1):
-                    if not (edge_row or qx == cx - r or qx == cx + r):
-                        continue                           # inside the ring: searched already
-                    c = qy * gx + qx
-                    for t in range(start[c], start[c + 1]):
-                        j = items[t]
-                        if j != i:
-                            dx = p[j, 0] - p[i, 0]
-                            dy = p[j, 1] - p[i, 1]
-                            cnt = _insert(best_d, best_j, cnt, k_eff, dx * dx + dy * dy, j)
-            # a robot beyond the block of rings 0…r is at least as far as the block's nearest edge line
-            b = min(p[i, 0] - bx[max(cx - r, 0)], bx[min(cx + r + 1, gx)] - p[i, 0],
-                    p[i, 1] - by[max(cy - r, 0)], by[min(cy + r + 1, gy)] - p[i, 1]) * (1.0 - SLACK)
-            b2 = b * b
-            if b == math.inf or (cnt == k_eff and best_d[k_eff - 1] < b2) or (r2 >= 0.0 and r2 < b2):
-                break
-            r += 1
-        _fill(p, i, k, cnt, r2, best_d, best_j, slots, mask, rel)
+    size = -(-n // blocks)
+    for blk in numba.prange(blocks):
+        best_d = np.empty(max(k_eff, 1))
+        best_j = np.empty(max(k_eff, 1), dtype=np.int64)
+        for i in range(blk * size, min((blk + 1) * size, n)):
+            cx, cy = cell[i] % gx, cell[i] // gx
+            cnt, r = 0, 0
+            while True:
+                for qy in range(max(cy - r, 0), min(cy + r, gy - 1) + 1):
+                    edge_row = qy == cy - r or qy == cy + r
+                    for qx in range(max(cx - r, 0), min(cx + r, gx - 1) + 1):
+                        if not (edge_row or qx == cx - r or qx == cx + r):
+                            continue                       # inside the ring: searched already
+                        c = qy * gx + qx
+                        for t in range(start[c], start[c + 1]):
+                            j = items[t]
+                            if j != i:
+                                dx = p[j, 0] - p[i, 0]
+                                dy = p[j, 1] - p[i, 1]
+                                cnt = _insert(best_d, best_j, cnt, k_eff, dx * dx + dy * dy, j)
+                # a robot beyond the block of rings 0…r is at least as far as the block's nearest edge line
+                b = min(p[i, 0] - bx[max(cx - r, 0)], bx[min(cx + r + 1, gx)] - p[i, 0],
+                        p[i, 1] - by[max(cy - r, 0)], by[min(cy + r + 1, gy)] - p[i, 1]) * (1.0 - SLACK)
+                b2 = b * b
+                if b == math.inf or (cnt == k_eff and best_d[k_eff - 1] < b2) or (r2 >= 0.0 and r2 < b2):
+                    break
+                r += 1
+            _fill(p, i, k, cnt, r2, best_d, best_j, slots, mask, rel, 0)
     return True
 
 
@@ -265,12 +220,12 @@ if HAVE_NUMBA:
     _insert = numba.njit(cache=True, inline="always")(_insert)
     _fill = numba.njit(cache=True, inline="always")(_fill)
     _knn, _edges = numba.njit(cache=True)(_knn), numba.njit(cache=True)(_edges)
-    _lines, _knn_grid = numba.njit(cache=True)(_lines), numba.njit(cache=True)(_knn_grid)
-    _edges_large = numba.njit(cache=True)(_edges_large)
+    _knn_blocks = numba.njit(cache=True, parallel=True)(_knn_blocks)
+    _lines, _knn_grid = numba.njit(cache=True)(_lines), numba.njit(cache=True, parallel=True)(_knn_grid)
 
 
 def edges_small(slots: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """``(E', 2)`` intp edges for local ``slots``/``mask`` ``(E, n, k)`` of stacked swarms."""
+    """``(E', 2)`` intp edges for ``slots``/``mask`` ``(E, n, k)`` of stacked swarms (stacked-row indices)."""
     E, n, k = slots.shape
     out = np.empty((E * n * k, 2), dtype=np.intp)
     m = _edges(np.ascontiguousarray(slots, dtype=np.int64), np.ascontiguousarray(mask), out)
@@ -283,10 +238,12 @@ def _buffers(shape: tuple[int, ...], k: int):
 
 
 def knn_small(p: np.ndarray, k: int, neighbour_range: float | None):
-    """``(slots (E, n, k) local int64, mask (E, n, k), rel (E, n, k, 2))`` for ``p`` ``(E, n, 2)``."""
+    """``(slots (E, n, k) int64 stacked-row indices e·n + j, mask (E, n, k), rel (E, n, k, 2))`` for ``p``
+    ``(E, n, 2)``."""
     p = np.ascontiguousarray(p, dtype=np.float64)
     slots, mask, rel = _buffers(p.shape[:2], k)
-    _knn(p, int(k), -1.0 if neighbour_range is None else float(neighbour_range) ** 2, slots, mask, rel)
+    r2 = -1.0 if neighbour_range is None else float(neighbour_range) ** 2
+    threads.run(_knn, _knn_blocks, p.shape[0] * p.shape[1], (p, int(k), r2, 0, slots, mask, rel))
     return slots, mask, rel
 
 
@@ -300,19 +257,9 @@ def knn_grid(p: np.ndarray, k: int, neighbour_range: float | None, points_per_ce
         raise ValueError("positions must be finite (no nan or inf)")
     slots, mask, rel = _buffers(p.shape[:1], k)
     r2 = -1.0 if neighbour_range is None else float(neighbour_range) ** 2
-    if not _knn_grid(p, int(k), r2, float(points_per_cell), float(give_up), slots, mask, rel):
+    blocks = threads.blocks(p.shape[0])
+    if not _knn_grid(p, int(k), r2, float(points_per_cell), float(give_up), blocks, slots, mask, rel):
         return None
+    if blocks > 1:
+        threads.launched()
     return slots, mask, rel
-
-
-def edges_large(slots: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """``(E, 2)`` intp edges ``i < j`` (unique, lexicographic) of one swarm's ``slots``/``mask`` ``(n, k)``:
-    the ``np.unique`` pair-code result of :func:`envs.swarm_comm.graph.edges_from_slots`, by bucketing
-    instead of sorting (the sort of ``np.unique`` was a large part of the shielded n = 1000 step)."""
-    n, k = slots.shape
-    out = np.empty((n * k, 2), dtype=np.intp)
-    m = _edges_large(np.ascontiguousarray(slots, dtype=np.int64), np.ascontiguousarray(mask, dtype=np.bool_),
-                     out)
-    if m < 0:
-        raise ValueError(f"slots must lie in [0, {n})")
-    return out[:m]

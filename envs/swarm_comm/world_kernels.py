@@ -1,8 +1,6 @@
-"""Compiled per-robot passes of the ``swarm_comm_v0`` step (numba, optional: ``pip install ccbf-marl[fast]``).
-
-The numpy step of the env makes some forty small array calls (clip, the arc, the pose terms, three reward
-terms, the observation layout). Each costs ~1 µs of overhead at n = 8 and touches memory once per call at
-E·n = 8192, so together they dominated the batched step. Two loops do the same robot by robot:
+"""Compiled per-robot passes of the ``swarm_comm_v0`` step (numba, optional: ``pip install ccbf-marl[fast]``):
+the numpy step's forty-odd small array calls, each with its overhead at n = 8 and its own pass over memory
+at E·n = 8192, as two loops:
 
 * :func:`advance` — clip the action, move on the exact arc, then the pose terms (``cos θ``, ``sin θ``, the
   distance to the goal, the base-station link) and the three reward terms;
@@ -12,9 +10,8 @@ E·n = 8192, so together they dominated the batched step. Two loops do the same 
 They are the numba backend's mirror (docs/design.md §4) of :meth:`ccbf_marl.dynamics.Unicycle.clip` and
 ``step``, :func:`envs.swarm_comm.world.pose_terms`, :func:`envs.swarm_comm.rewards.total` and
 :func:`envs.swarm_comm.observations.observe_all`; ``tests/envs/test_world_kernels.py`` and
-``tests/test_backends.py`` hold them to those (within 1e-10, not bit for bit). The arc is the one the
-compiled filter of :mod:`ccbf_marl.kernels` predicts with. Unicycle only: the single integrator keeps the
-numpy path.
+``tests/test_backends.py`` hold them to those (within 1e-10). The arc is the one the compiled filter
+predicts with. Unicycle only: the single integrator keeps the numpy path.
 """
 
 from __future__ import annotations
@@ -23,6 +20,7 @@ import math
 
 import numpy as np
 
+from ccbf_marl import threads
 from ccbf_marl.kernels import arc, wrap_angle  # the reference's formulas (ccbf_marl.dynamics), compiled
 from envs.swarm_comm import rewards, world
 from envs.swarm_comm.world import link_status
@@ -99,28 +97,30 @@ def _observe(poses, cos, sin, goal, base, link, rel, mask, clip, out):
         obs_row(out, i, poses[i, 0], poses[i, 1], cos[i], sin[i], goal, base, link[i], rel, mask, clip)
 
 
+def _advance_blocks(blocks, poses, u, frozen, d_prev, reached, P, out_poses, out_f, out_b):
+    """:func:`_advance` on ``blocks`` contiguous blocks of rows, one per thread (:mod:`ccbf_marl.threads`)."""
+    size = -(-poses.shape[0] // blocks)
+    for b in numba.prange(blocks):
+        r = slice(b * size, (b + 1) * size)
+        _advance(poses[r], u[r], frozen[r], d_prev[r], reached[r], P, out_poses[r], out_f[:, r], out_b[:, r])
+
+
+def _observe_blocks(blocks, poses, cos, sin, goal, base, link, rel, mask, clip, out):
+    """:func:`_observe` on ``blocks`` contiguous blocks of rows, one per thread."""
+    size = -(-poses.shape[0] // blocks)
+    for b in numba.prange(blocks):
+        r = slice(b * size, (b + 1) * size)
+        _observe(poses[r], cos[r], sin[r], goal, base, link[r], rel[r], mask[r], clip, out[r])
+
+
 if HAVE_NUMBA:
-    to_robot_frame = numba.njit(cache=True)(world.to_robot_frame)
-    progress, arrival = numba.njit(cache=True)(rewards.progress), numba.njit(cache=True)(rewards.arrival)
-    effort2 = numba.njit(cache=True)(rewards.effort2)
-    score, obs_row = numba.njit(cache=True)(score), numba.njit(cache=True)(obs_row)
+    inline = numba.njit(cache=True, inline="always")   # (why inlined: ccbf_marl.kernels)
+    to_robot_frame, progress = inline(world.to_robot_frame), inline(rewards.progress)
+    arrival, effort2 = inline(rewards.arrival), inline(rewards.effort2)
+    score, obs_row = inline(score), inline(obs_row)
     _advance, _observe = numba.njit(cache=True)(_advance), numba.njit(cache=True)(_observe)
-
-
-class StepTerms:
-    """What :func:`advance` computes for all rows (arrays, ``(N,)`` unless noted)."""
-
-    __slots__ = ("clipped", "cos_sin", "d_goal", "in_range", "link", "poses", "reward", "sq_base")
-
-    def __init__(self, poses, cos_sin, d_goal, in_range, link, reward, clipped, sq_base) -> None:
-        self.poses, self.cos_sin, self.d_goal = poses, cos_sin, d_goal
-        self.in_range, self.link, self.reward, self.clipped = in_range, link, reward, clipped
-        self.sq_base = sq_base
-
-    @property
-    def pose_terms(self) -> tuple:
-        """The terms in the order of :func:`envs.swarm_comm.world.pose_terms`."""
-        return self.cos_sin, self.d_goal, self.in_range, self.link, self.sq_base
+    _advance_blocks = numba.njit(cache=True, parallel=True)(_advance_blocks)
+    _observe_blocks = numba.njit(cache=True, parallel=True)(_observe_blocks)
 
 
 def advance_params(cfg, goal, base) -> np.ndarray:
@@ -130,8 +130,10 @@ def advance_params(cfg, goal, base) -> np.ndarray:
                      cfg.effort_coef, goal[0], goal[1], base[0], base[1]], dtype=np.float64)
 
 
-def advance(poses, u, frozen, cfg, params, d_prev, reached) -> StepTerms:
-    """Clip, move and score every row in one pass (unicycle; module docstring).
+def advance(poses, u, frozen, cfg, params, d_prev, reached) -> tuple:
+    """Clip, move and score every row in one pass (unicycle; module docstring). Returns ``(poses⁺, the
+    terms of :func:`envs.swarm_comm.world.pose_terms` in its order, reward, clipped)``, arrays ``(N,)``
+    but the poses ``(N, 3)``.
 
     Args:
         poses: ``(N, 3)`` poses; u: ``(N, 2)`` finite actions (clipped here); frozen: ``(N,)`` bool, rows
@@ -142,18 +144,16 @@ def advance(poses, u, frozen, cfg, params, d_prev, reached) -> StepTerms:
             paid the arrival bonus; updated in place.
     """
     N = poses.shape[0]
-    out_poses, out_f, out_b = np.empty((N, 3)), np.empty((6, N)), np.empty((2, N), dtype=np.bool_)
-    _advance(poses, u, frozen, d_prev, reached, params, out_poses, out_f, out_b)
-    out = StepTerms(out_poses, (out_f[0], out_f[1]), out_f[2], out_b[0], out_f[3], out_f[4], out_b[1],
-                    out_f[5])
-    if cfg.comm_model != "disk":
-        # numpy's vectorised exp may differ from libm's by an ulp; taking numpy's here keeps the link
-        # bit-identical to the numpy path (world.link_status), which the requirement and the cost read
-        out.in_range, out.link = link_status(out.sq_base, cfg)
-    return out
+    out_poses, f, b = np.empty((N, 3)), np.empty((6, N)), np.empty((2, N), dtype=np.bool_)
+    threads.run(_advance, _advance_blocks, N, (poses, u, frozen, d_prev, reached, params, out_poses, f, b))
+    # (probability model: numpy's vectorised exp may differ from libm's by an ulp; taking numpy's keeps the
+    # link bit-identical to the numpy path, world.link_status, which the requirement and the cost read)
+    in_range, link = (b[0], f[3]) if cfg.comm_model == "disk" else link_status(f[5], cfg)
+    return out_poses, ((f[0], f[1]), f[2], in_range, link, f[5]), f[4], b[1]
 
 
 def observe(poses, cos_sin, goal, base, link, nb, obs_clip, out) -> np.ndarray:
     """Fill ``out[:, :7 + 3k]`` (float32, possibly wider) with the observations; returns ``out``."""
-    _observe(poses, cos_sin[0], cos_sin[1], goal, base, link, nb.rel, nb.mask, float(obs_clip), out)
+    threads.run(_observe, _observe_blocks, poses.shape[0],
+                (poses, cos_sin[0], cos_sin[1], goal, base, link, nb.rel, nb.mask, float(obs_clip), out))
     return out

@@ -29,14 +29,16 @@ def test_knn_kernel_equals_the_numpy_brute_force():
         if trial % 4 == 0:
             p = np.round(p * 4) / 4                            # exact ties and coincident robots
         cut = None if trial % 2 else 0.3
-        slots, mask, rel = graph_kernels.knn_small(p, k, cut)
+        slots, mask, rel = graph_kernels.knn_small(p, k, cut)      # slots index the stacked rows e·n + j
+        every = []
         for e in range(E):
             ref = k_nearest(p[e], k, cut, method="brute")
-            np.testing.assert_array_equal(slots[e], ref.slots)
+            np.testing.assert_array_equal(slots[e] - e * n, ref.slots)
             np.testing.assert_array_equal(mask[e], ref.mask)
             np.testing.assert_array_equal(rel[e], ref.rel)
-            got = graph_kernels.edges_small(slots[e][None], mask[e][None])
-            np.testing.assert_array_equal(got, _numpy_edges(ref.slots, ref.mask))
+            every.append(_numpy_edges(ref.slots, ref.mask) + e * n)
+        got = graph_kernels.edges_small(slots, mask)                # all swarms at once, stacked rows
+        np.testing.assert_array_equal(got, np.concatenate(every).reshape(-1, 2))
 
 
 def _swarm(rng, n, kind):
@@ -124,15 +126,3 @@ def test_auto_dispatch_takes_the_grid_above_brute_max_with_the_same_graph():
     p[5, 1] = np.nan                                        # like the KD-tree: finite positions only
     with pytest.raises(ValueError, match="finite"):
         graph_kernels.knn_grid(p, 3, None)
-
-
-def test_large_edges_equal_np_unique_for_any_slots():
-    rng = np.random.default_rng(6)
-    for _ in range(100):                                    # arbitrary slots: self-loops, repeats, masks
-        n, k = int(rng.integers(1, 400)), int(rng.integers(0, 9))
-        slots, mask = rng.integers(0, n, (n, k)), rng.uniform(size=(n, k)) < 0.7
-        got = graph_kernels.edges_large(slots, mask)
-        assert got.dtype == np.intp
-        np.testing.assert_array_equal(got, _numpy_edges(slots, mask))
-    with pytest.raises(ValueError, match="slots must lie"):
-        graph_kernels.edges_large(np.full((80, 2), 80), np.ones((80, 2), dtype=bool))

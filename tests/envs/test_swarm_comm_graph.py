@@ -95,3 +95,16 @@ def test_env_graph_matches_observation_and_scales_to_1000():
     np.testing.assert_array_equal(env.neighbour_slots, nb.slots)
     mask_obs = np.stack([obs[a] for a in env.agents])[:, 7 + 6:]
     np.testing.assert_array_equal(mask_obs, env.neighbour_mask.astype(np.float32))
+
+
+def test_large_edges_equal_np_unique_for_any_slots():
+    rng = np.random.default_rng(6)
+    for _ in range(100):                                    # arbitrary slots: self-loops, repeats, masks
+        n, k = int(rng.integers(65, 400)), int(rng.integers(0, 9))
+        slots, mask = rng.integers(0, n, (n, k)), rng.uniform(size=(n, k)) < 0.7
+        got = edges_from_slots(slots, mask)
+        i = np.broadcast_to(np.arange(n)[:, None], slots.shape)[mask]     # np.unique of the pair codes
+        code = np.unique(np.minimum(i, slots[mask]).astype(np.int64) * n + np.maximum(i, slots[mask]))
+        want = np.stack([code // n, code % n], axis=1)
+        assert got.dtype == np.intp
+        np.testing.assert_array_equal(got, want)

@@ -46,12 +46,13 @@ def test_advance_equals_the_numpy_step(comm_model):
     want = _numpy_step(p, u, frozen, cfg, goal, base, d_prev, reached)
     got_reached = reached.copy()
     params = wk.advance_params(cfg, goal, base)
-    t = wk.advance(p, u, frozen, cfg, params, d_prev, got_reached)
-    got = (t.poses, t.cos_sin, t.d_goal, t.in_range, t.link, t.reward, t.clipped, got_reached, t.sq_base)
+    poses, (cos_sin, d_goal, in_range, link, sq_base), reward, clipped = wk.advance(p, u, frozen, cfg, params,
+                                                                                   d_prev, got_reached)
+    got = (poses, cos_sin, d_goal, in_range, link, reward, clipped, got_reached, sq_base)
     names = ("poses", "cos_sin", "d_goal", "in_range", "link", "reward", "clipped", "reached", "sq_base")
     for name, a, b in zip(names, got, want, strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-12, err_msg=name)
-    assert t.clipped.any() and not t.clipped.all() and (got_reached & ~reached).any()
+    assert clipped.any() and not clipped.all() and (got_reached & ~reached).any()
 
 
 def test_observe_equals_the_numpy_layout():
