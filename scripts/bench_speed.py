@@ -228,6 +228,23 @@ def array_rate(n_envs: int, n_robots: int, shield: str, seconds: float, seed: in
     return run(seconds), slots
 
 
+def threads_vs_one(n_envs: int, seed: int):
+    """Two :func:`array_stepper` runs of ``SwarmVecEnv`` E × 8 sampled: numba's threads
+    (:mod:`ccbf_marl.threads`), and the same loops on one thread."""
+    from ccbf_marl import threads
+
+    run, _ = array_stepper(n_envs, 8, "sampled", seed)
+
+    def one_thread(seconds: float) -> float:
+        was, threads._state["off"] = threads._state["off"], True
+        try:
+            return run(seconds)
+        finally:
+            threads._state["off"] = was
+
+    return run, one_thread
+
+
 def paired(a, b, seconds: float, rounds: int) -> dict:
     """Steps/s of two steppers' ``run`` (:func:`dict_stepper`, :func:`array_stepper`) timed in turn,
     ``rounds`` times ``seconds / rounds`` each, so that a change of the machine's speed during the run
@@ -616,6 +633,8 @@ def main(argv=None) -> dict:
         pairs["vs_mpe"] = paired(dict_stepper(lambda: make_dict_env(10, "sampled"), args.seed)[0],
                                  dict_stepper(lambda: spread.parallel_env(N=10, continuous_actions=True),
                                               args.seed)[0], secs, args.pair_rounds)
+    if args.batch:   # what the threads buy (ccbf_marl.threads): the largest batch, threads vs one thread
+        pairs["threads"] = paired(*threads_vs_one(max(args.batch), args.seed), secs, args.pair_rounds)
     lap("pairs")
     agreement = []
     if args.filter_sizes:
@@ -690,7 +709,9 @@ def main(argv=None) -> dict:
               f"{on['iteration_s'] / off['iteration_s']:.3f}, numpy/numba backend = "
               f"{comp['iteration_s'] / on['iteration_s']:.3f}")
 
-    for key, label in (("vs_mpe", "shielded dict n=10 / MPE2 N=10 steps/s"),):
+    for key, label in (("vs_mpe", "shielded dict n=10 / MPE2 N=10 steps/s"),
+                       ("threads", f"SwarmVecEnv {max(args.batch, default=0)} x 8 sampled, threads / one "
+                                   "thread steps/s")):
         if key in pairs:
             print(f"  interleaved ({args.pair_rounds} rounds, median of per-round ratios): {label} = "
                   f"{pairs[key]['ratio']:.2f}x")

@@ -20,7 +20,7 @@ pytestmark = pytest.mark.skipif(not HAVE_NUMBA, reason="threads are the compiled
 def _rollout(n_envs: int, n_robots: int, off: bool, steps: int = 30):
     from agents.vec_env import SwarmVecEnv
 
-    threads._state["off"] = off
+    was, threads._state["off"] = threads._state["off"], off
     try:
         venv = SwarmVecEnv(n_envs=n_envs, n_robots=n_robots, shield="sampled", seed=3, backend="numba")
         obs = [venv.reset()]
@@ -33,7 +33,7 @@ def _rollout(n_envs: int, n_robots: int, off: bool, steps: int = 30):
             out.append((o, r, d, venv.last.u, venv.last.status, venv.world.poses.copy()))
         return obs, out
     finally:
-        threads._state["off"] = False
+        threads._state["off"] = was
 
 
 # batched copies (k-NN by brute force), and one swarm (the grid)
@@ -52,11 +52,11 @@ def test_threaded_rollout_equals_the_serial_one_exactly(shape):
 
 def test_blocks_serial_below_the_threshold_and_when_switched_off():
     assert threads.blocks(threads.MIN_ROWS - 1) == 1
-    threads._state["off"] = True
+    was, threads._state["off"] = threads._state["off"], True
     try:
         assert threads.blocks(10**6) == 1
     finally:
-        threads._state["off"] = False
+        threads._state["off"] = was
     code = "from ccbf_marl import threads; print(threads.blocks(10**6))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**os.environ, "CCBF_THREADS": "0"})
