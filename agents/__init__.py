@@ -11,7 +11,7 @@ import importlib
 from typing import Any
 
 from agents.base import ArrayPolicy, Policy
-from agents.heuristic import GoToGoal
+from agents.heuristic import GoToGoal, TransferGoToGoal
 from agents.simple import AdversarialPolicy, RandomPolicy
 
 _LAZY = {"SB3Policy": "agents.learned", "SwarmVecEnv": "agents.vec_env",
@@ -19,7 +19,7 @@ _LAZY = {"SB3Policy": "agents.learned", "SwarmVecEnv": "agents.vec_env",
          "train": "agents.training"}
 
 __all__ = ["AdversarialPolicy", "ArrayPolicy", "GoToGoal", "Policy", "RandomPolicy", "SB3Policy",
-           "ShieldMetricsCallback", "SwarmVecEnv", "TrainConfig", "train"]
+           "ShieldMetricsCallback", "SwarmVecEnv", "TrainConfig", "TransferGoToGoal", "train"]
 
 
 def __getattr__(name: str) -> Any:

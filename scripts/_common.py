@@ -33,8 +33,8 @@ from ccbf_marl import CCBFShield, ConfigError, GuaranteeWarning  # noqa: E402
 from envs import swarm_comm_v0  # noqa: E402
 
 DEFAULT_PPO = ROOT / "agents" / "pretrained" / "ppo_swarm.zip"
-BUILTIN_POLICIES = {"goto": agents.GoToGoal, "random": agents.RandomPolicy,
-                    "adversarial": agents.AdversarialPolicy}
+BUILTIN_POLICIES = {"goto": agents.GoToGoal, "transfer": agents.TransferGoToGoal,
+                    "random": agents.RandomPolicy, "adversarial": agents.AdversarialPolicy}
 
 
 # -- argument validators -----------------------------------------------------------------------------
@@ -321,13 +321,14 @@ class Episode:
 
 
 def run_episode(env: CCBFShield, policy, seed: int | None, trace: bool = False,
-                frame_every: int = 0) -> Episode:
+                frame_every: int = 0, on_step: Callable[[dict], None] | None = None) -> Episode:
     """Run one episode of ``policy`` in the shielded ``env`` from ``reset(seed=seed)``.
 
     Violations are judged from the env's own ``requirement_met()`` after every step (not from the
     barrier, whose margin is stricter). ``success_rate`` is the fraction of robots within
     ``goal_radius`` of the goal at the episode's end; ``mean_return`` the mean over robots of the summed
     rewards; ``intervention_rate``, ``mean_delta_u`` and ``fallbacks`` come from the shield's summary.
+    ``on_step(infos)`` is called after the reset and after every step (the reproduction's recorder).
     """
     base = env.unwrapped
     policy.reset(seed)
@@ -336,6 +337,8 @@ def run_episode(env: CCBFShield, policy, seed: int | None, trace: bool = False,
     ep = Episode(0, 0, float("inf"), 0.0, 0.0, 0.0, 0.0, 0, 0.0, {})
 
     def record(infos):
+        if on_step is not None:
+            on_step(infos)
         if trace:
             ep.barrier.append(float(base.barrier_value()))
             ep.estimates.append([float(infos[a]["shield"]["barrier_estimate"]) for a in agents_])

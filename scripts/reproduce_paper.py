@@ -6,7 +6,13 @@
   ``B(x(t))`` (solid red) against every robot's ``Φ(n·y_i(t))`` (dash-dotted), and the bound of
   Theorem 2, ``min_i Φ(n·y_i(t)) ≤ B(x(t))``, at every step.
 * Fig. 4 — 8 unicycles, |N_i| = 3, u_v ∈ [0, 0.1], u_w ∈ [−1, 1] (``preset="paper_fig4"``), OR
-  constraint: one robot stays in range, seven reach the destination.
+  constraint, the paper's §VI law (``agents.TransferGoToGoal``, eqs. 28–32): one robot stays in range
+  and slides to the boundary point nearest the destination, seven reach the destination.
+
+Besides what each figure shows, every run is replayed from its recorded states with the paper's formulas
+written out here, independently of the library: ``Σ_i y_i = Σ_i φ_i`` to 1e-9 (relative), Theorems 1 and
+2 to 1e-12 at every step, eq. (16) by its closed form to 1e-9 (continuous mode) or the sampled condition
+with its rounding slack (sampled mode), and the input bounds.
 
 Each figure is simulated in every mode of ``--modes`` (default: the paper's ``continuous`` eq. (16)
 and the exact ``sampled`` mode) and checked in each; the PNGs show the first mode. Checks print as
@@ -48,7 +54,7 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 
-THEOREM2_TOL = 1e-12  # rounding slack of min_i Φ(n·y_i) ≤ B(x)
+TRACK_TOL = 1e-3      # Fig. 3: |Φ(n·y_i) − B(x)| of every robot after the transient
 
 
 @dataclass
@@ -139,22 +145,162 @@ def env_kwargs(args: Args, fig: str) -> dict:
     return kw
 
 
+class Recorder:
+    """What the checks replay, at reset and after every step (``run_episode``'s ``on_step``): poses, every
+    robot's consensus value y and φ, B(x), and each step's nominal and filtered actions."""
+
+    def __init__(self, env) -> None:
+        self.env = env
+        self.x, self.y, self.phi, self.b, self.u_nom, self.u = [], [], [], [], [], []
+
+    def __call__(self, infos: dict) -> None:
+        base, core, agents = self.env.unwrapped, self.env.core, self.env.possible_agents
+        if "action_filtered" in infos[agents[0]]["shield"]:            # (the reset's infos have none)
+            self.u_nom.append(np.array([infos[a]["shield"]["action_nominal"] for a in agents], dtype=float))
+            self.u.append(np.array([infos[a]["shield"]["action_filtered"] for a in agents], dtype=float))
+        self.x.append(base.poses.copy())
+        self.y.append(np.array(core.y, dtype=float).reshape(len(agents), -1))
+        self.phi.append(np.array(core.consensus.phi, dtype=float).reshape(len(agents), -1))
+        self.b.append(float(base.barrier_value()))
+
+    def arrays(self) -> dict:
+        return {k: np.asarray(getattr(self, k)) for k in ("x", "y", "phi", "b", "u_nom", "u")}
+
+
+POLICIES = {"2": "goto", "3": "goto", "4": "transfer"}   # Fig. 4 runs the paper's §VI law (eqs. 28–32)
+
+
 def simulate(args: Args, fig: str, mode: str) -> dict:
-    """One shielded GoToGoal episode of figure ``fig``; the trace and the final state."""
+    """One shielded episode of figure ``fig`` (its policy: :data:`POLICIES`); the trace, the recorded
+    states and actions, and the final state."""
     k_l = args.k_l_probability if fig == "3" else args.k_l_or
     counter = [0]
     with count_guarantee_warnings(counter):
         env = make_env(mode, gamma=args.gamma, k_L=k_l, **env_kwargs(args, fig))
-        policy = make_policy("goto", env)
+        policy = make_policy(POLICIES[fig], env)
+        rec = Recorder(env)
         t0 = time.perf_counter()
-        ep = run_episode(env, policy, args.seed, trace=True)
+        ep = run_episode(env, policy, args.seed, trace=True, on_step=rec)
         elapsed = time.perf_counter() - t0
     base = env.unwrapped
     return {"episode": ep, "env": base, "k_L": k_l, "warnings": counter[0], "seconds": elapsed,
-            "k_u": policy.k_u, "k_w": policy.k_w}
+            "k_u": policy.k_u, "k_w": policy.k_w, "policy": type(policy).__name__, "rec": rec.arrays(),
+            "margin": float(env.barrier.margin), "gamma": float(env.gamma)}
 
 
 # -- checks -------------------------------------------------------------------------------------------
+# The formulas below are written out from the paper (eqs. 9, 16, 20; §V-B), independently of the code under
+# test, so that a check replays the run rather than re-running the library.
+def outer_ref(c: np.ndarray, cfg, eps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Φ(c) and Φ'(c): the OR constraint's ``c − ε``; the probability constraint's ``1 − q − ε − e^c``."""
+    if cfg.comm_model == "disk":
+        return c - eps, np.ones_like(c)
+    return 1.0 - cfg.min_success - eps - np.exp(c), -np.exp(c)
+
+
+def phi_grad_ref(p: np.ndarray, cfg) -> np.ndarray:
+    """``∂φ_i/∂p_i`` ``(n, 2)``: ``−2(p − o)`` inside the disc (eq. 20), 0 outside; for the probability
+    constraint, φ = log(1 − p_max·e^{−‖p − o‖²/r²}): ``2P(p − o)/(r²(1 − P))``."""
+    d = p - np.asarray(cfg.base_station, dtype=float)
+    q2 = np.einsum("ic,ic->i", d, d)
+    r2 = float(cfg.comm_radius) ** 2
+    if cfg.comm_model == "disk":
+        return np.where((q2 <= r2)[:, None], -2.0 * d, 0.0)
+    P = cfg.p_max * np.exp(-q2 / r2)
+    return (2.0 * P / (r2 * (1.0 - P)))[:, None] * d
+
+
+def qp_ref(x: np.ndarray, u_nom: np.ndarray, a: np.ndarray, b: np.ndarray, cfg) -> np.ndarray:
+    """Eq. (16)'s QP ``min ‖u − u_nom‖² s.t. a·ṗ ≥ b`` and the input set, in closed form per robot:
+    the unicycle's speed interval (``ṗ = v·(cos θ, sin θ)``; ω is not constrained), or the single
+    integrator's disc ∩ half-plane. An empty set gives the fallback, zero speed."""
+    if cfg.dynamics == "unicycle":
+        v = np.clip(u_nom[:, 0], 0.0, cfg.v_max)
+        w = np.clip(u_nom[:, 1], -cfg.w_max, cfg.w_max)
+        av = np.einsum("ic,ic->i", a, np.stack([np.cos(x[:, 2]), np.sin(x[:, 2])], axis=1))
+        out = np.empty_like(v)
+        for i in range(len(v)):
+            lo, hi = 0.0, cfg.v_max
+            if av[i] > 0:
+                lo = max(lo, b[i] / av[i])
+            elif av[i] < 0:
+                hi = min(hi, b[i] / av[i])
+            feasible = lo <= hi if av[i] != 0 else b[i] <= 0
+            out[i] = min(max(v[i], lo), hi) if feasible else 0.0
+        return np.stack([out, w], axis=1)
+    s = cfg.speed
+    out = np.empty_like(u_nom)
+    for i in range(len(u_nom)):
+        u = u_nom[i] * min(1.0, s / max(np.linalg.norm(u_nom[i]), 1e-300))   # the disc
+        ai, aa = a[i], float(a[i] @ a[i])
+        if ai @ u >= b[i] or aa == 0.0:
+            out[i] = u if ai @ u >= b[i] else 0.0
+            continue
+        line = u_nom[i] + (b[i] - ai @ u_nom[i]) / aa * ai                    # onto a·u = b
+        if np.linalg.norm(line) <= s:
+            out[i] = line
+            continue
+        foot = b[i] / aa * ai                                                 # the line meets the circle
+        half2 = s * s - foot @ foot
+        if half2 < 0:
+            out[i] = 0.0
+            continue
+        t = np.array([-ai[1], ai[0]]) / np.sqrt(aa) * np.sqrt(half2)
+        ends = (foot + t, foot - t)
+        out[i] = min(ends, key=lambda e: np.linalg.norm(e - u_nom[i]))
+    return out
+
+
+def replay_checks(args: Args, fig: str, mode: str, sim: dict, tag: str) -> list[tuple[str, bool, str]]:
+    """The checks at the precision the maths gives (sum, Theorems 1–2, the QP or the sampled condition,
+    the input bounds), at every step, from the recorded states (module docstring)."""
+    r, cfg, eps = sim["rec"], sim["env"].config, sim["margin"]
+    y, phi, b, x, u_nom, u = r["y"], r["phi"], r["b"], r["x"], r["u_nom"], r["u"]
+    n = y.shape[1]
+    out = []
+    scale = max(1.0, float(np.abs(phi).sum(axis=1).max()))
+    sum_err = float(np.abs(y.sum(axis=1) - phi.sum(axis=1)).max())
+    out.append((f"{tag} Σ_i y_i = Σ_i φ_i at every step", sum_err <= 1e-9 * scale,
+                f"max |Σ y − Σ φ| = {sum_err:.2e} (tolerance {1e-9 * scale:.1e})"))
+    est = outer_ref(n * y, cfg, eps)[0].sum(axis=2)                               # (T+1, n)
+    t1 = float((est.mean(axis=1) - b - 1e-12 * np.maximum(1.0, np.abs(b))).max())
+    out.append((f"{tag} mean_i Φ(n·y_i) ≤ B(x) at every step (Theorem 1)", t1 <= 0.0,
+                f"max of mean_i Φ(n·y_i) − B − slack = {t1:.2e}"))
+    t2 = float((est.min(axis=1) - b - 1e-12).max())
+    out.append((f"{tag} min_i Φ(n·y_i) ≤ B(x) at every step (Theorem 2)", t2 <= 0.0,
+                f"max of min_i Φ(n·y_i) − B − 1e-12 = {t2:.2e}"))
+    if mode == "continuous":
+        worst = 0.0
+        for t in range(len(u)):
+            grad = outer_ref(n * y[t], cfg, eps)[1]                              # (n, M·l), M·l = 1
+            a = grad[:, :1] * phi_grad_ref(x[t, :, :2], cfg)
+            bt = -sim["gamma"] * est[t]
+            worst = max(worst, float(np.abs(qp_ref(x[t], u_nom[t], a, bt, cfg) - u[t]).max()))
+        out.append((f"{tag} eq. (16) replayed by an independent closed form", worst <= 1e-9,
+                    f"max |u − u_replayed| = {worst:.2e} over {len(u)} steps"))
+    else:
+        rho = math.exp(-n * sim["gamma"] * cfg.dt)
+        w = y[1:] - phi[1:] + phi[:-1]                                            # y⁺ = w + φ⁺ − φ
+        lhs = outer_ref(n * y[1:], cfg, eps)[0].sum(axis=2)
+        rhs = rho * outer_ref(n * w, cfg, eps)[0].sum(axis=2)
+        spread = n * (np.abs(w) + np.abs(phi[1:])).sum(axis=2)
+        slack = 1e-12 * np.maximum(1.0, np.abs(lhs) + np.abs(rhs) + spread)
+        gap = float((rhs - lhs - slack).max())
+        out.append((f"{tag} the sampled condition Φ(n·y⁺) ≥ e^(−nγdt)·Φ(n·w) at every robot-step",
+                    gap <= 0.0, f"max of ρΦ(n·w) − Φ(n·y⁺) − slack = {gap:.2e}"))
+    if cfg.dynamics == "unicycle":
+        ok = bool(np.isfinite(u).all() and (u[..., 0] >= 0).all() and (u[..., 0] <= cfg.v_max).all()
+                  and (np.abs(u[..., 1]) <= cfg.w_max).all())
+        out.append((f"{tag} u_v ∈ [0, {cfg.v_max}], u_w ∈ [−{cfg.w_max}, {cfg.w_max}] at every step", ok,
+                    f"u_v in [{u[..., 0].min():.3g}, {u[..., 0].max():.3g}], "
+                    f"|u_w| ≤ {np.abs(u[..., 1]).max():.3g}"))
+    return out
+
+
+REACH_TOL = 0.05   # the robots other than the anchor end within this of the destination's centre
+ANCHOR_TOL = 1e-3  # the anchor ends within this of the boundary point nearest the destination
+
+
 def checks_for(args: Args, fig: str, mode: str, sim: dict) -> list[tuple[str, bool, str]]:
     """``(name, passed, detail)`` of figure ``fig`` simulated in ``mode``."""
     ep, base = sim["episode"], sim["env"]
@@ -173,16 +319,35 @@ def checks_for(args: Args, fig: str, mode: str, sim: dict) -> list[tuple[str, bo
         out.append((f"{tag} the other {n - 1} robots within {args.goal_tol} m of the destination",
                     at_goal == n - 1, f"{at_goal}/{n - 1}; farthest of the {n - 1} nearest to the goal at "
                     f"{np.sort(d_goal)[n - 2]:.3f} m"))
+        o, g = np.asarray(base.base_station, float), np.asarray(base.goal, float)
+        corner = o + base.comm_radius * (g - o) / np.linalg.norm(g - o)          # nearest the destination
+        anchor = int(np.argmin(d_base))
+        miss = float(np.linalg.norm(p[anchor] - corner))
+        out.append((f"{tag} the robot in range ends within {ANCHOR_TOL} m of the boundary point nearest the "
+                    "destination", in_range == 1 and miss <= ANCHOR_TOL,
+                    f"{miss:.2e} m from {np.round(corner, 4).tolist()}"))
+        others = np.delete(np.linalg.norm(np.asarray(ep.positions) - g, axis=2), anchor, axis=1).max(axis=1)
+        inside = np.flatnonzero(others <= REACH_TOL)
+        when = f"from t = {inside[0] * args.dt:.2f} s" if inside.size else "never"
+        out.append((f"{tag} the other {n - 1} robots within {REACH_TOL} m of the destination by t = "
+                    f"{ep.steps * args.dt:g} s", bool(others[-1] <= REACH_TOL),
+                    f"farthest at {others[-1]:.2e} m at the end; all within {REACH_TOL} m {when}"))
     else:
         est, b = np.asarray(ep.estimates), np.asarray(ep.barrier)
-        gap = est.min(axis=1) - b
-        out.append((f"{tag} min_i Φ(n·y_i(t)) ≤ B(x(t)) at every step (Theorem 2)",
-                    bool(np.all(gap <= THEOREM2_TOL)),
-                    f"{len(b)} instants, max of min_i Φ(n·y_i) − B = {gap.max():.3g}; "
-                    f"min over t of min_i Φ(n·y_i) = {est.min():.3g}"))
-        out.append((f"{tag} the estimates track B(x) (max_t mean_i |Φ(n·y_i) − B| < 0.1)",
-                    bool(np.abs(est - b[:, None]).mean(axis=1).max() < 0.1),
-                    f"max_t mean_i |Φ(n·y_i) − B| = {np.abs(est - b[:, None]).mean(axis=1).max():.3g}"))
+        late = est[len(b) // 2:] - b[len(b) // 2:, None]                        # after the transient
+        track = float(np.abs(late).max())
+        out.append((f"{tag} every robot's estimate tracks B(x) after the transient (t ≥ "
+                    f"{(len(b) // 2) * args.dt:g} s: max_i |Φ(n·y_i) − B| ≤ {TRACK_TOL})", track <= TRACK_TOL,
+                    f"max over t ≥ {(len(b) // 2) * args.dt:g} s and i of |Φ(n·y_i) − B| = {track:.2e}"))
+        cfg = base.config
+        link = cfg.p_max * np.exp(-d_base ** 2 / cfg.comm_radius ** 2)           # p(x) of §V-B
+        success = float(1.0 - np.prod(1.0 - link))
+        # the constraint ends active: 1 − Π(1 − p_i) = q + ε (ε = 1e-6, the barrier's margin) to 1e-9
+        eps = sim["margin"]
+        out.append((f"{tag} the final success probability is q + ε to 1e-9 (the constraint is active)",
+                    abs(success - args.q - eps) <= 1e-9,
+                    f"1 − Π(1 − p_i) = {success:.10f}, q = {args.q}, ε = {eps:g}"))
+    out += replay_checks(args, fig, mode, sim, tag)
     return out
 
 
@@ -265,8 +430,8 @@ def plot_figure(args: Args, fig: str, mode: str, sim: dict, path: Path) -> None:
         f = Figure(figsize=(6.4, 1.1 + 5.4 * aspect))
         ax = f.subplots()
         draw_swarm(ax, base, ep.positions, square_goal=(fig == "4"), probability=False)
-        ax.set_title(f"γ = {args.gamma:g}, k_L = {sim['k_L']:g}, {mode} mode, t = {ep.steps * args.dt:g} s",
-                     fontsize=9)
+        ax.set_title(f"{sim['policy']}, γ = {args.gamma:g}, k_L = {sim['k_L']:g}, {mode} mode, "
+                     f"t = {ep.steps * args.dt:g} s", fontsize=9)
     f.suptitle(s["title"], fontsize=10)
     f.tight_layout()
     f.savefig(path, dpi=120)
@@ -278,7 +443,8 @@ def open_parameters(args: Args, fig: str, mode: str, sim: dict) -> dict:
     cfg = base.config
     par = {"mode": mode, "n_robots": cfg.n_robots, "dynamics": cfg.dynamics, "comm_model": cfg.comm_model,
            "neighbours (k-NN graph)": cfg.neighbours, "dt": cfg.dt, "horizon_s": ep.steps * cfg.dt,
-           "gamma": args.gamma, "k_L": sim["k_L"], "GoToGoal k_u": sim["k_u"], "GoToGoal k_w": sim["k_w"],
+           "gamma": args.gamma, "k_L": sim["k_L"], "policy": sim["policy"], "k_u": sim["k_u"],
+           "k_w": sim["k_w"],
            "base_station o": list(cfg.base_station), "r (comm_radius)": cfg.comm_radius,
            "destination": list(cfg.goal), "destination radius": cfg.goal_radius, "margin ε": cfg.margin,
            "start": f"uniform in the disc of {cfg.start_radius} m about o, uniform headings, "

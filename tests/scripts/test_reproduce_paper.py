@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -66,6 +67,7 @@ def test_theorem2_bound_holds_at_every_step(short):
     _, _, record = short
     bound = [c for c in record["checks"] if c["figure"] == "3" and "Theorem 2" in c["check"]]
     assert len(bound) == 2 and all(c["passed"] for c in bound)
+    assert {c["mode"] for c in record["checks"] if "Theorem 1" in c["check"]} == {"continuous", "sampled"}
     par = record["figures"]["3"]["runs"]["sampled"]["parameters"]
     assert (par["gamma"], par["k_L"], par["q"], par["comm_model"]) == (5.0, 20.0, 0.1, "probability")
     assert "p(x)" in par and len(par["start positions"]) == 8
@@ -74,7 +76,7 @@ def test_theorem2_bound_holds_at_every_step(short):
 def test_open_parameters_are_printed(short):
     _, proc, _ = short
     for key in ("start: uniform in the disc", "r (comm_radius): 0.5", "p(x): 0.9·exp", "dt: 0.02",
-                "GoToGoal k_u: 1.0"):
+                "k_u: 1.0", "policy: TransferGoToGoal"):
         assert key in proc.stdout, key
 
 
@@ -95,3 +97,69 @@ def test_gif_is_small_and_animated(tmp_path):
     with Image.open(path) as im:
         assert im.n_frames == 6 and im.size[0] == 400
     assert path.stat().st_size < 3e6
+
+
+# -- the checks can fail: break the method where each check looks, and that check fails ----------------
+def _checks(monkeypatch, fig: str, mode: str, *patches) -> dict[str, bool]:
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        import reproduce_paper as rp
+    finally:
+        sys.path.remove(str(ROOT / "scripts"))
+    for obj, name, value in patches:
+        monkeypatch.setattr(obj, name, value)
+    args = rp.Args(dt=0.02, horizon=25.0, modes=[mode], figures=[fig])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")             # the patched reference runs on numpy, and says so
+        sim = rp.simulate(args, fig, mode)
+    return {name.split(": ", 1)[1]: ok for name, ok, _ in rp.checks_for(args, fig, mode, sim)}
+
+
+def test_the_checks_pass_unbroken(monkeypatch):
+    assert all(_checks(monkeypatch, "4", "continuous").values())
+
+
+def test_a_broken_sum_fails_the_sum_check(monkeypatch):
+    from ccbf_marl import consensus
+
+    def leaky(y, edges, eps):                       # one end of every link receives 1 % less than sent
+        flat = y.reshape(y.shape[0], -1)
+        flow = eps[:, None] * (flat[edges[:, 1]] - flat[edges[:, 0]])
+        return consensus.apply_flows(flat, edges, flow, -0.99 * flow).reshape(y.shape)
+
+    real = consensus.ConsensusFilter.mix
+
+    def mix(self, edges, edge_mask=None):
+        w = real(self, edges, edge_mask)
+        self.w = leaky(self.y, np.asarray(edges, dtype=np.intp).reshape(-1, 2),
+                       consensus.mixing_weights(np.asarray(edges, dtype=np.intp).reshape(-1, 2),
+                                                self.y.shape[0], self.k_L, self.dt))
+        return self.w if w is not None else w
+
+    got = _checks(monkeypatch, "4", "sampled", (consensus.ConsensusFilter, "mix", mix))
+    assert got["Σ_i y_i = Σ_i φ_i at every step"] is False
+
+
+def test_a_flipped_gradient_sign_fails_the_qp_replay(monkeypatch):
+    from ccbf_marl.barriers.core import ConsensusBarrier
+
+    real = ConsensusBarrier.continuous_rows
+
+    def flipped(self, x, y, gamma, n=None):          # the sign erratum of eqs. (11)–(12), reintroduced
+        a, b = real(self, x, y, gamma, n)
+        return -a, b
+
+    got = _checks(monkeypatch, "2", "continuous", (ConsensusBarrier, "continuous_rows", flipped))
+    assert got["eq. (16) replayed by an independent closed form"] is False
+
+
+def test_steering_toward_k_instead_of_z_fails_the_anchor_check(monkeypatch):
+    import agents.heuristic as heuristic
+    from ccbf_marl import transfer
+
+    def no_transfer(x, k, a, b, k_w, v_max, w_max):  # eq. (29) dropped: z = k (GoToGoal's steering)
+        return transfer.transfer_control(x, k, np.zeros_like(a), np.zeros_like(b), k_w, v_max, w_max)
+
+    got = _checks(monkeypatch, "4", "continuous", (heuristic, "transfer_control", no_transfer))
+    anchor = "the robot in range ends within 0.001 m of the boundary point nearest the destination"
+    assert got[anchor] is False
