@@ -6,7 +6,7 @@ Public names only; see docs/design.md §2 and the README.
 from ccbf_marl import barriers
 from ccbf_marl.barriers import ConsensusBarrier, or_constraint, probability_constraint, task_success
 from ccbf_marl.dynamics import SingleIntegrator, Unicycle
-from ccbf_marl.errors import BarrierError, CCBFError, CCBFWarning, ConfigError, GuaranteeWarning
+from ccbf_marl.errors import BarrierError, CCBFError, CCBFWarning, ConfigError, GainWarning, GuaranteeWarning
 from ccbf_marl.shield import CCBFShield
 
 __all__ = [
@@ -16,6 +16,7 @@ __all__ = [
     "CCBFWarning",
     "ConfigError",
     "ConsensusBarrier",
+    "GainWarning",
     "GuaranteeWarning",
     "SingleIntegrator",
     "Unicycle",

@@ -9,7 +9,7 @@ FINGERPRINTS = {
     "ccbf_marl.solvers": "72fba2ac5a892e27",
     "ccbf_marl.dynamics": "a126eb3502c2a112",
     "ccbf_marl.barriers.builtin": "0878cde1c4ee9b3c",
-    "ccbf_marl.shield_core": "dfe71af8e9d5e9de",
+    "ccbf_marl.shield_core": "fd7d3989e13d866c",
     "envs.swarm_comm.rewards": "a5995c4678a3983f",
     "envs.swarm_comm.observations": "8d976d30170174de",
     "envs.swarm_comm.world": "f1f4bb49a02b8924",

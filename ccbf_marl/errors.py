@@ -30,6 +30,12 @@ class CCBFWarning(UserWarning):
     """Base class of the library's warnings."""
 
 
+class GainWarning(CCBFWarning):
+    """The consensus runs with a smaller gain than the one asked for: eq. (15)'s Euler weight ``k_L·dt``
+    exceeds the cap ``1/(1 + max(deg_i, deg_j))`` on some links (the guarantee is unaffected; the speed of
+    the consensus is, and with it how closely a run follows the paper's continuous-time k_L)."""
+
+
 class GuaranteeWarning(CCBFWarning):
     """A configuration or an event voids the forward-invariance guarantee (no theorem applies,
     a discretisation that is too coarse, an infeasible filter, a solver failure)."""

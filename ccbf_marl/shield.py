@@ -51,7 +51,7 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 from ccbf_marl.backend import Backend
 from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.barriers import ConsensusBarrier
-from ccbf_marl.errors import GuaranteeWarning
+from ccbf_marl.errors import GainWarning, GuaranteeWarning
 from ccbf_marl.log import EpisodeStats, ViolationLog
 from ccbf_marl.protocol import missing_members
 from ccbf_marl.shield_core import OBS_CLIP, ShieldCore, noise_margin
@@ -125,6 +125,7 @@ class CCBFShield(BaseParallelWrapper):
         self.noise_margin = self.core.noise_margin   # 0 where the barrier has no margin to raise (warned)
         self.mode, self.gamma, self.k_L = mode, gamma, k_L
         self.log = ViolationLog(log_all=log_all)
+        self._warned_gain = False   # GainWarning: once per shield
         self.stats = EpisodeStats()
         self.episode = -1
         self._t = 0
@@ -246,6 +247,16 @@ class CCBFShield(BaseParallelWrapper):
             costs = [info["cost"] for info in infos.values() if "cost" in info]
             violated = any(c > 0.0 for c in costs) if costs else b < 0.0
         fallback = is_fallback(res.status)
+        if self.core.gain["capped_now"] and not self._warned_gain:
+            self._warned_gain = True
+            g, kdt = self.core.gain, self.k_L * base.dt
+            warnings.warn(f"CCBFShield step {self._t}: continuous mode runs eq. (16) with eq. (15)'s Euler "
+                          f"weights k_L·dt = {kdt:.3g}, but on {g['capped_now']} links that exceeds the cap "
+                          "1/(1 + max(deg_i, deg_j)) that keeps the mixing a convex combination; those links "
+                          f"mix at the cap (effective k_L down to {g['min_k_L']:.3g} of the stated "
+                          f"{self.k_L:g}). "
+                          "shield.core.gain counts every step; lower k_L or dt to run the paper's gain "
+                          "exactly.", GainWarning, stacklevel=2)
         self.stats.add(b, violated, est if live.all() else est[live], res.status, res.intervened, res.delta,
                        res.clipped)
         self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated)

@@ -47,7 +47,7 @@ from ccbf_marl import consensus_kernels
 from ccbf_marl.backend import Backend
 from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.barriers import ConsensusBarrier
-from ccbf_marl.consensus import EXCHANGES, MAX_AGE, ConsensusFilter, grow
+from ccbf_marl.consensus import EXCHANGES, MAX_AGE, ConsensusFilter, grow, mixing_weights
 from ccbf_marl.dynamics import Dynamics
 from ccbf_marl.errors import BarrierError, ConfigError, GuaranteeWarning, check_choice
 from ccbf_marl.safety_filter import FilterResult, SafetyFilter
@@ -133,6 +133,8 @@ class ShieldCore:
         self.exchange = check_choice("exchange", exchange, EXCHANGES)
         self.live: np.ndarray | None = None
         self.t = 0                                       # decisions since the reset
+        # continuous mode (eq. 16 as written): how often eq. (15)'s k_L·dt met the weight cap (weight_cap)
+        self.gain = {"edge_steps": 0, "capped": 0, "capped_now": 0, "min_k_L": float(k_L)}
         self.hold_until: np.ndarray | None = None        # (n,) int: the latest hold expiry each robot heard
         self.held: np.ndarray | None = None              # (n,) bool: who held at the last decision
         self._sent_holds: deque = deque(maxlen=MAX_AGE + 1)   # past hold_until, for delayed messages
@@ -146,6 +148,7 @@ class ShieldCore:
         y = self.consensus.reset(np.asarray(x, dtype=float))
         self.live = np.ones(len(y), dtype=bool)
         self.t = 0
+        self.gain.update(edge_steps=0, capped=0, capped_now=0, min_k_L=self.consensus.k_L)
         self.hold_until = np.zeros(len(y), dtype=np.int64)
         self.held = np.zeros(len(y), dtype=bool)
         # the all-clear reports, (n, n): only where faults can occur, and up to ALL_CLEAR_MAX robots
@@ -193,11 +196,31 @@ class ShieldCore:
             values, ok, age = delivery
             w = self.consensus.mix_received(edges, values, ok, self.exchange, age)
         self.t += 1
+        if self.mode == "continuous":
+            self._weight_cap(edges, edge_mask)
         z = self.consensus.y if self.mode == "continuous" else w
         hold = None
         if self.hold_steps is not None:
             hold = self._hold(edges, edge_mask, delivery, z)
         return self.filter(x, z, u_nominal, phi=self.consensus.phi, hold=hold)
+
+    def _weight_cap(self, edges: Edges, edge_mask) -> None:
+        """Count the links whose weight is the cap ``1/(1 + max(deg_i, deg_j))`` rather than eq. (15)'s
+        Euler weight ``k_L·dt`` (:func:`ccbf_marl.consensus.edge_weight`), and the smallest effective gain
+        ``ε_ij/dt``: continuous mode runs eq. (16) as the paper writes it, and this is where the run's
+        consensus gain departs from the stated k_L (:class:`ccbf_marl.GainWarning`)."""
+        e = np.asarray(edges, dtype=np.intp).reshape(-1, 2)
+        if edge_mask is not None:
+            e = e[np.asarray(edge_mask, dtype=bool)]
+        c = self.consensus
+        eps = mixing_weights(e, len(c.y), c.k_L, c.dt)
+        capped = eps < c.k_L * c.dt
+        g = self.gain
+        g["edge_steps"] += len(e)
+        g["capped_now"] = int(np.count_nonzero(capped))
+        g["capped"] += g["capped_now"]
+        if g["capped_now"]:
+            g["min_k_L"] = min(g["min_k_L"], float(eps.min()) / c.dt)
 
     def _hold(self, edges: Edges, edge_mask, delivery, z: Locals) -> BoolArray:
         """This step's holds (module docstring): each robot takes the latest expiry, fault event and

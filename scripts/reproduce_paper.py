@@ -85,6 +85,9 @@ class Args:
     """a robot 'reached the destination' within this distance of its centre (the env's goal_radius)"""
     figures: list[str] = field(default_factory=lambda: ["2", "3", "4"])
     """which figures to make"""
+    fig4_policy: str = "transfer"
+    """Fig. 4's law: ``transfer`` (the paper's §VI, agents.TransferGoToGoal) or ``goto`` (GoToGoal, to
+    compare: steers toward k_i and leaves the shield to slow it)"""
     gif: bool = False
     """also write shield_vs_noshield.gif"""
     gif_steps: int = 400
@@ -108,7 +111,8 @@ TYPES = {"seed": nonneg_int, "n_robots": positive_int, "dt": positive_float, "ho
          "gamma": positive_float, "k_l_or": positive_float, "k_l_probability": positive_float,
          "q": open_probability, "goal_tol": positive_float, "gif_steps": positive_int,
          "gif_every": positive_int, "gif_width": positive_int}
-CHOICES = {"modes": ("continuous", "sampled"), "figures": tuple(FIG_SETTINGS)}
+CHOICES = {"modes": ("continuous", "sampled"), "figures": tuple(FIG_SETTINGS),
+           "fig4_policy": ("transfer", "goto")}
 
 
 def check_gif(args: Args) -> str | None:
@@ -167,7 +171,21 @@ class Recorder:
         return {k: np.asarray(getattr(self, k)) for k in ("x", "y", "phi", "b", "u_nom", "u")}
 
 
-POLICIES = {"2": "goto", "3": "goto", "4": "transfer"}   # Fig. 4 runs the paper's §VI law (eqs. 28–32)
+POLICIES = {"2": "goto", "3": "goto"}   # Fig. 4: --fig4-policy (default: the §VI law, eqs. 28–32)
+
+# where a figure of this run differs from the paper's, and why (printed with the parameters)
+DIFFERENCES = {
+    "all": ["time is discrete (dt = {dt} s): continuous mode enforces eq. (16) once per step, sampled "
+            "mode the exact condition between steps (docs/design.md §3); the paper's figures are "
+            "continuous-time",
+            "start positions, r, the destination and the horizon are not in the paper: this run's are "
+            "printed above"],
+    "2": ["single integrators with ‖u‖ ≤ {speed} m/s and the go-to-goal law k_u(o − x_i) (the paper gives "
+          "neither bound nor law for §V)"],
+    "3": ["single integrators as in Fig. 2; q = {q}, p(x) = p_max·e^(−‖x − o‖²/r²) with p_max = {p_max}"],
+    "4": ["the graph is the undirected union of each robot's 3 nearest (a doubly stochastic W needs "
+          "symmetric links); the paper says |N_i| = 3"],
+}   # Fig. 4 runs the paper's §VI law (eqs. 28–32)
 
 
 def simulate(args: Args, fig: str, mode: str) -> dict:
@@ -177,7 +195,7 @@ def simulate(args: Args, fig: str, mode: str) -> dict:
     counter = [0]
     with count_guarantee_warnings(counter):
         env = make_env(mode, gamma=args.gamma, k_L=k_l, **env_kwargs(args, fig))
-        policy = make_policy(POLICIES[fig], env)
+        policy = make_policy(args.fig4_policy if fig == "4" else POLICIES[fig], env)
         rec = Recorder(env)
         t0 = time.perf_counter()
         ep = run_episode(env, policy, args.seed, trace=True, on_step=rec)
@@ -185,6 +203,7 @@ def simulate(args: Args, fig: str, mode: str) -> dict:
     base = env.unwrapped
     return {"episode": ep, "env": base, "k_L": k_l, "warnings": counter[0], "seconds": elapsed,
             "k_u": policy.k_u, "k_w": policy.k_w, "policy": type(policy).__name__, "rec": rec.arrays(),
+            "gain": dict(env.core.gain),
             "margin": float(env.barrier.margin), "gamma": float(env.gamma)}
 
 
@@ -450,6 +469,12 @@ def open_parameters(args: Args, fig: str, mode: str, sim: dict) -> dict:
            "start": f"uniform in the disc of {cfg.start_radius} m about o, uniform headings, "
                     f"seed {args.seed}",
            "start positions": ep.positions[0].tolist()}
+    g = sim["gain"]
+    if mode == "continuous" and g["edge_steps"]:
+        share = g["capped"] / g["edge_steps"]
+        par["k_L as run"] = (f"{sim['k_L']:g} (eq. 15's Euler weight k_L·dt) on {100 * (1 - share):.1f} % "
+                             f"of link-steps; the cap 1/(1 + max(deg_i, deg_j)) on {100 * share:.1f} % "
+                             f"(effective k_L ≥ {g['min_k_L']:.3g})")
     if cfg.dynamics == "unicycle":
         par.update({"u_v range": [0.0, cfg.v_max], "u_w range": [-cfg.w_max, cfg.w_max]})
     else:
@@ -526,6 +551,12 @@ def main(argv: list[str] | None = None) -> int:
                 for key, val in params.items():
                     if key != "start positions":
                         print(f"  {key}: {val}")
+                cfg = sim["env"].config
+                print(f"Fig. {fig} — where it differs from the paper's, and why:")
+                for line in DIFFERENCES["all"] + DIFFERENCES[fig]:
+                    print("  - " + line.format(dt=cfg.dt, speed=cfg.speed, q=args.q, p_max=cfg.p_max))
+                if "k_L as run" in params:
+                    print(f"  - consensus gain: k_L as run = {params['k_L as run']}")
             ep = sim["episode"]
             entry["runs"][mode] = {"parameters": params, "steps": ep.steps, "seconds": sim["seconds"],
                                    "guarantee_warnings": sim["warnings"], "fallbacks": ep.fallbacks,

@@ -62,7 +62,7 @@ CASES: list[tuple[str, tuple[str, ...], tuple[str, ...]]] = [
         ("--seed", "-1"), ("--n-robots", "0"), ("--dt", "0"), ("--horizon", "-1"), ("--gamma", "0"),
         ("--k-l-or", "nan"), ("--k-l-probability", "-1"), ("--q", "0"), ("--q", "1"), ("--goal-tol", "0"),
         ("--gif-steps", "0"), ("--gif-every", "0"), ("--gif-width", "0"), ("--modes", "exact"),
-        ("--figures", "5"), ("--figures",)]),
+        ("--figures", "5"), ("--figures",), ("--fig4-policy", "random")]),
     ("reproduce_paper", ("--gif-every", "--gif-steps"), ("--gif", "--gif-every", "50", "--gif-steps", "10")),
     ("reproduce_paper", ("--n-robots", "--q"), ("--n-robots", "1", "--q", "0.7", "--figures", "3")),
     ("reproduce_paper", ("--horizon", "--dt"), ("--horizon", "1e308", "--dt", "1e-10")),
