@@ -2,10 +2,10 @@
 where that is safe. The compiled modules run their row loops in this many contiguous blocks of rows, one
 per thread (``numba.prange``); the blocks are independent rows, so the result is the serial one exactly.
 
-Why threads, and why only there: on this project's 2-core reference machine the copies of
-``SwarmVecEnv`` at 1024 × 8 and the filter at n = 1000 run ~1.8× faster on two threads
-(``scripts/bench_speed.py`` prints both ``threads`` rows), while below a few hundred rows a launch costs
-more than the rows.
+Why threads, and why only there: the training batch (``SwarmVecEnv`` at 1024 × 8) and one large swarm
+(n = 1000) are row loops over thousands of independent rows (``scripts/bench_speed.py`` prints the
+threads / one thread ratio at its largest batch), while below a few hundred rows a launch costs more than
+the rows.
 
 When it is not safe, the loops run serially, never wrongly:
 
@@ -13,9 +13,9 @@ When it is not safe, the loops run serially, never wrongly:
   that launches threads when the parent had (numba: "fork() called from a process already using GNU
   OpenMP, this is unsafe"). Gymnasium's ``AsyncVectorEnv`` and ``multiprocessing`` fork by default on
   Linux, so a process that is not the one that launched the threads runs serially.
-* **the layer.** numba's ``workqueue`` layer (no OpenMP or TBB on the machine) wakes its threads so slowly
-  here that two threads are slower than one at 8192 rows, and it aborts on calls from two Python threads
-  at once: where numba chose it, the loops run serially from then on.
+* **the layer.** numba's ``workqueue`` layer (no OpenMP or TBB on the machine) wakes its threads slowly
+  and aborts on calls from two Python threads at once: where numba chose it, the loops run serially from
+  then on.
 
 ``NUMBA_NUM_THREADS=1`` (or ``numba.set_num_threads(1)``) turns threads off; ``CCBF_THREADS=0`` does so for
 this project alone.
@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import os
 
-MIN_ROWS = 512      # rows from which the row loops take threads (one launch costs ~2 µs with OpenMP)
+MIN_ROWS = 512      # rows from which the row loops take threads (below, a launch costs more than the rows)
 
 _state = {"pid": None, "layer": None, "off": os.environ.get("CCBF_THREADS", "").strip() == "0"}
 
