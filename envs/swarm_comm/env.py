@@ -97,7 +97,9 @@ is the last observations as that array (its rows are the observation dict's valu
 With the numba backend (``backend=``, below; numba is part of ``[all]``) the unicycle step (clip, arc,
 pose terms, rewards, observations) and the k-NN graph run as compiled loops, the mirror of the numpy code
 (``envs/swarm_comm/world_kernels.py``, ``graph_kernels.py``; a cell grid above 64 robots), within 1e-10
-of it (``tests/test_backends.py``). ``envs.swarm_comm.batched`` steps E copies as arrays for training.
+of it (``tests/test_backends.py``); from 512 rows on they run on numba's threads, with the one-thread
+result exactly (``ccbf_marl/threads.py``; ``CCBF_THREADS=0`` turns them off). ``envs.swarm_comm.batched``
+steps E copies as arrays for training.
 
 ## Faults (``envs/swarm_comm/faults.py``; all off by default, all from the seeded generator)
 Link drops (``link_drop`` per link per step, ``link_drop_mode``), message delay and noise act on the
@@ -214,7 +216,8 @@ random stream does not depend on it); other option keys are ignored.
   below the arithmetic's floor, non-real actions and overflowing configs are refused;
   ``reset(options={"poses": p})``; ``pose_epoch``; with failures, ``graph="knn_connected"`` reconnects the
   live robots among themselves; ``backend=`` chooses the numpy reference or its compiled
-  mirror (the same values within 1e-10).
+  mirror (the same values within 1e-10); the compiled loops use threads from 512 rows (the same values
+  exactly).
 """
 
 from __future__ import annotations
