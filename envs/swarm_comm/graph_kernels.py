@@ -155,12 +155,11 @@ def _lines(v, g, quantile):
     return lines
 
 
-def _knn_grid(p, k, r2, ppc, give_up, blocks, slots, mask, rel):
-    """The ring search on a grid (module docstring): uniform lines, or quantile lines where a uniform cell
-    holds more than ``give_up·ppc`` robots; False (nothing filled) where both do. The robots are searched
-    in ``blocks`` contiguous blocks, one per thread (:mod:`ccbf_marl.threads`)."""
+def _grid(p, ppc, give_up):
+    """The grid of the ring search (module docstring): ``(gx, gy, bx, by, cell, start, items)`` with uniform
+    lines, or quantile lines where a uniform cell holds more than ``give_up·ppc`` robots; ``gx = 0`` where
+    both do."""
     n = p.shape[0]
-    k_eff = min(k, n - 1)
     wx, wy = p[:, 0].max() - p[:, 0].min(), p[:, 1].max() - p[:, 1].min()
     area = max(wx * wy, max(wx, wy) ** 2 / n)              # (a swarm on a line has no area)
     h = math.sqrt(area * ppc / n) if area > 0.0 else 1.0
@@ -176,42 +175,54 @@ def _knn_grid(p, k, r2, ppc, give_up, blocks, slots, mask, rel):
         if count.max() <= give_up * ppc:
             break
     else:
-        return False
+        gx = 0
     start = np.cumsum(count)                               # robots of cell c: items[start[c]:start[c + 1]]
     items = np.empty(n, dtype=np.int64)
     fill = start[:-1].copy()
     for i in range(n):
         items[fill[cell[i]]] = i
         fill[cell[i]] += 1
-    size = -(-n // blocks)
-    for blk in numba.prange(blocks):
-        best_d = np.empty(max(k_eff, 1))
-        best_j = np.empty(max(k_eff, 1), dtype=np.int64)
-        for i in range(blk * size, min((blk + 1) * size, n)):
-            cx, cy = cell[i] % gx, cell[i] // gx
-            cnt, r = 0, 0
-            while True:
-                for qy in range(max(cy - r, 0), min(cy + r, gy - 1) + 1):
-                    edge_row = qy == cy - r or qy == cy + r
-                    for qx in range(max(cx - r, 0), min(cx + r, gx - 1) + 1):
-                        if not (edge_row or qx == cx - r or qx == cx + r):
-                            continue                       # inside the ring: searched already
-                        c = qy * gx + qx
-                        for t in range(start[c], start[c + 1]):
-                            j = items[t]
-                            if j != i:
-                                dx = p[j, 0] - p[i, 0]
-                                dy = p[j, 1] - p[i, 1]
-                                cnt = _insert(best_d, best_j, cnt, k_eff, dx * dx + dy * dy, j)
-                # a robot beyond the block of rings 0…r is at least as far as the block's nearest edge line
-                b = min(p[i, 0] - bx[max(cx - r, 0)], bx[min(cx + r + 1, gx)] - p[i, 0],
-                        p[i, 1] - by[max(cy - r, 0)], by[min(cy + r + 1, gy)] - p[i, 1]) * (1.0 - SLACK)
-                b2 = b * b
-                if b == math.inf or (cnt == k_eff and best_d[k_eff - 1] < b2) or (r2 >= 0.0 and r2 < b2):
-                    break
-                r += 1
-            _fill(p, i, k, cnt, r2, best_d, best_j, slots, mask, rel, 0)
-    return True
+    return gx, gy, bx, by, cell, start, items
+
+
+def _ring_search(lo, hi, p, k, r2, gx, gy, bx, by, cell, start, items, slots, mask, rel):
+    """Robots ``lo…hi − 1``: search the rings of cells around each robot's own until the k-th distance is
+    inside the searched block (module docstring), then fill its slots."""
+    k_eff = min(k, p.shape[0] - 1)
+    best_d = np.empty(max(k_eff, 1))
+    best_j = np.empty(max(k_eff, 1), dtype=np.int64)
+    for i in range(lo, hi):
+        cx, cy = cell[i] % gx, cell[i] // gx
+        cnt, r = 0, 0
+        while True:
+            for qy in range(max(cy - r, 0), min(cy + r, gy - 1) + 1):
+                edge_row = qy == cy - r or qy == cy + r
+                for qx in range(max(cx - r, 0), min(cx + r, gx - 1) + 1):
+                    if not (edge_row or qx == cx - r or qx == cx + r):
+                        continue                           # inside the ring: searched already
+                    c = qy * gx + qx
+                    for t in range(start[c], start[c + 1]):
+                        j = items[t]
+                        if j != i:
+                            dx = p[j, 0] - p[i, 0]
+                            dy = p[j, 1] - p[i, 1]
+                            cnt = _insert(best_d, best_j, cnt, k_eff, dx * dx + dy * dy, j)
+            # a robot beyond the block of rings 0…r is at least as far as the block's nearest edge line
+            b = min(p[i, 0] - bx[max(cx - r, 0)], bx[min(cx + r + 1, gx)] - p[i, 0],
+                    p[i, 1] - by[max(cy - r, 0)], by[min(cy + r + 1, gy)] - p[i, 1]) * (1.0 - SLACK)
+            b2 = b * b
+            if b == math.inf or (cnt == k_eff and best_d[k_eff - 1] < b2) or (r2 >= 0.0 and r2 < b2):
+                break
+            r += 1
+        _fill(p, i, k, cnt, r2, best_d, best_j, slots, mask, rel, 0)
+
+
+def _ring_search_blocks(blocks, lo, hi, p, k, r2, gx, gy, bx, by, cell, start, items, slots, mask, rel):
+    """:func:`_ring_search` on ``blocks`` contiguous blocks of robots, one per thread (ccbf_marl.threads)."""
+    size = -(-(hi - lo) // blocks)
+    for b in numba.prange(blocks):
+        _ring_search(lo + b * size, min(lo + (b + 1) * size, hi), p, k, r2, gx, gy, bx, by, cell, start,
+                     items, slots, mask, rel)
 
 
 HAVE_NUMBA = numba is not None
@@ -221,7 +232,8 @@ if HAVE_NUMBA:
     _fill = numba.njit(cache=True, inline="always")(_fill)
     _knn, _edges = numba.njit(cache=True)(_knn), numba.njit(cache=True)(_edges)
     _knn_blocks = numba.njit(cache=True, parallel=True)(_knn_blocks)
-    _lines, _knn_grid = numba.njit(cache=True)(_lines), numba.njit(cache=True, parallel=True)(_knn_grid)
+    _lines, _grid, _ring_search = map(numba.njit(cache=True), (_lines, _grid, _ring_search))
+    _ring_search_blocks = numba.njit(cache=True, parallel=True)(_ring_search_blocks)
 
 
 def edges_small(slots: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -257,9 +269,9 @@ def knn_grid(p: np.ndarray, k: int, neighbour_range: float | None, points_per_ce
         raise ValueError("positions must be finite (no nan or inf)")
     slots, mask, rel = _buffers(p.shape[:1], k)
     r2 = -1.0 if neighbour_range is None else float(neighbour_range) ** 2
-    blocks = threads.blocks(p.shape[0])
-    if not _knn_grid(p, int(k), r2, float(points_per_cell), float(give_up), blocks, slots, mask, rel):
+    grid = _grid(p, float(points_per_cell), float(give_up))
+    if grid[0] == 0:
         return None
-    if blocks > 1:
-        threads.launched()
+    n = p.shape[0]
+    threads.run(_ring_search, _ring_search_blocks, n, (0, n, p, int(k), r2, *grid, slots, mask, rel))
     return slots, mask, rel
