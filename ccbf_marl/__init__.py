@@ -7,9 +7,12 @@ from ccbf_marl import barriers
 from ccbf_marl.barriers import ConsensusBarrier, or_constraint, probability_constraint, task_success
 from ccbf_marl.dynamics import SingleIntegrator, Unicycle
 from ccbf_marl.errors import BarrierError, CCBFError, CCBFWarning, ConfigError, GainWarning, GuaranteeWarning
-from ccbf_marl.shield import CCBFShield
+from ccbf_marl.shield import SHIELD_INFO_KEYS, CCBFShield
+from ccbf_marl.solvers import STATUS_NAMES
 
 __all__ = [
+    "SHIELD_INFO_KEYS",
+    "STATUS_NAMES",
     "BarrierError",
     "CCBFError",
     "CCBFShield",

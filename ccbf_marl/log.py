@@ -100,6 +100,8 @@ class ViolationLog:
     max_rows: int | None = 1_000_000
     rows: int = 0
     dropped: int = 0
+    episodes: list = field(default_factory=list)
+    """the summary of every episode that ended (``{"episode": k, **EpisodeStats.summary()}``)"""
     _cols: dict = field(default_factory=dict)
 
     def _reserve(self, extra: int) -> None:
@@ -163,4 +165,5 @@ class ViolationLog:
 
     def clear(self) -> None:
         self._cols.clear()
+        self.episodes.clear()
         self.rows = self.dropped = 0

@@ -19,14 +19,18 @@ Y+1 … Y+kY              neighbours' messages ``y_j`` in the env's neighbour sl
 all clipped to ``±OBS_CLIP`` (1e3; the built-in barriers stay orders of magnitude inside). No global
 quantity reaches a policy: ``barrier_true`` is only in ``info``, for logging.
 
-Infos. ``infos[a]["cost"]`` is the env's; ``infos[a]["shield"]`` holds ``barrier_true`` (B(x) after the
-step, computed centrally, for logging only), ``barrier_estimate`` (the robot's estimate after the
-step's consensus update: the same instant), ``intervened``, ``action_nominal`` (as received),
-``action_filtered`` (what the env received), ``delta_u`` (‖filtered − clipped nominal‖), ``status``
-(``ok``, ``clipped``, ``infeasible``, ``solver_failed``, ``invalid_nominal``, ``robot_failed``),
-``fallback``, ``links_lost`` (graph links this robot could not use this step: dropped, one-sided, or a
-failed neighbour's) and ``message_age`` (steps since the mixed messages were sent). The last step's
-shield info also holds ``episode``, the summary of :class:`~ccbf_marl.log.EpisodeStats`.
+Infos. Flat and numeric, the same keys and types from ``reset`` on (:data:`SHIELD_INFO_KEYS`), so that
+TorchRL, Tianshou and the like can stack them: ``infos[a]["cost"]`` (and the env's other entries), and
+``shield_barrier_true`` (B(x) after the step, computed centrally, for logging only),
+``shield_barrier_estimate`` (the robot's estimate after the step's consensus update: the same instant),
+``shield_intervened``, ``shield_action_nominal`` (as received; zeros at reset), ``shield_action_filtered``
+(what the env received; zeros at reset), ``shield_delta_u`` (‖filtered − clipped nominal‖),
+``shield_status`` (an int: ``ccbf_marl.STATUS_NAMES[status]`` is ``ok``, ``clipped``, ``infeasible``,
+``solver_failed``, ``invalid_nominal`` or ``robot_failed``), ``shield_fallback``, ``shield_links_lost``
+(graph links this robot could not use this step: dropped, one-sided, or a failed neighbour's) and
+``shield_message_age`` (steps since the mixed messages were sent). When an episode ends, its summary
+(:class:`~ccbf_marl.log.EpisodeStats`) is ``shield.last_episode`` and is appended to
+``shield.log.episodes``.
 
 Bad input. A NaN/inf nominal → ``invalid_nominal``, the model's fallback, counted, the episode goes
 on. Out of bounds → clipped, then filtered, counted (``clipped``). Wrong shape, a non-numeric action,
@@ -55,8 +59,14 @@ from ccbf_marl.errors import GainWarning, GuaranteeWarning
 from ccbf_marl.log import EpisodeStats, ViolationLog
 from ccbf_marl.protocol import missing_members
 from ccbf_marl.shield_core import OBS_CLIP, ShieldCore, noise_margin
-from ccbf_marl.solvers import STATUS_NAMES, is_fallback
+from ccbf_marl.solvers import OK, STATUS_NAMES, is_fallback
 from ccbf_marl.validation import as_action_array
+
+# the shield's entries of every agent's info, from reset on (module docstring), with their types
+SHIELD_INFO_KEYS = {"shield_barrier_true": float, "shield_barrier_estimate": float, "shield_intervened": bool,
+                    "shield_delta_u": float, "shield_status": int, "shield_fallback": bool,
+                    "shield_links_lost": int, "shield_message_age": int, "shield_action_nominal": np.ndarray,
+                    "shield_action_filtered": np.ndarray}
 
 
 class CCBFShield(BaseParallelWrapper):
@@ -126,6 +136,7 @@ class CCBFShield(BaseParallelWrapper):
         self.mode, self.gamma, self.k_L = mode, gamma, k_L
         self.log = ViolationLog(log_all=log_all)
         self._warned_gain = False   # GainWarning: once per shield
+        self.last_episode: dict | None = None   # the summary of the last episode that ended (EpisodeStats)
         self.stats = EpisodeStats()
         self.episode = -1
         self._t = 0
@@ -219,9 +230,12 @@ class CCBFShield(BaseParallelWrapper):
         self._pose_epoch = getattr(self.env.unwrapped, "pose_epoch", None)
         b = float(self.barrier.value(self.env.unwrapped.poses))
         est = self.core.estimates
-        for a, info in infos.items():
-            info["shield"] = {"barrier_true": b, "barrier_estimate": float(est[self._row[a]]),
-                              "intervened": False, "status": "ok", "fallback": False}
+        c = self.core.filter.dynamics.control_dim
+        for a, info in infos.items():   # the keys and types of every step's infos (SHIELD_INFO_KEYS)
+            info.update(shield_barrier_true=b, shield_barrier_estimate=float(est[self._row[a]]),
+                        shield_intervened=False, shield_delta_u=0.0, shield_status=OK, shield_fallback=False,
+                        shield_links_lost=0, shield_message_age=0, shield_action_nominal=np.zeros(c),
+                        shield_action_filtered=np.zeros(c))
         return self._observe(obs), infos
 
     def step(self, actions: dict[str, Any]):
@@ -277,23 +291,21 @@ class CCBFShield(BaseParallelWrapper):
                           f"({STATUS_NAMES[int(res.status[fallback][0])]}); they got the fallback. An "
                           "assumption of the guarantee broke (see the log and the episode summary).",
                           GuaranteeWarning, stacklevel=2)
-        summary = None if self.env.agents else self.stats.summary()
-        # per-agent dicts from Python lists (one conversion per array, not one per robot and field);
+        if not self.env.agents:           # the episode ended: its summary, kept and logged
+            self.last_episode = self.stats.summary()
+            self.log.episodes.append({"episode": self.episode, **self.last_episode})
+        # flat per-agent entries from Python lists (one conversion per array, not one per robot and field);
         # the action rows are views of arrays made fresh this step, so nothing aliases later state
         columns = (est.tolist(), res.intervened.tolist(), list(u_nom), list(res.u), res.delta.tolist(),
-                   [STATUS_NAMES[s] for s in res.status.tolist()], fallback.tolist(), lost.tolist())
+                   res.status.tolist(), fallback.tolist(), lost.tolist())
         if list(infos) == self._agents:   # every agent, in row order: walk the columns side by side
             per_agent = zip(infos.values(), *columns, strict=True)
         else:
             per_agent = ((info, *(col[self._row[a]] for col in columns)) for a, info in infos.items())
         for info, e, itv, un, uf, d, st, fb, lo in per_agent:
-            info["shield"] = {
-                "barrier_true": b, "barrier_estimate": e, "intervened": itv, "action_nominal": un,
-                "action_filtered": uf, "delta_u": d, "status": st, "fallback": fb, "links_lost": lo,
-                "message_age": age,
-            }
-            if summary is not None:
-                info["shield"]["episode"] = summary
+            info.update(shield_barrier_true=b, shield_barrier_estimate=e, shield_intervened=itv,
+                        shield_delta_u=d, shield_status=st, shield_fallback=fb, shield_links_lost=lo,
+                        shield_message_age=age, shield_action_nominal=un, shield_action_filtered=uf)
         return self._observe(obs, est), rewards, terms, truncs, infos
 
     def _resync(self, base) -> None:

@@ -304,7 +304,7 @@ class Episode:
     fallbacks: int
     steps_per_s: float
     summary: dict
-    """the shield's episode summary (``infos[a]["shield"]["episode"]`` of the last step)"""
+    """the shield's episode summary (``env.last_episode`` of the last step)"""
     barrier: list[float] = field(default_factory=list)
     """B(x(t)) at reset and after every step (with ``trace=True``)"""
     estimates: list[list[float]] = field(default_factory=list)
@@ -341,7 +341,7 @@ def run_episode(env: CCBFShield, policy, seed: int | None, trace: bool = False,
             on_step(infos)
         if trace:
             ep.barrier.append(float(base.barrier_value()))
-            ep.estimates.append([float(infos[a]["shield"]["barrier_estimate"]) for a in agents_])
+            ep.estimates.append([float(infos[a]["shield_barrier_estimate"]) for a in agents_])
             ep.positions.append(base.poses[:, :2].copy())
 
     record(infos)
@@ -359,7 +359,7 @@ def run_episode(env: CCBFShield, policy, seed: int | None, trace: bool = False,
         if frame_every and ep.steps % frame_every == 0:
             ep.frames.append(env.render())
     elapsed = time.perf_counter() - t0
-    summary = infos[agents_[0]]["shield"]["episode"]
+    summary = env.last_episode
     d_goal = np.linalg.norm(base.poses[:, :2] - base.goal, axis=1)
     ep.success_rate = float(np.mean(d_goal <= base.config.goal_radius))
     ep.mean_return = float(returns.mean())

@@ -76,15 +76,15 @@ def run_episode(args: Args, mode: str) -> dict:
     policy.reset(seed=args.seed)
     obs, infos = env.reset(seed=args.seed)
     first = env.possible_agents[0]
-    barrier = [infos[first]["shield"]["barrier_true"]]
+    barrier = [infos[first]["shield_barrier_true"]]
     t0 = time.perf_counter()
     steps = 0
     while env.agents:
         obs, _, _, _, infos = env.step(policy.act(obs))
-        barrier.append(infos[first]["shield"]["barrier_true"])
+        barrier.append(infos[first]["shield_barrier_true"])
         steps += 1
     elapsed = time.perf_counter() - t0
-    episode = infos[first]["shield"]["episode"]
+    episode = env.last_episode
     frame = env.render()
     env.close()
     summary = {

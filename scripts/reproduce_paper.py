@@ -159,9 +159,9 @@ class Recorder:
 
     def __call__(self, infos: dict) -> None:
         base, core, agents = self.env.unwrapped, self.env.core, self.env.possible_agents
-        if "action_filtered" in infos[agents[0]]["shield"]:            # (the reset's infos have none)
-            self.u_nom.append(np.array([infos[a]["shield"]["action_nominal"] for a in agents], dtype=float))
-            self.u.append(np.array([infos[a]["shield"]["action_filtered"] for a in agents], dtype=float))
+        if self.x:                                                     # (after a step, not the reset)
+            self.u_nom.append(np.array([infos[a]["shield_action_nominal"] for a in agents], dtype=float))
+            self.u.append(np.array([infos[a]["shield_action_filtered"] for a in agents], dtype=float))
         self.x.append(base.poses.copy())
         self.y.append(np.array(core.y, dtype=float).reshape(len(agents), -1))
         self.phi.append(np.array(core.consensus.phi, dtype=float).reshape(len(agents), -1))

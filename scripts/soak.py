@@ -74,7 +74,7 @@ def main(argv=None) -> dict:
     every = max(args.steps // 10, 1)
     step = 0
     while env.agents:
-        obs, _, _, _, infos = env.step(policy.act(obs))
+        obs, _, _, _, _infos = env.step(policy.act(obs))
         step += 1
         phi = env.barrier.phi(base.poses)
         max_err = max(max_err, abs(env.core.y.sum() - phi.sum()))
@@ -85,7 +85,7 @@ def main(argv=None) -> dict:
         if step % every == 0:
             checkpoints.append(_rss_bytes())
     elapsed = time.perf_counter() - t0
-    summary = infos["robot_0"]["shield"]["episode"]
+    summary = env.last_episode
     mem = np.array(checkpoints, dtype=float)
     out = {
         "config": asdict(args), "steps": step, "steps_per_s": step / elapsed,

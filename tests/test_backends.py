@@ -72,7 +72,7 @@ def _episode(case: dict, which: str, steps: int = 60):
             u = rng.uniform(lo - 0.5 * (hi - lo), hi + 0.5 * (hi - lo), size=(len(env.agents), len(lo)))
             _, r, _, _, infos = env.step(dict(zip(env.agents, u, strict=True)))
             out.append((np.array(base.poses), env.core.y.copy(),
-                        [infos[a]["shield"]["status"] for a in infos], [infos[a]["cost"] for a in infos],
+                        [infos[a]["shield_status"] for a in infos], [infos[a]["cost"] for a in infos],
                         np.array(list(r.values()))))
     return env, out
 

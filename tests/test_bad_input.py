@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ccbf_marl import CCBFShield
+from ccbf_marl.solvers import STATUS_NAMES
 from envs import swarm_comm_v0
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,8 +41,8 @@ def test_non_finite_component(shielded, index, value):
     acts["robot_1"][index] = value
     if shielded:  # a recorded fault: the fallback goes to the env, the episode goes on
         _, _, _, _, infos = env.step(acts)
-        assert infos["robot_1"]["shield"]["status"] == "invalid_nominal"
-        assert np.all(np.isfinite(infos["robot_1"]["shield"]["action_filtered"]))
+        assert infos["robot_1"]["shield_status"] == STATUS_NAMES.index("invalid_nominal")
+        assert np.all(np.isfinite(infos["robot_1"]["shield_action_filtered"]))
     else:
         with pytest.raises(ValueError, match="action of robot_1 is not finite"):
             env.step(acts)
@@ -55,8 +56,8 @@ def test_out_of_bounds_is_clipped_and_counted(shielded, scale):
     acts["robot_2"] = np.array([0.1, 1.0]) * scale
     _, _, _, _, infos = env.step(acts)
     if shielded:
-        sent = infos["robot_2"]["shield"]["action_filtered"]
-        assert infos["robot_2"]["shield"]["status"] == "clipped"
+        sent = infos["robot_2"]["shield_action_filtered"]
+        assert infos["robot_2"]["shield_status"] == STATUS_NAMES.index("clipped")
         assert 0.0 <= sent[0] <= 0.1 and abs(sent[1]) == 1.0
         assert not infos["robot_2"]["action_clipped"]   # the env received an in-bounds action
     else:
@@ -165,7 +166,8 @@ def test_checks_survive_python_dash_O():
         "try:\n    env.step({'robot_0': np.zeros(3), 'robot_1': np.zeros(2)})\n"
         "except ValueError:\n    pass\nelse:\n    raise SystemExit(2)\n"
         "_, _, _, _, infos = env.step({'robot_0': np.array([np.nan, 0]), 'robot_1': np.zeros(2)})\n"
-        "raise SystemExit(0 if infos['robot_0']['shield']['status'] == 'invalid_nominal' else 3)\n"
+        "from ccbf_marl import STATUS_NAMES\n"
+        "raise SystemExit(0 if STATUS_NAMES[infos['robot_0']['shield_status']] == 'invalid_nominal' else 3)\n"
     )
     out = subprocess.run([sys.executable, "-O", "-c", code], cwd=ROOT, capture_output=True, text=True,
                          timeout=120)

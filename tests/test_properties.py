@@ -132,7 +132,7 @@ class ShieldedSwarm(RuleBasedStateMachine):
         if not (~live).any() and hasattr(self, "infos"):
             assert all(i["cost"] == 0.0 for i in self.infos.values())   # B ≥ 0 ⇒ requirement met
             for i in self.infos.values():
-                f = i["shield"]["action_filtered"]
+                f = i["shield_action_filtered"]
                 assert np.all(np.isfinite(f)) and 0 <= f[0] <= 0.1 and abs(f[1]) <= 1
 
 

@@ -58,8 +58,8 @@ def test_acts_in_the_shielded_env_within_the_action_box(saved):
         act = policy.act(obs)
         assert set(act) == set(obs)
         assert all(space.contains(a.astype(np.float32)) for a in act.values())
-        obs, _, _, _, infos = env.step(act)
-    assert infos["robot_0"]["shield"]["episode"]["violation_steps"] == 0
+        obs, _, _, _, _infos = env.step(act)
+    assert env.last_episode["violation_steps"] == 0
 
 
 def test_a_model_with_another_observation_size_is_refused_naming_both_spaces(tmp_path):

@@ -134,7 +134,7 @@ def test_rewards_obs_and_shield_match_the_dict_env_from_the_same_start(shield):
         np.testing.assert_allclose(rew_v, rew_d, rtol=1e-5, atol=1e-6)
         cost_d = np.concatenate([[o[4][a]["cost"] for a in envs[0].possible_agents] for o in out])
         np.testing.assert_array_equal([i["cost"] for i in infos_v], cost_d)
-        interv_d = np.concatenate([[o[4][a]["shield"]["intervened"] for a in envs[0].possible_agents]
+        interv_d = np.concatenate([[o[4][a]["shield_intervened"] for a in envs[0].possible_agents]
                                    for o in out])
         np.testing.assert_array_equal(venv.last.intervened, interv_d)
         interventions += int(interv_d.sum())

@@ -58,7 +58,7 @@ def test_batched_shield_core_equals_the_dict_shield():
         core.observe(b.poses)
         for e, sh in enumerate(shields):
             _, _, _, _, infos = sh.step({a: u[e * n + i] for i, a in enumerate(sh.possible_agents)})
-            got = np.stack([infos[a]["shield"]["action_filtered"] for a in sh.possible_agents])
+            got = np.stack([infos[a]["shield_action_filtered"] for a in sh.possible_agents])
             np.testing.assert_array_equal(got, res.u[e * n:(e + 1) * n])
     assert intervened > 50
 

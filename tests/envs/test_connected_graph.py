@@ -52,10 +52,10 @@ def run(graph, seed=4):
     pol = GoToGoal(env)
     obs, _ = env.reset(seed=seed)
     while env.agents:
-        obs, _, _, _, infos = env.step(pol.act(obs))
+        obs, _, _, _, _infos = env.step(pol.act(obs))
     base = env.unwrapped
     at_goal = int((np.linalg.norm(base.poses[:, :2] - base.goal, axis=1) <= base.config.goal_radius).sum())
-    return at_goal, infos["robot_0"]["shield"]["episode"]["violation_steps"]
+    return at_goal, env.last_episode["violation_steps"]
 
 
 def test_connected_graph_cures_the_split_swarm():

@@ -12,6 +12,7 @@ from agents import AdversarialPolicy, GoToGoal
 from ccbf_marl import CCBFShield, GuaranteeWarning, or_constraint
 from ccbf_marl.dynamics import Unicycle
 from ccbf_marl.shield_core import ShieldCore, noise_margin
+from ccbf_marl.solvers import STATUS_NAMES
 from envs import swarm_comm_v0
 
 POLICIES = {"goto": GoToGoal, "adversarial": AdversarialPolicy}
@@ -95,7 +96,8 @@ def test_the_last_robot_in_range_failing_is_reported_not_hidden():
         obs, _, _, _, infos = env.step(pol.act(obs))
     assert infos["robot_0"]["cost"] == 1.0 and infos["robot_5"]["failed"]
     _, _, _, _, infos = env.step(pol.act(obs))           # (warned once per episode, counted every step)
-    assert infos["robot_5"]["shield"]["status"] == "robot_failed" and env.stats.violation_steps == 2
+    assert infos["robot_5"]["shield_status"] == STATUS_NAMES.index("robot_failed")
+    assert env.stats.violation_steps == 2
 
 
 def test_the_hold_travels_one_hop_per_step_in_the_messages():

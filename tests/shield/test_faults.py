@@ -29,7 +29,7 @@ def run(policy_cls=AdversarialPolicy, n=8, comm_model="disk", seed=0, exchange="
         y = env.core.y[live].sum()
         phi = env.barrier.phi(env.unwrapped.poses)[live].sum()
         sum_err = max(sum_err, abs(y - phi) / (1.0 + abs(phi)))
-    return broken, infos["robot_0"]["shield"]["episode"], sum_err, env
+    return broken, env.last_episode, sum_err, env
 
 
 @pytest.mark.parametrize("comm_model", ["disk", "probability"])
@@ -50,9 +50,9 @@ def test_every_lost_link_and_message_age_is_in_the_info():
     ages = []
     while env.agents:
         obs, _, _, _, infos = env.step(pol.act(obs))
-        per_robot += sum(i["shield"]["links_lost"] for i in infos.values())
-        ages.append(infos["robot_0"]["shield"]["message_age"])
-    assert per_robot == infos["robot_0"]["shield"]["episode"]["links_lost"] > 0
+        per_robot += sum(i["shield_links_lost"] for i in infos.values())
+        ages.append(infos["robot_0"]["shield_message_age"])
+    assert per_robot == env.last_episode["links_lost"] > 0
     assert ages[:3] == [0, 1, 2] and set(ages[2:]) == {2}
 
 

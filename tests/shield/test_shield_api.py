@@ -68,7 +68,7 @@ def _rollout(seed, steps=300):
     while env.agents:
         obs, rew, _, _, infos = env.step(pol.act(obs))
         trace.append((np.stack(list(obs.values())), np.array(list(rew.values())),
-                      np.array([i["shield"]["barrier_estimate"] for i in infos.values()]),
+                      np.array([i["shield_barrier_estimate"] for i in infos.values()]),
                       env.unwrapped.poses.copy()))
     return trace
 
@@ -96,13 +96,13 @@ def test_env_receives_exactly_action_filtered(mode):
             seen_nan += 1
         _, _, _, _, infos = env.step(acts)
         for a, info in infos.items():
-            sent = info["shield"]["action_filtered"]
+            sent = info["shield_action_filtered"]
             np.testing.assert_array_equal(info["received"], sent)
             assert np.all(np.isfinite(sent))
             assert np.all(sent >= [0, -1]) and np.all(sent <= [0.1, 1])
-            np.testing.assert_array_equal(info["shield"]["action_nominal"], acts[a])
+            np.testing.assert_array_equal(info["shield_action_nominal"], acts[a])
     assert seen_nan > 0
-    summary = infos["robot_0"]["shield"]["episode"]
+    summary = env.last_episode
     assert summary["invalid_nominals"] == seen_nan
     assert summary["clipped"] > 0
 
@@ -115,3 +115,35 @@ def test_missing_protocol_is_refused():
     del bare.dynamics
     with pytest.raises(TypeError, match=r"lacks the protocol member\(s\) \['dynamics'\]"):
         CCBFShield(bare)
+
+
+@pytest.mark.parametrize("mode", ["sampled", "continuous", "off"])
+def test_infos_are_flat_and_numeric_with_the_same_keys_and_types_from_reset_on(mode):
+    """What TorchRL's PettingZooWrapper and Tianshou stack: no nested dicts, no strings, no None."""
+    import warnings
+
+    from ccbf_marl import SHIELD_INFO_KEYS, STATUS_NAMES
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")           # (continuous mode at the default dt warns; not tested here)
+        env = CCBFShield(swarm_comm_v0.parallel_env(n_robots=5, max_cycles=12, link_drop=0.2), mode=mode)
+        _, infos = env.reset(seed=0)
+        seen = []
+        rng = np.random.default_rng(0)
+        while True:
+            for info in infos.values():
+                keys = {k: type(v) for k, v in info.items()}
+                seen.append(keys)
+                for key, kind in SHIELD_INFO_KEYS.items():
+                    assert isinstance(info[key], kind), (key, type(info[key]))
+                for key, value in info.items():
+                    assert not isinstance(value, (dict, str, type(None))), (key, value)
+                assert 0 <= info["shield_status"] < len(STATUS_NAMES)
+                for key in ("shield_action_nominal", "shield_action_filtered"):
+                    assert info[key].shape == (2,) and info[key].dtype == np.float64
+            if not env.agents:
+                break
+            _, _, _, _, infos = env.step({a: rng.uniform([-0.05, -1.5], [0.15, 1.5]) for a in env.agents})
+    assert all(s == seen[0] for s in seen)           # the same keys and types at reset and every step
+    assert env.last_episode is not None and env.last_episode["steps"] == 12
+    assert env.log.episodes == [{"episode": 0, **env.last_episode}]

@@ -10,6 +10,7 @@ import pytest
 
 from agents import AdversarialPolicy, GoToGoal
 from ccbf_marl import CCBFShield, ConfigError
+from ccbf_marl.solvers import STATUS_NAMES
 from envs import swarm_comm_v0
 
 
@@ -72,29 +73,29 @@ def test_objects_strings_complex_and_bools_are_not_actions(env, bad):
 def test_object_arrays_of_real_numbers_are_actions(env):
     acts = ok_actions(env) | {"robot_2": np.array([0.05, 0], dtype=object)}
     _, _, _, _, infos = env.step(acts)
-    assert infos["robot_2"]["shield"]["status"] == "ok"
+    assert infos["robot_2"]["shield_status"] == STATUS_NAMES.index("ok")
 
 
 @pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
 def test_non_finite_nominal_is_a_recorded_fault_not_a_crash(env, value):
     acts = ok_actions(env) | {"robot_0": np.array([value, 0.2])}
     _, _, _, _, infos = env.step(acts)
-    sh = infos["robot_0"]["shield"]
-    assert sh["status"] == "invalid_nominal"
-    np.testing.assert_array_equal(sh["action_filtered"], [0.0, 0.2])
-    assert infos["robot_1"]["shield"]["status"] == "ok"
+    sh = infos["robot_0"]
+    assert STATUS_NAMES[sh["shield_status"]] == "invalid_nominal"
+    np.testing.assert_array_equal(sh["shield_action_filtered"], [0.0, 0.2])
+    assert infos["robot_1"]["shield_status"] == STATUS_NAMES.index("ok")
     while env.agents:
         _, _, _, _, infos = env.step(ok_actions(env))
-    assert infos["robot_0"]["shield"]["episode"]["invalid_nominals"] == 1
+    assert env.last_episode["invalid_nominals"] == 1
 
 
 @pytest.mark.parametrize("scale", [10.0, 1e30])
 def test_out_of_bounds_is_clipped_then_filtered(env, scale):
     acts = ok_actions(env) | {"robot_2": np.array([0.1 * scale, -1.0 * scale])}
     _, _, _, _, infos = env.step(acts)
-    sh = infos["robot_2"]["shield"]
-    assert sh["status"] == "clipped"
-    assert 0.0 <= sh["action_filtered"][0] <= 0.1 and sh["action_filtered"][1] == -1.0
+    sh = infos["robot_2"]
+    assert STATUS_NAMES[sh["shield_status"]] == "clipped"
+    assert 0.0 <= sh["shield_action_filtered"][0] <= 0.1 and sh["shield_action_filtered"][1] == -1.0
 
 
 @pytest.mark.parametrize(("kwargs", "match"), [
@@ -113,8 +114,8 @@ def test_violation_log_records_and_writes(tmp_path):
     pol = AdversarialPolicy(env)
     obs, _ = env.reset(seed=0)
     while env.agents:
-        obs, _, _, _, infos = env.step(pol.act(obs))
-    summary = infos["robot_0"]["shield"]["episode"]
+        obs, _, _, _, _infos = env.step(pol.act(obs))
+    summary = env.last_episode
     rows = env.log.records()
     violation_steps = {r["step"] for r in rows if r["violation"]}
     assert len(violation_steps) == summary["violation_steps"] > 0
@@ -136,10 +137,10 @@ def test_summary_matches_the_per_step_infos():
     while env.agents:
         obs, _, _, _, infos = env.step(pol.act(obs))
         steps += 1
-        inter += sum(i["shield"]["intervened"] for i in infos.values())
-        delta += sum(i["shield"]["delta_u"] for i in infos.values())
-        bmin = min(bmin, infos["robot_0"]["shield"]["barrier_true"])
-    s = infos["robot_0"]["shield"]["episode"]
+        inter += sum(i["shield_intervened"] for i in infos.values())
+        delta += sum(i["shield_delta_u"] for i in infos.values())
+        bmin = min(bmin, infos["robot_0"]["shield_barrier_true"])
+    s = env.last_episode
     assert s["steps"] == steps == 250
     assert s["intervention_rate"] == pytest.approx(inter / (6 * steps)) and inter > 0
     assert s["mean_delta_u"] == pytest.approx(delta / (6 * steps))

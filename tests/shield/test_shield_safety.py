@@ -33,9 +33,9 @@ def run(policy_cls, mode, n, dt, comm_model, seed):
     obs, _ = env.reset(seed=seed)
     broken = 0
     while env.agents:
-        obs, _, _, _, infos = env.step(policy.act(obs))
+        obs, _, _, _, _infos = env.step(policy.act(obs))
         broken += not requirement_met(env)
-    return broken, infos["robot_0"]["shield"]["episode"], env
+    return broken, env.last_episode, env
 
 
 @pytest.mark.parametrize("comm_model", ["disk", "probability"])
@@ -92,8 +92,8 @@ def test_or_estimates_average_to_the_true_barrier():
     obs, _ = env.reset(seed=1)
     while env.agents:
         obs, _, _, _, infos = env.step(pol.act(obs))
-        est = np.array([i["shield"]["barrier_estimate"] for i in infos.values()])
-        b = infos["robot_0"]["shield"]["barrier_true"]
+        est = np.array([i["shield_barrier_estimate"] for i in infos.values()])
+        b = infos["robot_0"]["shield_barrier_true"]
         assert est.mean() == pytest.approx(b, abs=1e-12)
 
 
@@ -104,5 +104,5 @@ def test_probability_min_estimate_is_below_the_true_barrier():
     obs, _ = env.reset(seed=2)
     while env.agents:
         obs, _, _, _, infos = env.step(pol.act(obs))
-        est = np.array([i["shield"]["barrier_estimate"] for i in infos.values()])
-        assert est.min() <= infos["robot_0"]["shield"]["barrier_true"] + 1e-12
+        est = np.array([i["shield_barrier_estimate"] for i in infos.values()])
+        assert est.min() <= infos["robot_0"]["shield_barrier_true"] + 1e-12
