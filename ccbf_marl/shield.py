@@ -159,6 +159,17 @@ class CCBFShield(BaseParallelWrapper):
     def observation_space(self, agent: str) -> spaces.Box:
         return self._obs_spaces[agent]
 
+    @property
+    def observation_spaces(self) -> dict[str, spaces.Box]:
+        """Every agent's :meth:`observation_space` (the env's, widened by the shield's fields): the dict
+        that PettingZoo's wrappers and their users read, consistent with the method."""
+        return dict(self._obs_spaces)
+
+    @property
+    def action_spaces(self) -> dict[str, spaces.Space]:
+        """Every agent's :meth:`action_space` (the env's: the shield filters, it does not change the box)."""
+        return {a: self.env.action_space(a) for a in self._agents}
+
     # -- observations and infos ----------------------------------------------------------------------
     def _observe(self, obs: dict[str, np.ndarray] | np.ndarray, est=None) -> dict[str, np.ndarray]:
         """The policies' observations: ``obs`` (the env's dict, or its ``(n, D)`` array from

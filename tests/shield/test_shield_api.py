@@ -147,3 +147,13 @@ def test_infos_are_flat_and_numeric_with_the_same_keys_and_types_from_reset_on(m
     assert all(s == seen[0] for s in seen)           # the same keys and types at reset and every step
     assert env.last_episode is not None and env.last_episode["steps"] == 12
     assert env.log.episodes == [{"episode": 0, **env.last_episode}]
+
+
+def test_the_space_dicts_agree_with_the_space_methods():
+    env = CCBFShield(swarm_comm_v0.parallel_env(n_robots=4))
+    obs, _ = env.reset(seed=0)
+    for a in env.possible_agents:
+        assert env.observation_spaces[a] == env.observation_space(a)
+        assert env.action_spaces[a] == env.action_space(a)
+        assert env.observation_spaces[a].contains(obs[a])
+    assert env.observation_spaces["robot_0"].shape != env.unwrapped.observation_spaces["robot_0"].shape
