@@ -11,6 +11,7 @@ from ccbf_marl.shield import SHIELD_INFO_KEYS, CCBFShield
 from ccbf_marl.solvers import STATUS_NAMES
 
 __all__ = [
+    "ENV_ID",
     "GYM_ENV_ID",
     "SHIELD_INFO_KEYS",
     "STATUS_NAMES",
@@ -31,16 +32,23 @@ __all__ = [
 ]
 __version__ = "0.1.0"
 
-# the single-agent, centralised Gymnasium view (envs/swarm_comm/gym_env.py), made on first use:
-# gymnasium.make("ccbf_marl/SwarmComm-v0", shield="sampled", n_robots=8, ...) after ``import ccbf_marl``
-GYM_ENV_ID = "ccbf_marl/SwarmComm-v0"
+# The env in the registries, after ``import ccbf_marl`` (entry points as strings: nothing is imported until
+# made): ``pettingzoo.make("parallel" | "aec", ENV_ID, n_robots=8, ...)`` (swarm_comm_v0), and
+# ``gymnasium.make(ENV_ID, shield="sampled", ...)``, the single-agent centralised view
+# (envs/swarm_comm/gym_env.py).
+ENV_ID = "ccbf_marl/SwarmComm-v0"
+GYM_ENV_ID = ENV_ID
 
 
-def _register_gymnasium() -> None:
+def _register() -> None:
     import gymnasium
+    import pettingzoo
 
-    if GYM_ENV_ID not in gymnasium.registry:
-        gymnasium.register(GYM_ENV_ID, entry_point="envs.swarm_comm.gym_env:SwarmCommGymEnv")
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(ENV_ID, entry_point="envs.swarm_comm.gym_env:SwarmCommGymEnv")
+    for kind, entry in (("parallel", "parallel_env"), ("aec", "env")):
+        if ENV_ID not in getattr(pettingzoo, f"{kind}_registry"):
+            pettingzoo.register(kind, ENV_ID, entry_point=f"envs.swarm_comm_v0:{entry}")
 
 
-_register_gymnasium()
+_register()

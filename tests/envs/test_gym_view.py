@@ -50,3 +50,13 @@ def test_a_misshapen_action_is_refused():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="SwarmCommGymEnv action"):
         env.step(np.zeros((2, 2)))
+
+
+def test_pettingzoo_makes_the_env_from_its_registry():
+    import pettingzoo
+    from pettingzoo.test import api_test, parallel_api_test
+
+    par = pettingzoo.make("parallel", ccbf_marl.ENV_ID, n_robots=4, max_cycles=30)
+    assert type(par) is type(swarm_comm_v0.parallel_env()) and par.max_cycles == 30
+    parallel_api_test(par, num_cycles=40)
+    api_test(pettingzoo.make("aec", ccbf_marl.ENV_ID, n_robots=3, max_cycles=20), num_cycles=30)
