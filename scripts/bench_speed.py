@@ -504,12 +504,20 @@ def targets(rows: list[dict], args: Args, spread_name: str, agreement: list[dict
     ]
 
 
-def markdown(rows: list[dict], checks: list[dict]) -> str:
-    """The rows and the target checks as markdown tables (the README's Performance section)."""
+PAIR_LABELS = {"vs_mpe": "shielded dict n=10 / MPE2 N=10 steps/s",
+               "threads": "SwarmVecEnv {E} x 8 sampled, threads / one thread steps/s"}
+
+
+def markdown(rows: list[dict], checks: list[dict], pairs: dict | None = None, batch: int = 0) -> str:
+    """The rows, the interleaved pairs and the target checks as markdown tables (the README's
+    Performance section)."""
     out = ["| benchmark | robots | env steps/s | agent-steps/s | µs/step |", "|---|---:|---:|---:|---:|"]
     for r in rows:
         out.append(f"| {r['name']} | {r['agents']:,} | {r['env_steps_per_s']:,.0f} | "
                    f"{r['agent_steps_per_s']:,.0f} | {r['us_per_step']:,.1f} |")
+    if pairs:
+        out += ["", "| interleaved pair (median of per-round ratios) | ratio |", "|---|---:|"]
+        out += [f"| {PAIR_LABELS[k].format(E=batch)} | {v['ratio']:.2f}x |" for k, v in pairs.items()]
     out += ["", "| target | value | threshold | |", "|---|---:|---:|---|"]
     for t in checks:
         state = {True: "met", False: "**not met**", None: "not measured"}[t["met"]]
@@ -709,9 +717,8 @@ def main(argv=None) -> dict:
               f"{on['iteration_s'] / off['iteration_s']:.3f}, numpy/numba backend = "
               f"{comp['iteration_s'] / on['iteration_s']:.3f}")
 
-    for key, label in (("vs_mpe", "shielded dict n=10 / MPE2 N=10 steps/s"),
-                       ("threads", f"SwarmVecEnv {max(args.batch, default=0)} x 8 sampled, threads / one "
-                                   "thread steps/s")):
+    for key, label in PAIR_LABELS.items():
+        label = label.format(E=max(args.batch, default=0))
         if key in pairs:
             print(f"  interleaved ({args.pair_rounds} rounds, median of per-round ratios): {label} = "
                   f"{pairs[key]['ratio']:.2f}x")
@@ -730,7 +737,7 @@ def main(argv=None) -> dict:
     if args.markdown:
         path = Path(args.markdown)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(markdown(rows, checks), encoding="utf-8")
+        path.write_text(markdown(rows, checks, pairs, max(args.batch, default=0)), encoding="utf-8")
         print(f"wrote {path}")
     if args.plot:
         plot(rows, Path(args.plot), spread_name)

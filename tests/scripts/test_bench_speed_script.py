@@ -60,7 +60,8 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
     assert targets[0]["target"].startswith("compiled (numba) code") and targets[0]["value"] > 100
     # the MPE2 ratio comes from interleaved pairs (per-round rates of both sides, medians)
     pairs = record["pairs"]
-    assert set(pairs) == {"vs_mpe"}
+    assert set(pairs) == {"vs_mpe", "threads"}   # (threads: the largest batch, threads vs one thread)
+    assert len(pairs["threads"]["rounds"]) == 2
     for key, target in (("vs_mpe", targets[1]),):
         assert len(pairs[key]["rounds"]) == 2 and all(a > 0 and b > 0 for a, b in pairs[key]["rounds"])
         assert target["value"] == pairs[key]["ratio"] and "interleaved" in target["target"]
@@ -71,4 +72,5 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
     assert "targets (performance issue" in proc.stdout and proc.stdout.count("MET") >= 9
     assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     table = (tmp_path / "speed.md").read_text()
-    assert table.count("\n| ") == len(rows) + len(targets) + 1 and "| compiled (numba) code" in table
+    assert table.count("\n| ") == len(rows) + len(targets) + 1 + len(pairs) + 1
+    assert "| compiled (numba) code" in table and "| SwarmVecEnv 1024 x 8 sampled, threads" in table
