@@ -200,8 +200,8 @@ arc, wrap_angle = dynamics.arc, dynamics.wrap_angle
 disc_phi, gaussian_log_failure = builtin.disc_phi, builtin.gaussian_log_failure   # the barriers' φ
 
 if numba is not None:
-    # (inlined: numba's calls between compiled functions are not inlined by default, and a call per robot
-    # and helper cost the loop several times its arithmetic)
+    # (inlined: numba does not inline calls between compiled functions by default, and a call per robot and
+    # helper dominated the loop)
     inline = numba.njit(cache=True, inline="always")
     arc, wrap_angle = inline(dynamics.arc), inline(dynamics.wrap_angle)
     disc_phi, gaussian_log_failure = inline(builtin.disc_phi), inline(builtin.gaussian_log_failure)
