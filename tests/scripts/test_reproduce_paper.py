@@ -145,7 +145,7 @@ def test_a_flipped_gradient_sign_fails_the_qp_replay(monkeypatch):
 
     real = ConsensusBarrier.continuous_rows
 
-    def flipped(self, x, y, gamma, n=None):          # the sign erratum of eqs. (11)–(12), reintroduced
+    def flipped(self, x, y, gamma, n=None):          # a sign error in eq. (16)'s row a_i·ẋ ≥ b_i
         a, b = real(self, x, y, gamma, n)
         return -a, b
 
