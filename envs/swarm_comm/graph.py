@@ -142,7 +142,7 @@ def edges_from_slots(slots: IntArray, mask: BoolArray, compiled: bool = False) -
     keep = np.asarray(mask, dtype=bool).ravel()
     i = np.repeat(np.arange(n, dtype=np.int64), slots.shape[1])[keep]
     j = np.asarray(slots, dtype=np.int64).ravel()[keep]
-    # the pair codes, sorted, each once (np.unique's own steps without its overhead, ~2.5× faster at n = 1000)
+    # the pair codes, sorted, each once (np.unique's own steps, without its overhead)
     code = np.sort(np.minimum(i, j) * n + np.maximum(i, j))
     code = code[np.r_[True, code[1:] != code[:-1]]] if code.size else code
     return np.stack([code // n, code % n], axis=1).astype(np.intp)
