@@ -133,7 +133,7 @@ class ShieldCore:
         self.exchange = check_choice("exchange", exchange, EXCHANGES)
         self.live: np.ndarray | None = None
         self.t = 0                                       # decisions since the reset
-        # continuous mode (eq. 16 as written): how often eq. (15)'s k_L·dt met the weight cap (weight_cap)
+        # continuous mode (eq. 16 as written): how often eq. (15)'s k_L·dt met the weight cap (_weight_cap)
         self.gain = {"edge_steps": 0, "capped": 0, "capped_now": 0, "min_k_L": float(k_L)}
         self.hold_until: np.ndarray | None = None        # (n,) int: the latest hold expiry each robot heard
         self.held: np.ndarray | None = None              # (n,) bool: who held at the last decision
