@@ -131,25 +131,10 @@ class SwarmVecEnv(VecEnv):
         if self._actions is None:
             raise RuntimeError("SwarmVecEnv.step_wait() called without step_async(actions) first; call "
                                "step(actions)")
-        w = self.world
-        res, _, (reward, cost, truncated) = self.core.step(w.poses, w.communication_edges(), self._actions,
-                                                           self._move)
-        if self.penalty:
-            reward = reward - self.penalty * res.delta
-        full = self._full()
-        n_intervened = int(np.count_nonzero(res.intervened))
-        n_fallback = int(np.count_nonzero(is_fallback(res.status)))
-        self.last = res
+        full, reward, cost, truncated, _ = self._advance(self._actions)
         n = self.n_robots
         dones = np.repeat(truncated, n)
         cost_rows = np.repeat(cost, n)
-        # running totals as arrays: a callback reads them in O(1) instead of summing E·n info dicts
-        t = self.shield_totals
-        t["slot_steps"] += self.num_envs
-        t["intervened"] += n_intervened
-        t["cost"] += float(cost.sum()) * n
-        t["fallback"] += n_fallback
-        t["delta_u"] += float(res.delta.sum())
         # One dict per slot is SB3's contract. Building E·n fresh dicts cost more than the whole physics
         # at 1024 × 8, so a slot gets one of two shared read-only dicts, {"cost": 0.0} or {"cost": 1.0}
         # (SB3 and its wrappers only write to the infos of finished slots, or copy first); a finished
@@ -163,10 +148,45 @@ class SwarmVecEnv(VecEnv):
             for r in rows:
                 infos[r] = {"cost": float(cost_rows[r]), "terminal_observation": full[r].copy(),
                             "TimeLimit.truncated": True}
-            self.world.reset_envs(truncated)
-            self.core.reset_rows(self.world.poses, rows)
-            full[rows] = self._full()[rows]
+            full[rows] = self.reset_copies(truncated)[rows]
         return full, reward.astype(np.float32), dones, infos
+
+    def step_copies(self, actions: np.ndarray):
+        """One shielded step of every copy, with no automatic reset (the TorchRL adapter's step; SB3's
+        ``step_wait`` adds its infos and resets the copies that ended).
+
+        Args:
+            actions: ``(num_envs, 2)`` the slots' nominal actions (checked as in :meth:`step_async`).
+        Returns:
+            ``(obs, reward, cost, truncated, res)``: the slots' observations ``(E·n, D)`` float32, their
+            rewards ``(E·n,)`` (with the intervention penalty), the copies' cost ``(E,)`` and truncation
+            ``(E,)``, and the filter's :class:`ccbf_marl.safety_filter.FilterResult` (row per slot).
+        """
+        self._require_started("step_copies()")
+        return self._advance(as_action_array(actions, self._actions_name, self._actions_shape))
+
+    def _advance(self, u: np.ndarray):
+        w = self.world
+        res, _, (reward, cost, truncated) = self.core.step(w.poses, w.communication_edges(), u, self._move)
+        if self.penalty:
+            reward = reward - self.penalty * res.delta
+        self.last = res
+        # running totals as arrays: a callback reads them in O(1) instead of summing E·n info dicts
+        t = self.shield_totals
+        t["slot_steps"] += self.num_envs
+        t["intervened"] += int(np.count_nonzero(res.intervened))
+        t["cost"] += float(cost.sum()) * self.n_robots
+        t["fallback"] += int(np.count_nonzero(is_fallback(res.status)))
+        t["delta_u"] += float(res.delta.sum())
+        return self._full(), reward, cost, truncated, res
+
+    def reset_copies(self, which: np.ndarray) -> np.ndarray:
+        """Start a new episode in the copies where ``which`` (``(E,)`` bool) is True, from the shared
+        generator; the others keep their state. Returns every slot's observation."""
+        self._require_started("reset_copies()")
+        self.world.reset_envs(which)     # checks the mask
+        self.core.reset_rows(self.world.poses, np.flatnonzero(np.repeat(which, self.n_robots)))
+        return self._full()
 
     def _move(self, u: np.ndarray):
         """The batched world's step on the filtered actions (``ShieldCore.step``'s ``move``; the copies
