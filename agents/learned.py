@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 from gymnasium import spaces
 
+from ccbf_marl.errors import ConfigError
+
 
 def describe_space(space: spaces.Space) -> str:
     """A one-line summary: a Box's shape, dtype and the range of its bounds; else ``str(space)``."""
@@ -46,9 +48,20 @@ class SB3Policy:
         deterministic: ``model.predict(..., deterministic=...)``; True takes the policy's mean action.
         env: if given, the model's spaces are checked against it (see :meth:`check_env`).
         name: shown in error messages (the file the model came from).
+        torch_threads: torch's intra-op threads, set process-wide (``torch.set_num_threads``) when the
+            policy is made; ``None`` leaves them as they are. 1 by default, as in training
+            (``TrainConfig.torch_threads``): the policy is a small MLP on at most a few thousand rows,
+            where splitting each op over threads costs more than it saves (README, "Use it with …").
     """
 
-    def __init__(self, model, deterministic: bool = True, env=None, name: str = "model") -> None:
+    def __init__(self, model, deterministic: bool = True, env=None, name: str = "model",
+                 torch_threads: int | None = 1) -> None:
+        if torch_threads is not None:
+            import torch
+
+            if isinstance(torch_threads, bool) or not isinstance(torch_threads, int) or torch_threads < 1:
+                raise ConfigError(f"torch_threads must be an integer >= 1 or None, got {torch_threads!r}")
+            torch.set_num_threads(torch_threads)
         self.model = model
         self.deterministic = bool(deterministic)
         self.name = name
@@ -56,7 +69,8 @@ class SB3Policy:
             self.check_env(env)
 
     @classmethod
-    def load(cls, path: str | Path, env=None, deterministic: bool = True) -> SB3Policy:
+    def load(cls, path: str | Path, env=None, deterministic: bool = True,
+             torch_threads: int | None = 1) -> SB3Policy:
         """Load a PPO zip (``stable_baselines3.PPO.load(path, device="cpu")``).
 
         Args:
@@ -64,7 +78,7 @@ class SB3Policy:
             env: the (shielded) PettingZoo env the policy will act in; a model whose observation or
                 action space differs from ``env.observation_space(agent)``/``env.action_space(agent)``
                 is refused with a ``ValueError`` naming both.
-            deterministic: see the class.
+            deterministic, torch_threads: see the class.
         """
         from stable_baselines3 import PPO
 
@@ -75,7 +89,7 @@ class SB3Policy:
             raise FileNotFoundError(f"SB3Policy.load: no model file at {path} (expected a PPO .zip written "
                                     "by scripts/train.py or model.save)")
         model = PPO.load(file, device="cpu")
-        return cls(model, deterministic=deterministic, env=env, name=str(file))
+        return cls(model, deterministic=deterministic, env=env, name=str(file), torch_threads=torch_threads)
 
     def check_env(self, env) -> None:
         """Raise ``ValueError`` unless every agent's spaces equal the model's."""

@@ -94,3 +94,23 @@ def test_missing_file_is_a_clear_error(tmp_path):
 def test_empty_observations_give_no_actions(saved):
     model, _ = saved
     assert SB3Policy(model).act({}) == {}
+
+
+def test_torch_threads_are_set_to_one_by_default_and_configurable(saved):
+    import torch
+
+    model, _ = saved
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        SB3Policy(model)
+        assert torch.get_num_threads() == 1
+        SB3Policy(model, torch_threads=2)
+        assert torch.get_num_threads() == 2
+        SB3Policy(model, torch_threads=None)           # leaves them alone
+        assert torch.get_num_threads() == 2
+        for bad in (0, 1.5, True, "2"):
+            with pytest.raises(ValueError, match="torch_threads"):
+                SB3Policy(model, torch_threads=bad)
+    finally:
+        torch.set_num_threads(before)
