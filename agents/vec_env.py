@@ -28,11 +28,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from ccbf_marl.errors import ConfigError, check_int, real_number
-from ccbf_marl.shield_core import OBS_CLIP, ShieldCore
+from ccbf_marl.shield_core import ShieldCore
 from ccbf_marl.solvers import is_fallback
 from ccbf_marl.validation import as_action_array
 from envs.swarm_comm.batched import BatchedSwarmComm
@@ -88,9 +87,7 @@ class SwarmVecEnv(VecEnv):
         extra = w.barrier.n_terms * w.barrier.width * (1 + w.neighbours) + 1
         inner = w.observation_space
         self._extra, self._inner_dim = extra, inner.shape[0]
-        obs_space = spaces.Box(np.concatenate([inner.low, np.full(extra, -OBS_CLIP, np.float32)]),
-                               np.concatenate([inner.high, np.full(extra, OBS_CLIP, np.float32)]),
-                               dtype=np.float32)
+        obs_space = self.core.observation_space(inner, w.neighbours)
         super().__init__(w.rows, obs_space, w.action_space)
         self._seed = seed
         self._actions: np.ndarray | None = None

@@ -50,28 +50,29 @@ def _mix(flat, edges, kdt, out):
     return -1
 
 
-def _features(lo, hi, y, est, slots, mask, clip, out, col0):
+def _features(lo, hi, y, est, slots, mask, ylo, yhi, elo, ehi, out, col0):
     """``ShieldCore.features`` of rows ``lo:hi`` into ``out[:, col0:]``: own y, own estimate, neighbours' y
-    (0 if masked)."""
+    (0 if masked), each clipped to its bounds (``ylo``/``yhi`` per y column, ``elo``/``ehi``)."""
     K = y.shape[1]
     k = slots.shape[1]
     for i in range(lo, hi):
         for c in range(K):
-            out[i, col0 + c] = min(max(y[i, c], -clip), clip)
-        out[i, col0 + K] = min(max(est[i], -clip), clip)
+            out[i, col0 + c] = min(max(y[i, c], ylo[c]), yhi[c])
+        out[i, col0 + K] = min(max(est[i], elo), ehi)
         base = col0 + K + 1
         for s in range(k):
             j = slots[i, s]
             on = 1.0 if mask[i, s] else 0.0
             for c in range(K):
-                out[i, base + s * K + c] = min(max(y[j, c] * on, -clip), clip)
+                out[i, base + s * K + c] = min(max(y[j, c] * on, ylo[c]), yhi[c])
 
 
-def _features_blocks(blocks, lo, hi, y, est, slots, mask, clip, out, col0):
+def _features_blocks(blocks, lo, hi, y, est, slots, mask, ylo, yhi, elo, ehi, out, col0):
     """:func:`_features` on ``blocks`` contiguous blocks of rows, one per thread (ccbf_marl.threads)."""
     size = -(-(hi - lo) // blocks)
     for b in numba.prange(blocks):
-        _features(lo + b * size, min(lo + (b + 1) * size, hi), y, est, slots, mask, clip, out, col0)
+        _features(lo + b * size, min(lo + (b + 1) * size, hi), y, est, slots, mask, ylo, yhi, elo, ehi, out,
+                  col0)
 
 
 if HAVE_NUMBA:
@@ -89,9 +90,11 @@ def mix(flat: np.ndarray, edges: np.ndarray, kdt: float) -> tuple[np.ndarray, in
     return out, int(bad)
 
 
-def features(y, est, slots, mask, clip, out, col0=0) -> np.ndarray:
-    """Fill ``out[:, col0:col0 + K(1 + k) + 1]`` (float32) with the shield's fields; returns ``out``."""
+def features(y, est, slots, mask, ylo, yhi, elo, ehi, out, col0=0) -> np.ndarray:
+    """Fill ``out[:, col0:col0 + K(1 + k) + 1]`` (float32) with the shield's fields, y columns clipped to
+    ``[ylo, yhi]`` (``(K,)`` float64) and the estimate to ``[elo, ehi]``; returns ``out``."""
     rows = y.shape[0]
-    threads.run(_features, _features_blocks, rows, (0, rows, y, est, slots, mask, float(clip), out,
+    threads.run(_features, _features_blocks, rows, (0, rows, y, est, slots, mask, np.asarray(ylo, np.float64),
+                                                    np.asarray(yhi, np.float64), float(elo), float(ehi), out,
                                                     int(col0)))
     return out

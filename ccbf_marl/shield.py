@@ -16,8 +16,14 @@ Y                       own estimate ``Σ_m Φ_m(n·y_im)`` of B
 Y+1 … Y+kY              neighbours' messages ``y_j`` in the env's neighbour slots, zeros where masked
 ======================  ===========================================================================
 
-all clipped to ``±OBS_CLIP`` (1e3; the built-in barriers stay orders of magnitude inside). No global
-quantity reaches a policy: ``barrier_true`` is only in ``info``, for logging.
+each clipped to the bounds of its column in ``observation_space`` (``ShieldCore.field_bounds``): y and the
+messages to the barrier's ``consensus_box`` (φ's range widened by its width on each side: y ∈ [−0.25, 0.5]
+for the disk model, r = 0.5 m, and [−4.6, 2.3] for the probability model), bounds that SuperSuit's
+``normalize_obs_v0`` and the like can use; the estimate, and y for a barrier that declares no
+``phi_range``, to ``±OBS_CLIP`` (1e3). The estimate's range grows with n (the disk model's B is a sum over
+robots), and the spaces do not depend on n, so one policy serves every swarm size. No global quantity
+reaches a policy:
+``barrier_true`` is only in ``info``, for logging.
 
 Infos. Flat and numeric, the same keys and types from ``reset`` on (:data:`SHIELD_INFO_KEYS`), so that
 TorchRL, Tianshou and the like can stack them: ``infos[a]["cost"]`` (and the env's other entries), and
@@ -58,7 +64,7 @@ from ccbf_marl.barriers import ConsensusBarrier
 from ccbf_marl.errors import GainWarning, GuaranteeWarning
 from ccbf_marl.log import EpisodeStats, ViolationLog
 from ccbf_marl.protocol import missing_members
-from ccbf_marl.shield_core import OBS_CLIP, ShieldCore, noise_margin
+from ccbf_marl.shield_core import ShieldCore, noise_margin
 from ccbf_marl.solvers import OK, STATUS_NAMES, is_fallback
 from ccbf_marl.validation import as_action_array
 
@@ -152,9 +158,7 @@ class CCBFShield(BaseParallelWrapper):
             inner = env.observation_space(a)
             if not isinstance(inner, spaces.Box) or len(inner.shape) != 1:
                 raise TypeError(f"CCBFShield needs flat Box observations, got {inner} for {a}")
-            low = np.concatenate([inner.low, np.full(extra, -OBS_CLIP, np.float32)])
-            high = np.concatenate([inner.high, np.full(extra, OBS_CLIP, np.float32)])
-            self._obs_spaces[a] = spaces.Box(low, high, dtype=np.float32)
+            self._obs_spaces[a] = self.core.observation_space(inner, self._k)
 
     def observation_space(self, agent: str) -> spaces.Box:
         return self._obs_spaces[agent]

@@ -42,6 +42,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
 from ccbf_marl import consensus_kernels
 from ccbf_marl.backend import Backend
@@ -57,7 +58,7 @@ from ccbf_marl.types import BoolArray, Controls, Edges, FloatArray, IntArray, Lo
 # what ShieldCore.step's ``move`` returns: the states after the step, who has failed (or None), a payload
 Moved = tuple[States, BoolArray | None, Any]
 
-OBS_CLIP = 1e3  # bound of the appended observation fields (the built-in barriers stay far inside)
+OBS_CLIP = 1e3  # bound of the appended observation fields where the barrier gives none (field_bounds)
 NOISE_SIGMAS = 6.0  # noise_margin covers this many standard deviations of the values' spread
 ALL_CLEAR_MAX = 256  # largest swarm whose robots keep the (n, n) all-clear reports (their cost grows as E·n)
 
@@ -130,6 +131,14 @@ class ShieldCore:
                                          backend=self.backend)
         self.n = self._n0 = n_robots
         self.mode = mode
+        # bounds of the observation fields (features, field_bounds): the barrier's box for y (or ±OBS_CLIP);
+        # ±OBS_CLIP for the estimate, whose range grows with n (B is a sum over robots), so that the spaces
+        # do not depend on the swarm size and one policy serves every n
+        K = barrier.n_terms * barrier.width
+        box = barrier.consensus_box()
+        self._y_box = ((np.full(K, -OBS_CLIP), np.full(K, OBS_CLIP)) if box is None else
+                       (np.maximum(box[0].ravel(), -OBS_CLIP), np.minimum(box[1].ravel(), OBS_CLIP)))
+        self._est_box = (-OBS_CLIP, OBS_CLIP)
         self.exchange = check_choice("exchange", exchange, EXCHANGES)
         self.live: np.ndarray | None = None
         self.t = 0                                       # decisions since the reset
@@ -314,11 +323,27 @@ class ShieldCore:
         """The innovation step after the env moved."""
         return self.consensus.update(np.asarray(x_next, dtype=float))
 
+    def field_bounds(self, k: int) -> tuple[FloatArray, FloatArray]:
+        """``(low, high)``, float64 ``(Y·(1 + k) + 1,)``: the bounds :meth:`features` clips to, in its column
+        order. Own y and the k neighbours' messages: the barrier's
+        :meth:`~ccbf_marl.barriers.ConsensusBarrier.consensus_box` (``±OBS_CLIP`` if it has none); the
+        estimate: ``±OBS_CLIP``, since its natural range grows with n (the OR barrier's B is a sum over
+        robots) and the spaces must not depend on the swarm size, so that one policy serves every n. The
+        wrappers' observation spaces are these bounds in float32."""
+        (ylo, yhi), (elo, ehi) = self._y_box, self._est_box
+        return (np.concatenate([ylo, [elo], np.tile(ylo, k)]), np.concatenate([yhi, [ehi], np.tile(yhi, k)]))
+
+    def observation_space(self, inner: spaces.Box, k: int) -> spaces.Box:
+        """A wrapper's observation space: ``inner`` (the env's flat Box) with the fields' bounds appended."""
+        low, high = self.field_bounds(k)
+        return spaces.Box(np.concatenate([inner.low, low.astype(np.float32)]),
+                          np.concatenate([inner.high, high.astype(np.float32)]), dtype=np.float32)
+
     def features(self, slots, mask, estimates: FloatArray | None = None, out: np.ndarray | None = None,
                  col0: int = 0) -> FloatArray:
         """``(rows, Y·(1 + k) + 1)`` the fields the shield appends to each robot's observation: own y
         (flattened), own estimate, and the neighbours' y-messages in the ``(rows, k)`` slots (indices
-        into the same rows), zeros where ``mask`` is False; clipped to ``±OBS_CLIP``, float32.
+        into the same rows), zeros where ``mask`` is False; clipped to :meth:`field_bounds`, float32.
 
         With ``out`` (float32, ``(rows, ≥ col0 + width)``) the fields are written into
         ``out[:, col0:col0 + width]`` and ``out`` is returned (the SB3 adapter's observation buffer).
@@ -328,9 +353,11 @@ class ShieldCore:
         if self.backend.compiled:  # the compiled mirror of the numpy lines below
             if out is None:
                 out, col0 = np.empty((len(slots), y.shape[1] * (1 + slots.shape[1]) + 1), np.float32), 0
-            return consensus_kernels.features(np.ascontiguousarray(y), est, slots, mask, OBS_CLIP, out, col0)
+            (ylo, yhi), (elo, ehi) = self._y_box, self._est_box
+            return consensus_kernels.features(np.ascontiguousarray(y), est, slots, mask, ylo, yhi, elo, ehi,
+                                              out, col0)
         nbr = (y[slots] * mask[..., None]).reshape(len(slots), -1)
-        fields = np.clip(np.concatenate([y, est[:, None], nbr], axis=1), -OBS_CLIP, OBS_CLIP)
+        fields = np.clip(np.concatenate([y, est[:, None], nbr], axis=1), *self.field_bounds(slots.shape[1]))
         fields = fields.astype(np.float32)
         if out is None:
             return fields

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import _common  # noqa: F401  (first: it puts this checkout on sys.path)
 import numpy as np
-from _common import positive_float, positive_int
+from _common import nonneg_int, positive_float, positive_int
 
 TARGET_NATIVE_VS_WRAPPER = 20.0
 
@@ -169,7 +169,7 @@ def main(argv=None) -> dict:
     p.add_argument("--seconds", type=positive_float, default=3.0, help="timed seconds per row (default 3)")
     p.add_argument("--copies", type=positive_int, default=64, help="copies of the batched rows (default 64)")
     p.add_argument("--n-robots", type=positive_int, default=8)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--markdown", type=Path, help="also write the table to this file")
     args = p.parse_args(argv)
     print(f"agent-steps/s through each library ({args.n_robots} robots, shield sampled, "

@@ -7,6 +7,7 @@ TorchRL) are in ``[all]``, so CI runs those. The heavy installs (BenchMARL, RLli
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import pytest
@@ -17,6 +18,7 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 def load(name: str):
     spec = importlib.util.spec_from_file_location(f"examples_{name}", EXAMPLES / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module           # (BenchMARL pickles the recipe's callback by reference)
     spec.loader.exec_module(module)
     return module
 
@@ -44,3 +46,23 @@ def test_supersuit_sb3_trains_through_supersuit_and_logs_the_shields_episodes():
     assert summary["timesteps"] >= 2048
     # 2 copies × 8 robots = 16 slots: 2048 steps = 128 steps per copy = 4 episodes of 32 per copy
     assert summary["episodes"] >= 6 and summary["violation_steps"] == 0
+
+
+@pytest.mark.slow
+@pytest.mark.benchmarl
+@pytest.mark.parametrize("algorithm", ["mappo", "ippo"])
+def test_benchmarl_trains_with_mappo_and_ippo_and_the_shield_keeps_every_batch_safe(algorithm):
+    pytest.importorskip("benchmarl")
+    out = load("benchmarl_mappo").main(algorithm, frames=2000, batch=1000, n_envs=10, max_cycles=50)
+    assert out["frames"] == 2000 and len(out["shield"]) == 2
+    assert all(b["collection/shield/cost"] == 0.0 and b["collection/shield/min_barrier"] >= 0.0
+               for b in out["shield"])
+
+
+@pytest.mark.slow
+@pytest.mark.rllib
+def test_rllib_ppo_trains_one_shared_policy():
+    pytest.importorskip("ray.rllib")
+    returns = load("rllib_ppo").main(iterations=2, max_cycles=50, batch=800)
+    assert len(returns) == 2 and all(r == r for r in returns)        # finite (not NaN) returns
+    assert returns[-1] > returns[0]

@@ -176,7 +176,7 @@ class OrBarrier(_Frozen, ConsensusBarrier):
         c = (float(o[0]), float(o[1]))
         term = Term(outer=_Shift(eps), outer_grad=np.ones_like, inner=_DiscPhi(c, r2),
                     inner_jac=_DiscJacobian(c, r2), concave=True, monotone="increasing",
-                    sample_range=(-10.0 * r2, 10.0 * r2), name="or")
+                    sample_range=(-10.0 * r2, 10.0 * r2), name="or", phi_range=(0.0, r2))
         super().__init__([term], name="or_constraint")
         # (kind, ox, oy, r², ε, unused…): the fused kernels of ccbf_marl.kernels evaluate φ and Φ from these
         self.radial_params = _read_only(np.array([0.0, o[0], o[1], r2, eps, 0.0, 0.0]))
@@ -228,9 +228,12 @@ class ProbabilityBarrier(_Frozen, ConsensusBarrier):
                  max_margin: float = MAX_MARGIN) -> None:
         q = check_open_unit("q", q)
         self.link, self.q, self.margin = link, q, _margin(margin, min(max_margin, 1.0 - q))
+        # φ = log(1 − p) ∈ [log(1 − p_max), 0] for a model that declares its largest probability p_max < 1
+        p_max = getattr(link, "p_max", None)
+        phi_range = (float(np.log1p(-p_max)), 0.0) if p_max is not None and 0.0 <= p_max < 1.0 else None
         term = Term(outer=_TopMinusExp(1.0 - q - margin), outer_grad=_minus_exp, inner=_LogFailure(link),
                     inner_jac=_LogFailureJacobian(link), concave=True, monotone="decreasing",
-                    sample_range=(-30.0, 1.0), name="probability")
+                    sample_range=(-30.0, 1.0), name="probability", phi_range=phi_range)
         super().__init__([term], name="probability_constraint")
         self._built = type(self) is ProbabilityBarrier   # (the radial subclass adds its parameters first)
 

@@ -53,6 +53,9 @@ class Term:
         sample_range: the interval, per coordinate, on which the claims are checked; choose it to
             cover the values ``n·y_im`` can take.
         name: for messages.
+        phi_range: ``(lo, hi)``, the values ``φ_im`` takes over all states (per coordinate), if known. It
+            gives the shield's observation fields finite bounds (:meth:`ConsensusBarrier.consensus_box`);
+            ``None`` leaves them at ``±OBS_CLIP``.
     """
 
     outer: Callable[[FloatArray], FloatArray]
@@ -64,6 +67,7 @@ class Term:
     monotone: str | None = None
     sample_range: tuple[float, float] = (-10.0, 10.0)
     name: str = "term"
+    phi_range: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if int(self.dim) != self.dim or self.dim < 1:
@@ -78,6 +82,11 @@ class Term:
         if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
             raise BarrierError(f"Term {self.name!r}: sample_range must be a finite (lo, hi) with lo < hi, "
                                f"got {self.sample_range!r}")
+        if self.phi_range is not None:
+            lo, hi = self.phi_range
+            if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
+                raise BarrierError(f"Term {self.name!r}: phi_range must be None or a finite (lo, hi) with "
+                                   f"lo <= hi, got {self.phi_range!r}")
 
 
 def _check_claims(term: Term, n_samples: int = 512) -> None:
@@ -230,6 +239,24 @@ class ConsensusBarrier:
         """``(n,)`` each robot's estimate ``Σ_m Φ_m(n·y_im)`` of B (eq. 16); ``n`` defaults to ``len(y)``."""
         n = y.shape[0] if n is None else n
         return self.outer(n * y).sum(axis=-1)
+
+    def consensus_box(self) -> tuple[FloatArray, FloatArray] | None:
+        """``(lo, hi)``, each ``(M, l)``: the bounds the shield gives each robot's ``y_i`` (and the messages)
+        in its observation, from the terms' ``phi_range``; ``None`` if a term declares none.
+
+        ``y_i`` tracks the swarm average of φ, which lies in φ's range ``[a, b]``; the consensus error
+        (``y_i`` minus that average) starts within the range's width and is driven by how fast the robots
+        move against how fast the graph mixes, so it has no hard bound. The box is ``[a − w, b + w]``,
+        ``w = b − a``: the range widened by its width on each side (and to hold 0, an empty neighbour
+        slot or the padding of a term narrower than ``l``); the shield clips to it.
+        """
+        if any(t.phi_range is None for t in self.terms):
+            return None
+        lo, hi = np.zeros((self.n_terms, self.width)), np.zeros((self.n_terms, self.width))
+        for m, t in enumerate(self.terms):
+            a, b = (float(v) for v in t.phi_range)
+            lo[m, :t.dim], hi[m, :t.dim] = min(2 * a - b, 0.0), max(2 * b - a, 0.0)
+        return lo, hi
 
     def lyapunov(self, y: Locals, n: int | None = None) -> float:
         """``V(y) = Σ_i Σ_m Φ_m(n·y_im)`` of the proof of Theorem 1."""

@@ -8,7 +8,7 @@ import pytest
 from ccbf_marl import ConfigError, consensus_kernels, or_constraint
 from ccbf_marl.consensus import ConsensusFilter, mix, mixing_weights
 from ccbf_marl.dynamics import Unicycle
-from ccbf_marl.shield_core import OBS_CLIP, ShieldCore
+from ccbf_marl.shield_core import ShieldCore
 
 from .util import random_graph
 
@@ -38,22 +38,25 @@ def test_filter_mix_rejects_bad_edges_on_the_compiled_path_too(bad_edge):
         f.mix(edges)
 
 
-def test_features_kernel_equals_numpy_fields(monkeypatch):
+def test_features_kernel_equals_numpy_fields():
+    """The compiled fields equal the numpy reference's, clipping to the per-column bounds included."""
     rng = np.random.default_rng(1)
     n, k = 40, 5
-    core = ShieldCore(or_constraint((0.0, 0.0), 1.0), Unicycle(), n, 0.05)
+    core = ShieldCore(or_constraint((0.0, 0.0), 1.0), Unicycle(), n, 0.05, backend="numpy")
     core.reset(np.column_stack([rng.uniform(-0.5, 0.5, (n, 2)), np.zeros(n)]))
-    core.consensus.y = rng.normal(size=(n, 1, 1)) * np.where(rng.random((n, 1, 1)) < 0.1, 1e4, 1.0)
+    core.consensus.y = rng.normal(size=(n, 1, 1)) * np.where(rng.random((n, 1, 1)) < 0.3, 10.0, 1.0)
     slots = rng.integers(0, n, size=(n, k)).astype(np.intp)
     mask = rng.random((n, k)) < 0.7
     est = rng.normal(size=n) * 2e3                                     # some beyond ±OBS_CLIP
-    monkeypatch.setattr(consensus_kernels, "HAVE_NUMBA", False)
     want = core.features(slots, mask, est)
-    monkeypatch.undo()
-    assert (np.abs(want) == np.float32(OBS_CLIP)).any()
+    low, high = core.field_bounds(k)
+    for bound in (low, high):                                          # every column's clip is exercised
+        assert (want == bound.astype(np.float32)).any(axis=0)[:2].all()
+    assert (want >= low.astype(np.float32)).all() and (want <= high.astype(np.float32)).all()
     out = np.full((n, 3 + want.shape[1]), -5.0, dtype=np.float32)
     y = core.y.reshape(n, -1)
-    got = consensus_kernels.features(y, est, slots, mask, OBS_CLIP, out, 3)
+    (ylo, yhi), (elo, ehi) = core._y_box, core._est_box
+    got = consensus_kernels.features(y, est, slots, mask, ylo, yhi, elo, ehi, out, 3)
     np.testing.assert_array_equal(got[:, 3:], want)
     np.testing.assert_array_equal(got[:, :3], -5.0)
 

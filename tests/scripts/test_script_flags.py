@@ -31,6 +31,7 @@ OUTPUTS = {
     "bench_speed": lambda d: ["--json", str(d / "speed.json"), "--plot", str(d / "speed.png")],
     "bench_filter": lambda d: ["--json", str(d / "filter.json")],
     "fault_matrix": lambda d: ["--out", str(d / "faults")],
+    "bench_libraries": lambda d: ["--markdown", str(d / "libraries.md")],
 }
 
 # (script, the flags the message must name, argv): one representative bad value per flag
@@ -89,6 +90,8 @@ CASES: list[tuple[str, tuple[str, ...], tuple[str, ...]]] = [
     ("fault_matrix", ("--fail-steps", "--steps"),
      ("--groups", "single", "--steps", "100", "--fail-steps", "150")),
     ("fault_matrix", ("--steps",), ("--groups", "double", "--steps", "100")),
+    *(("bench_libraries", (flag,), (flag, *values)) for flag, *values in [
+        ("--seconds", "0"), ("--seconds", "nan"), ("--copies", "0"), ("--n-robots", "0"), ("--seed", "-1")]),
 ]
 
 # the three cases, and one command line per other script, run as real command lines
@@ -106,6 +109,7 @@ CLI_CASES = [
     ("fault_matrix", ("--doubles",), ("--doubles", "-3")),
     ("bench_speed", ("--pair-rounds",), ("--quick", "--pair-rounds", "0")),
     ("bench_filter", ("--rounds",), ("--quick", "--rounds", "-1")),
+    ("bench_libraries", ("--copies",), ("--copies", "-2")),
 ]
 
 # runs each case's script as __main__ in this one process; prints [{code, stdout, stderr}] as JSON
