@@ -84,6 +84,25 @@ def gym_stepper(env, n: int, seed: int) -> Callable[[], int]:
     return step
 
 
+def rllib_stepper(env, n: int, seed: int) -> Callable[[], int]:
+    """RLlib's MultiAgentEnv API: dict actions, ``"__all__"`` in the truncation dict."""
+    rng = np.random.default_rng(seed)
+    agents = [f"robot_{i}" for i in range(n)]
+    space = env.get_action_space(agents[0])
+    pool = rng.uniform(space.low, space.high, size=(64, n, 2))
+    env.reset(seed=seed)
+    k = [0]
+
+    def step() -> int:
+        a = pool[k[0] % len(pool)]
+        k[0] += 1
+        _, _, term, trunc, _ = env.step({agent: a[i] for i, agent in enumerate(agents)})
+        if term["__all__"] or trunc["__all__"]:
+            env.reset()
+        return n
+    return step
+
+
 def rollout_stepper(env, agents_per_step: int, steps: int) -> Callable[[], int]:
     def step() -> int:
         env.rollout(steps, break_when_any_done=False)
@@ -140,6 +159,11 @@ def rows(seconds: float, copies: int, n: int, seed: int) -> list[dict]:
         env.set_seed(seed)
         return rollout_stepper(env, n, 100)
     add("TorchRL", "PettingZooWrapper(CCBFShield(…))", f"1 × {n}", wrapper)
+
+    def rllib():
+        from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+        return rllib_stepper(ParallelPettingZooEnv(shielded()), n, seed)
+    add("RLlib (env API, no sampler)", "ParallelPettingZooEnv(CCBFShield(…))", f"1 × {n}", rllib)
 
     def native():
         from agents import SwarmTorchRLEnv

@@ -41,13 +41,23 @@ comm models over dt ∈ {0.01 … 0.3} with a fixed horizon in seconds, and writ
 (``{"rows": [...], "config": {...}}``, one row per policy × comm model × mode × dt), ``dt_sweep.md``,
 ``dt_sweep.png`` and ``dt_sweep.config.json``.
 
+Each finished cell is also written to ``OUT/cells/`` at once, with the settings that made it; ``--resume``
+reuses the cells there that match the current settings and runs only the rest (an interrupted run picks
+up where it stopped). ``--ray`` runs every cell as a Ray task (``scripts/_cluster.py``): a bare ``--ray``
+starts a local Ray on this machine's cores (``--ray-cpus`` of them), ``--ray auto`` or ``--ray
+ray://HOST:10001`` joins a cluster. The rows are those of the serial run (the same function on the same
+seeds; only ``steps_per_s`` is a timing); a cell whose task fails is run again (twice at most), and every
+failure is listed under ``ray.retries`` in ``config.json``.
+
     python scripts/benchmark.py                 # full matrix, about 1 min on 2 cores
     python scripts/benchmark.py --quick         # about 15 s
+    python scripts/benchmark.py --ray           # the matrix on a local Ray (pip install -e '.[ray]')
     python scripts/benchmark.py --dt-sweep      # about 1 min
 """
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import platform
@@ -126,6 +136,13 @@ class Args:
     """write the PNG plots"""
     progress: bool = True
     """show a progress bar"""
+    ray: str = ""
+    """run every cell as a Ray task: 'local' (or a bare --ray) on this machine, or a cluster address
+    ('auto', 'ray://host:10001'); empty: serial"""
+    ray_cpus: int = 0
+    """CPUs of a local Ray (0: all of this machine's)"""
+    resume: bool = False
+    """reuse the cells under OUT/cells/ written by an earlier run with the same settings"""
 
     def resolved(self) -> Args:
         """The arguments with ``--quick`` applied."""
@@ -138,7 +155,7 @@ class Args:
 TYPES = {"n_robots": positive_int, "seeds": positive_int, "first_seed": nonneg_int,
          "episodes_per_seed": positive_int, "max_cycles": positive_int, "dt": positive_float,
          "gamma": positive_float, "k_l": positive_float, "sweep_dts": positive_float,
-         "sweep_seeds": positive_int, "sweep_horizon": positive_float}
+         "sweep_seeds": positive_int, "sweep_horizon": positive_float, "ray_cpus": nonneg_int}
 COMM_MODELS = ("disk", "probability")
 
 
@@ -192,8 +209,8 @@ def provenance() -> dict:
 
 
 # -- the matrix ---------------------------------------------------------------------------------------
-def run_cell(args: Args, policy: str, shield: str, comm_model: str, bar) -> dict:
-    """All seeds and episodes of one cell; returns its row."""
+def run_cell(args: Args, policy: str, shield: str, comm_model: str, on_episode=None) -> dict:
+    """All seeds and episodes of one cell; returns its row (``on_episode()`` after each episode)."""
     counter = [0]
     per_seed: dict[str, list[float]] = {m: [] for m in METRICS}
     agree = True
@@ -205,7 +222,8 @@ def run_cell(args: Args, policy: str, shield: str, comm_model: str, bar) -> dict
             eps = [run_episode(env, pol, s + 10000 * e) for e in range(args.episodes_per_seed)]
             for ep in eps:
                 agree &= ep.summary["violation_steps"] == ep.violation_steps
-                bar.update(1)
+                if on_episode is not None:
+                    on_episode()
             for m in METRICS:
                 per_seed[m].append(float(np.mean([getattr(ep, m) for ep in eps])))
         env_config = asdict(env.unwrapped.config)
@@ -217,6 +235,59 @@ def run_cell(args: Args, policy: str, shield: str, comm_model: str, bar) -> dict
     row.update({m: mean_std(per_seed[m]) for m in METRICS})
     row["_env_config"] = env_config
     return row
+
+
+def ray_cell(args: Args, policy: str, shield: str, comm_model: str) -> dict:
+    """:func:`run_cell` as a Ray task. ``CCBF_BENCHMARK_CRASH_ONCE=PATH`` (forwarded to the workers) makes
+    the first task that finds no file at PATH create it and kill its own worker process: the fault with
+    which tests/scripts/test_benchmark_ray.py checks that a failed cell is run again and reported."""
+    marker = os.environ.get("CCBF_BENCHMARK_CRASH_ONCE")
+    if marker:
+        try:
+            with open(marker, "x"):
+                pass
+        except FileExistsError:
+            pass
+        else:
+            os._exit(17)
+    return run_cell(args, policy, shield, comm_model)
+
+
+# What a cell's row depends on: a cell written under other settings (or by other code) is not reused.
+FINGERPRINT_ARGS = ("n_robots", "seeds", "first_seed", "episodes_per_seed", "max_cycles", "dt", "gamma",
+                    "k_l")
+
+
+def cell_fingerprint(args: Args) -> dict:
+    prov = provenance()
+    return {**{k: getattr(args, k) for k in FINGERPRINT_ARGS}, "git_commit": prov["git_commit"],
+            "git_dirty": prov["git_dirty"]}
+
+
+def cell_file(out: Path, cell: tuple[str, str, str]) -> Path:
+    name = "__".join(cell).replace("/", "_").replace(":", "_")     # (ppo:PATH)
+    return out / "cells" / f"{name}.json"
+
+
+def save_cell(out: Path, fingerprint: dict, cell: tuple[str, str, str], row: dict) -> dict:
+    """Write one finished cell (its row and the settings that made it); returns the row."""
+    save_json(cell_file(out, cell), {"cell": list(cell), "fingerprint": fingerprint, "row": row})
+    return row
+
+
+def load_cells(out: Path, fingerprint: dict, cells: list[tuple[str, str, str]]) -> dict:
+    """The cells under ``OUT/cells/`` made with ``fingerprint``'s settings (others are run again)."""
+    found = {}
+    for cell in cells:
+        path = cell_file(out, cell)
+        if not path.is_file():
+            continue
+        data = json.loads(path.read_text())
+        if data.get("fingerprint") == fingerprint and tuple(data.get("cell", ())) == cell:
+            found[cell] = data["row"]
+        else:
+            print(f"note: not resuming {path.name}: it was made with other settings or code")
+    return found
 
 
 def fmt(ms: dict, spec: str) -> str:
@@ -323,18 +394,46 @@ def benchmark(args: Args) -> list[dict]:
             skipped[p] = reason
             print(f"note: skipping policy {p!r}: {reason}")
     cells = [(p, s, c) for p in policies for s in args.shields for c in args.comm_models]
-    total = len(cells) * args.seeds * args.episodes_per_seed
-    rows = []
+    per_cell = args.seeds * args.episodes_per_seed
+    total = len(cells) * per_cell
+    fingerprint = cell_fingerprint(args)
+    found = load_cells(out, fingerprint, cells) if args.resume else {}
+    if not args.resume:
+        for old in (out / "cells").glob("*.json"):
+            old.unlink()
+    if found:
+        print(f"resuming: {len(found)} of {len(cells)} cells from {out / 'cells'}/")
+    todo = [c for c in cells if c not in found]
+    rows_by_cell, ray_info = dict(found), None
     t0 = time.perf_counter()
     with progress(total, "benchmark", disable=not args.progress) as bar:
-        for p, s, c in cells:
-            bar.set_postfix_str(f"{p}/{s}/{c}")
-            rows.append(run_cell(args, p, s, c, bar))
+        bar.update(len(found) * per_cell)
+        if args.ray:
+            import _cluster
+
+            ray_info = {"address": args.ray, "resources": _cluster.start(args.ray, args.ray_cpus or None),
+                        "retries": {}}
+            try:
+                for i, row, failures in _cluster.run(ray_cell, [(args, *c) for c in todo]):
+                    rows_by_cell[todo[i]] = save_cell(out, fingerprint, todo[i], row)
+                    if failures:
+                        ray_info["retries"]["/".join(todo[i])] = failures
+                        print(f"note: cell {'/'.join(todo[i])} was run again after: {'; '.join(failures)}")
+                    bar.update(per_cell)
+            finally:
+                _cluster.stop()
+        else:
+            for cell in todo:
+                bar.set_postfix_str("/".join(cell))
+                row = run_cell(args, *cell, lambda: bar.update(1))
+                rows_by_cell[cell] = save_cell(out, fingerprint, cell, row)
     elapsed = time.perf_counter() - t0
+    rows = [dict(rows_by_cell[c]) for c in cells]                 # the matrix's order, however they ran
     env_configs = {r["comm_model"]: r.pop("_env_config") for r in rows}
     config = {"args": asdict(args), "skipped_policies": skipped, "env_config": env_configs,
               "metrics": list(METRICS), "row_keys": list(ROW_KEYS), "dispersion": "mean and sample std "
-              "(ddof=1) over seeds of the per-seed mean over episodes", "seconds": elapsed, **provenance()}
+              "(ddof=1) over seeds of the per-seed mean over episodes", "seconds": elapsed,
+              "resumed_cells": ["/".join(c) for c in found], "ray": ray_info, **provenance()}
     save_json(out / "config.json", config)
     save_json(out / "benchmark.json", {"rows": rows, "config": config})
     table = markdown_table(rows)
@@ -495,6 +594,10 @@ def sweep_plot(args: Args, rows: list[dict], path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    for i, a in enumerate(argv):          # a bare --ray (no address): a local Ray
+        if a == "--ray" and (i + 1 == len(argv) or argv[i + 1].startswith("--")):
+            argv.insert(i + 1, "local")
     args = _common.parse_dataclass(Args, argv, __doc__.splitlines()[0], types=TYPES,
                                    checks=(check_choices, check_sweep, check_policies)).resolved()
     return dt_sweep(args) if args.dt_sweep else benchmark(args)

@@ -1,0 +1,65 @@
+"""scripts/benchmark.py on Ray and resumed: the same rows as the serial run, a crashed task run again and
+reported, an interrupted run picked up where it stopped."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SMALL = ["--policies", "goto", "adversarial", "--shields", "off", "sampled", "--comm-models", "disk",
+         "probability", "--seeds", "2", "--max-cycles", "40", "--no-plots", "--no-progress"]
+
+
+def bench(out: Path, *extra: str, env: dict | None = None) -> dict:
+    proc = subprocess.run([sys.executable, "scripts/benchmark.py", *SMALL, "--out", str(out), *extra],
+                          cwd=ROOT, env={**os.environ, **(env or {})}, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    data = json.loads((out / "benchmark.json").read_text())
+    data["stdout"] = proc.stdout
+    return data
+
+
+def rows_without_timing(data: dict) -> list[dict]:
+    return [{k: v for k, v in r.items() if k != "steps_per_s"} for r in data["rows"]]
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory):
+    return bench(tmp_path_factory.mktemp("serial"))
+
+
+def test_on_ray_the_rows_are_the_serial_ones_and_a_crashed_task_is_run_again(serial, tmp_path):
+    pytest.importorskip("ray")
+    marker = tmp_path / "crashed"
+    data = bench(tmp_path / "ray", "--ray", "--ray-cpus", "2", env={"CCBF_BENCHMARK_CRASH_ONCE": str(marker)})
+    assert marker.exists()                                   # one worker did die
+    assert rows_without_timing(data) == rows_without_timing(serial)
+    ray = data["config"]["ray"]
+    assert ray["address"] == "local" and ray["resources"]["CPU"] == 2
+    (cell, failures), = ray["retries"].items()               # exactly one cell, reported with its error
+    assert len(failures) == 1 and "WorkerCrashedError" in failures[0], failures
+    assert f"cell {cell} was run again" in data["stdout"]
+
+
+def test_resume_runs_only_the_missing_and_stale_cells(serial, tmp_path):
+    out = tmp_path / "run"
+    first = bench(out)
+    cells = sorted((out / "cells").glob("*.json"))
+    assert len(cells) == len(first["rows"]) == 8
+    cells[0].unlink()                                        # interrupted before this cell was written
+    stale = json.loads(cells[1].read_text())
+    stale["fingerprint"]["max_cycles"] = 999                 # made with other settings
+    cells[1].write_text(json.dumps(stale))
+    again = bench(out, "--resume")
+    assert len(again["config"]["resumed_cells"]) == 6
+    assert "resuming: 6 of 8 cells" in again["stdout"] and "not resuming" in again["stdout"]
+    assert rows_without_timing(again) == rows_without_timing(first) == rows_without_timing(serial)
+    fresh = bench(out)                                       # without --resume every cell runs again
+    assert fresh["config"]["resumed_cells"] == []
