@@ -33,6 +33,10 @@ from ccbf_marl import CCBFShield, ConfigError, GuaranteeWarning  # noqa: E402
 from envs import swarm_comm_v0  # noqa: E402
 
 DEFAULT_PPO = ROOT / "agents" / "pretrained" / "ppo_swarm.zip"
+# ``ppo`` is the pretrained model of the env's comm model: the shield's y fields differ between the models
+# (φ is a disc term for one, a log failure probability for the other), and so do their bounds
+PRETRAINED_PPO = {"disk": DEFAULT_PPO,
+                  "probability": ROOT / "agents" / "pretrained" / "ppo_swarm_probability.zip"}
 BUILTIN_POLICIES = {"goto": agents.GoToGoal, "transfer": agents.TransferGoToGoal,
                     "random": agents.RandomPolicy, "adversarial": agents.AdversarialPolicy}
 
@@ -237,9 +241,10 @@ def count_guarantee_warnings(counter: list[int]) -> Iterator[None]:
 def policy_unavailable(spec: str) -> str | None:
     """Why the policy ``spec`` cannot be built here, or ``None`` if it can.
 
-    Specs: ``goto``, ``random``, ``adversarial``, ``ppo`` (the default pretrained file
-    ``agents/pretrained/ppo_swarm.zip``) and ``ppo:PATH`` (a saved SB3 model), both loaded with
-    ``agents.SB3Policy.load``.
+    Specs: ``goto``, ``random``, ``adversarial``, ``ppo`` (the pretrained model of the env's comm model,
+    :data:`PRETRAINED_PPO`: ``agents/pretrained/ppo_swarm.zip`` for the disk model,
+    ``ppo_swarm_probability.zip`` for the probability model) and ``ppo:PATH`` (a saved SB3 model), both
+    loaded with ``agents.SB3Policy.load``.
     """
     name, _, path = spec.partition(":")
     if name in BUILTIN_POLICIES and not path:
@@ -248,10 +253,10 @@ def policy_unavailable(spec: str) -> str | None:
         return f"unknown policy {spec!r}; known: {[*BUILTIN_POLICIES, 'ppo', 'ppo:PATH']}"
     if _sb3_policy() is None:
         return "agents has no SB3Policy (or its dependencies are missing)"
-    file = Path(path) if path else DEFAULT_PPO
-    if not file.is_file():
-        shown = file.relative_to(ROOT) if file.is_absolute() and file.is_relative_to(ROOT) else file
-        return f"no pretrained model at {shown}"
+    for file in ([Path(path)] if path else PRETRAINED_PPO.values()):
+        if not file.is_file():
+            shown = file.relative_to(ROOT) if file.is_absolute() and file.is_relative_to(ROOT) else file
+            return f"no pretrained model at {shown}"
     return None
 
 
@@ -275,7 +280,7 @@ def make_policy(spec: str, env) -> agents.Policy:
     if name in BUILTIN_POLICIES:
         return BUILTIN_POLICIES[name](env)
     load = _sb3_policy().load
-    file = Path(path) if path else DEFAULT_PPO
+    file = Path(path) if path else PRETRAINED_PPO[env.unwrapped.config.comm_model]
     # SB3Policy.load(path) is the agreed entry point; pass the env too if the loader takes one
     if "env" in inspect.signature(load).parameters:
         return load(file, env=env)

@@ -3,9 +3,10 @@
 The matrix is policy × shield × comm model × seeds:
 
 * policies ``goto`` (the paper's §VI go-to-goal controller), ``random``, ``adversarial`` (drives away
-  from the base station) and ``ppo`` (``agents.SB3Policy.load`` of ``agents/pretrained/ppo_swarm.zip``;
-  ``ppo:PATH`` loads another file). A policy that cannot be built here (no ``SB3Policy``, no file) is
-  skipped with a printed note and listed in the config.
+  from the base station) and ``ppo`` (``agents.SB3Policy.load`` of the comm model's pretrained model,
+  ``agents/pretrained/ppo_swarm.zip`` or ``ppo_swarm_probability.zip``; ``ppo:PATH`` loads another
+  file). A policy that cannot be built here (no ``SB3Policy``, no file) is skipped with a printed note
+  and listed in the config.
 * shields ``off`` (``CCBFShield(mode="off")``: same observations and telemetry, nothing filtered),
   ``continuous`` (eq. 16 as written, enforced once per step) and ``sampled`` (the exact sampled-time
   condition, docs/design.md §3). Continuous mode warns with ``GuaranteeWarning`` when ``n·γ·dt ≥ 1`` and

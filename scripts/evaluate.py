@@ -14,8 +14,9 @@
   episodes); ``fallbacks``: robot-steps that got the fallback action (sum); ``steps_per_s``: env steps
   per second of the whole loop (policy, shield, env), mean over episodes.
 
-``--policy``: ``goto``, ``random``, ``adversarial``, ``ppo`` (the repository's pretrained
-``agents/pretrained/ppo_swarm.zip``) or ``ppo:PATH`` (a model of ``scripts/train.py``).
+``--policy``: ``goto``, ``random``, ``adversarial``, ``ppo`` (the repository's pretrained model of the
+comm model: ``agents/pretrained/ppo_swarm.zip`` for ``disk``, ``ppo_swarm_probability.zip`` for
+``probability``) or ``ppo:PATH`` (a model of ``scripts/train.py``).
 
     python scripts/evaluate.py --policy ppo --episodes 20 --json outputs/eval_ppo.json
     python scripts/evaluate.py --policy goto --shield off --render outputs/goto_off.gif

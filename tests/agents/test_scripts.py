@@ -81,6 +81,19 @@ def test_the_pretrained_model_fits_the_default_env_and_reaches_the_goal(tmp_path
     assert s["success_rate"] >= 0.6 and s["mean_return"] > 8.0      # RandomPolicy: ≈ 0 and ≈ −2.6
 
 
+@pytest.mark.skipif(not PRETRAINED.with_name("ppo_swarm_probability.zip").is_file(),
+                    reason="no pretrained probability-model in the checkout")
+def test_ppo_on_the_probability_model_takes_its_own_pretrained_model(tmp_path):
+    """``--policy ppo --comm-model probability`` loads ``ppo_swarm_probability.zip`` (the disk model's does
+    not fit: the y fields' bounds differ), which is safe under the shield and does the task."""
+    out = tmp_path / "ppo.json"
+    run_script("evaluate.py", "--policy", "ppo", "--comm-model", "probability", "--episodes", "3", "--json",
+               str(out), timeout=90)
+    s = json.loads(out.read_text())["summary"]
+    assert s["violation_steps"] == 0 and s["fallbacks"] == 0
+    assert s["success_rate"] >= 0.4 and s["mean_return"] > 8.0
+
+
 def test_train_records_the_shield_metrics_to_sb3s_logger_and_the_curve(tmp_path):
     from stable_baselines3.common.logger import configure
 

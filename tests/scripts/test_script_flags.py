@@ -32,6 +32,7 @@ OUTPUTS = {
     "bench_filter": lambda d: ["--json", str(d / "filter.json")],
     "fault_matrix": lambda d: ["--out", str(d / "faults")],
     "bench_libraries": lambda d: ["--markdown", str(d / "libraries.md")],
+    "bench_scaleout": lambda d: ["--plot", str(d / "scaleout.png")],
 }
 
 # (script, the flags the message must name, argv): one representative bad value per flag
@@ -92,6 +93,8 @@ CASES: list[tuple[str, tuple[str, ...], tuple[str, ...]]] = [
     ("fault_matrix", ("--steps",), ("--groups", "double", "--steps", "100")),
     *(("bench_libraries", (flag,), (flag, *values)) for flag, *values in [
         ("--seconds", "0"), ("--seconds", "nan"), ("--copies", "0"), ("--n-robots", "0"), ("--seed", "-1")]),
+    *(("bench_scaleout", (flag,), (flag, *values)) for flag, *values in [
+        ("--seeds", "0"), ("--max-cycles", "-1")]),
 ]
 
 # the three cases, and one command line per other script, run as real command lines
@@ -110,6 +113,7 @@ CLI_CASES = [
     ("bench_speed", ("--pair-rounds",), ("--quick", "--pair-rounds", "0")),
     ("bench_filter", ("--rounds",), ("--quick", "--rounds", "-1")),
     ("bench_libraries", ("--copies",), ("--copies", "-2")),
+    ("bench_scaleout", ("--seeds",), ("--seeds", "0")),
 ]
 
 # runs each case's script as __main__ in this one process; prints [{code, stdout, stderr}] as JSON
