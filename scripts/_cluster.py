@@ -34,6 +34,9 @@ def start(address: str, num_cpus: int | None = None) -> dict:
     paths = os.pathsep.join([str(ROOT), str(ROOT / "scripts"), os.environ.get("PYTHONPATH", "")])
     ours = {k: v for k, v in os.environ.items() if k.startswith("CCBF_")}     # (CCBF_BACKEND, …)
     if address == "local":
+        # Ray runs its workers at nice 15 unless told otherwise; here they are the work, and at 15 they lose
+        # CPU time to the driver and Ray's own daemons (python scripts/bench_scaleout.py shows the effect)
+        os.environ.setdefault("RAY_worker_niceness", "0")
         runtime_env = {"env_vars": {**ours, **ONE_THREAD, "PYTHONPATH": paths}}
         ray.init(num_cpus=num_cpus, include_dashboard=False, runtime_env=runtime_env, log_to_driver=False)
     else:

@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TARGET_TWO_WORKERS = 1.6
 
 
-def run(out: Path, seeds: int, max_cycles: int, ray_cpus: int | None) -> tuple[float, list[dict]]:
+def run(out: Path, seeds: int, max_cycles: int, ray_cpus: int | None) -> tuple[float, list[dict], dict]:
     cmd = [sys.executable, "scripts/benchmark.py", "--seeds", str(seeds), "--max-cycles", str(max_cycles),
            "--no-plots", "--no-progress", "--out", str(out)]
     if ray_cpus is not None:
@@ -36,8 +36,11 @@ def run(out: Path, seeds: int, max_cycles: int, ray_cpus: int | None) -> tuple[f
     wall = time.perf_counter() - start
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed:\n{proc.stderr[-3000:]}")
-    rows = json.loads((out / "benchmark.json").read_text())["rows"]
-    return wall, [{k: v for k, v in r.items() if k != "steps_per_s"} for r in rows]
+    data = json.loads((out / "benchmark.json").read_text())
+    rows, config = data["rows"], data["config"]
+    speed = sum(r["steps_per_s"]["mean"] for r in rows) / len(rows)
+    info = {"start_seconds": (config["ray"] or {}).get("start_seconds", 0.0), "mean_steps_per_s": speed}
+    return wall, [{k: v for k, v in r.items() if k != "steps_per_s"} for r in rows], info
 
 
 def plot(walls: dict[str, float], path: Path) -> None:
@@ -63,18 +66,23 @@ def main(argv=None) -> dict:
     p.add_argument("--max-cycles", type=positive_int, default=400, help="steps per episode (default 400)")
     p.add_argument("--plot", type=Path, help="write the bar chart here (PNG)")
     args = p.parse_args(argv)
-    walls = {}
+    walls, infos = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
-        serial_wall, serial_rows = run(Path(tmp) / "serial", args.seeds, args.max_cycles, None)
-        walls["serial"] = serial_wall
+        walls["serial"], serial_rows, infos["serial"] = run(Path(tmp) / "serial", args.seeds,
+                                                            args.max_cycles, None)
         for cpus in (1, 2):
-            wall, rows = run(Path(tmp) / f"ray{cpus}", args.seeds, args.max_cycles, cpus)
+            name = f"Ray, {cpus} worker{'s' * (cpus > 1)}"
+            wall, rows, infos[name] = run(Path(tmp) / f"ray{cpus}", args.seeds, args.max_cycles, cpus)
             if rows != serial_rows:
                 raise SystemExit(f"the rows on Ray with {cpus} worker(s) differ from the serial ones")
-            walls[f"Ray, {cpus} worker{'s' * (cpus > 1)}"] = wall
+            walls[name] = wall
     speedup = walls["serial"] / walls["Ray, 2 workers"]
+    print("| run | wall time | × serial | Ray's start-up | env steps/s per cell (mean) |")
+    print("|---|---:|---:|---:|---:|")
     for k, v in walls.items():
-        print(f"  {k:<16} {v:7.1f} s   ({walls['serial'] / v:.2f}× serial)")
+        i = infos[k]
+        print(f"| {k} | {v:.1f} s | {walls['serial'] / v:.2f} | {i['start_seconds']:.1f} s | "
+              f"{i['mean_steps_per_s']:,.0f} |")
     met = "met" if speedup >= TARGET_TWO_WORKERS else "NOT met"
     print(f"2 workers / serial: {speedup:.2f}× (target ≥ {TARGET_TWO_WORKERS}×: {met}); rows equal")
     if args.plot:

@@ -412,8 +412,10 @@ def benchmark(args: Args) -> list[dict]:
         if args.ray:
             import _cluster
 
+            started = time.perf_counter()
             ray_info = {"address": args.ray, "resources": _cluster.start(args.ray, args.ray_cpus or None),
                         "retries": {}}
+            ray_info["start_seconds"] = time.perf_counter() - started
             try:
                 for i, row, failures in _cluster.run(ray_cell, [(args, *c) for c in todo]):
                     rows_by_cell[todo[i]] = save_cell(out, fingerprint, todo[i], row)
