@@ -30,6 +30,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
+from agents.lagrangian import ALGOS, CostPenalty, LagrangeMultiplier
+
 SHIELD_MODES = ("sampled", "continuous", "off")
 COMM_MODELS = ("disk", "probability")
 CURVE_FIELDS = ("timesteps", "episodes", "mean_episode_return", "intervention_rate", "cost_rate",
@@ -46,6 +48,9 @@ class TrainConfig:
     ``n_envs`` swarm copies. PPO: the usual hyper-parameters; ``net_arch`` is the hidden layer sizes
     of both the actor and the critic; ``log_std_init`` the initial log std of the Gaussian policy,
     relative to half the action box's width per dimension.
+    ``algo``: ``"ppo"``, ``"ppo-penalty"`` (rewards ``r − cost_penalty·cost``) or ``"ppo-lagrangian"``
+    (the multiplier starts at ``cost_penalty`` and follows the rollouts' cost rate against ``cost_limit``
+    with step ``lambda_lr``; :mod:`agents.lagrangian`).
     ``torch_threads``: torch's intra-op threads. ``store``: what the learner stores, ``"nominal"``
     (the action the policy sampled; the filter is part of the environment it learns) or ``"filtered"``
     (the action the env received, with its log-probability recomputed; :class:`StoreFilteredAction`).
@@ -74,6 +79,10 @@ class TrainConfig:
     net_arch: tuple[int, ...] = (64, 64)
     torch_threads: int = 1
     store: str = "nominal"
+    algo: str = "ppo"
+    cost_penalty: float = 1.0
+    cost_limit: float = 0.0
+    lambda_lr: float = 0.5
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "net_arch", tuple(int(h) for h in self.net_arch))
@@ -87,11 +96,16 @@ class TrainConfig:
             "intervention_penalty": self.intervention_penalty >= 0, "torch_threads": self.torch_threads >= 1,
             "net_arch": len(self.net_arch) >= 1 and min(self.net_arch) >= 1,
             "log_std_init": math.isfinite(self.log_std_init),
+            "cost_penalty": math.isfinite(self.cost_penalty) and self.cost_penalty >= 0,
+            "cost_limit": math.isfinite(self.cost_limit) and self.cost_limit >= 0,
+            "lambda_lr": math.isfinite(self.lambda_lr) and self.lambda_lr > 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise ValueError(f"TrainConfig: invalid value(s) for {bad}: "
                              + ", ".join(f"{k}={getattr(self, k)!r}" for k in bad))
+        if self.algo not in ALGOS:
+            raise ValueError(f"TrainConfig: algo must be one of {ALGOS}, got {self.algo!r}")
         if self.store not in ("nominal", "filtered"):
             raise ValueError(f"TrainConfig: store must be 'nominal' or 'filtered', got {self.store!r}")
         if self.shield not in SHIELD_MODES:
@@ -290,6 +304,11 @@ def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool
 
     torch.set_num_threads(config.torch_threads)
     venv = make_vec_env(config)
+    dual = []
+    if config.algo != "ppo":            # the safe-RL baselines: r − λ·cost (agents.lagrangian)
+        venv = CostPenalty(venv, config.cost_penalty)
+        if config.algo == "ppo-lagrangian":
+            dual = [LagrangeMultiplier(venv, config.cost_limit, config.lambda_lr)]
     out_dir = Path(out) if out is not None else None
     tb = str(out_dir / "tb") if out_dir is not None and importlib.util.find_spec("tensorboard") else None
     batch = min(config.batch_size, config.rollout_size)
@@ -303,7 +322,9 @@ def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool
     curve = TrainingCurveCallback(metrics, out_dir / "training_curve.csv" if out_dir is not None else None)
     use_sb3_bar, extra = progress_callback(progress_bar)
     store = [StoreFilteredAction()] if config.store == "filtered" else []
-    model.learn(total_timesteps=config.timesteps, callback=CallbackList([metrics, curve, *store, *extra]),
-                progress_bar=use_sb3_bar)
+    callbacks = CallbackList([metrics, curve, *store, *dual, *extra])
+    model.learn(total_timesteps=config.timesteps, callback=callbacks, progress_bar=use_sb3_bar)
     venv.close()
+    if dual:
+        model.lagrange_history = dual[0].history      # (λ, cost rate) per rollout
     return model, curve.history

@@ -37,6 +37,7 @@ from _common import (
     save_json,
 )
 
+from agents.lagrangian import ALGOS
 from agents.learned import describe_space
 from agents.training import COMM_MODELS, SHIELD_MODES, TrainConfig, train
 
@@ -95,6 +96,16 @@ class Args:
     store: str = TrainConfig.store
     """what the learner stores: ``nominal`` (the sampled action) or ``filtered`` (the executed one,
     with its log-probability recomputed)"""
+    algo: str = TrainConfig.algo
+    """ppo, ppo-penalty (rewards r − cost_penalty·cost) or ppo-lagrangian (a learned multiplier on the
+    env's cost; agents/lagrangian.py)"""
+    cost_penalty: float = TrainConfig.cost_penalty
+    """λ of ppo-penalty; the multiplier's start for ppo-lagrangian"""
+    cost_limit: float = TrainConfig.cost_limit
+    """ppo-lagrangian: the allowed cost per step (0.01: one step in a hundred with the requirement
+    broken)"""
+    lambda_lr: float = TrainConfig.lambda_lr
+    """ppo-lagrangian: the multiplier's step per rollout"""
     out: str = "outputs/ppo"
     """output directory (model.zip, config.json, training_curve.csv)"""
     progress: bool = True
@@ -116,8 +127,9 @@ TYPES = {"timesteps": positive_int, "n_robots": positive_int, "neighbours": posi
          "learning_rate": positive_float, "n_steps": int_at_least(2), "batch_size": int_at_least(2),
          "n_epochs": positive_int, "gamma": float_in(0.0, 1.0, low_open=True), "gae_lambda": probability,
          "clip_range": positive_float, "ent_coef": nonneg_float, "log_std_init": finite_float,
-         "net_arch": positive_int, "torch_threads": positive_int, "verbose": nonneg_int}
-CHOICES = {"shield": SHIELD_MODES, "comm_model": COMM_MODELS, "store": ("nominal", "filtered")}
+         "net_arch": positive_int, "torch_threads": positive_int, "verbose": nonneg_int,
+         "cost_penalty": nonneg_float, "cost_limit": nonneg_float, "lambda_lr": positive_float}
+CHOICES = {"shield": SHIELD_MODES, "comm_model": COMM_MODELS, "store": ("nominal", "filtered"), "algo": ALGOS}
 
 
 def versions() -> dict[str, str]:

@@ -44,7 +44,8 @@ CASES: list[tuple[str, tuple[str, ...], tuple[str, ...]]] = [
         ("--n-epochs", "0"), ("--gamma", "0"), ("--gamma", "1.5"), ("--gae-lambda", "-0.1"),
         ("--clip-range", "nan"), ("--ent-coef", "inf"), ("--log-std-init", "nan"), ("--net-arch", "64", "0"),
         ("--net-arch",), ("--torch-threads", "0"), ("--verbose", "-1"), ("--shield", "none"),
-        ("--comm-model", "wifi"), ("--store", "both"), ("--timesteps", "1e3")]),
+        ("--comm-model", "wifi"), ("--store", "both"), ("--timesteps", "1e3"), ("--algo", "trpo"),
+        ("--cost-penalty", "-1"), ("--cost-limit", "nan"), ("--lambda-lr", "0")]),
     *(("evaluate", (flag,), (flag, *values)) for flag, *values in [
         ("--n-robots", "0"), ("--neighbours", "0"), ("--episodes", "0"), ("--episodes", "-2"),
         ("--seed", "-1"), ("--max-cycles", "0"), ("--frame-every", "-3"), ("--shield", "on"),
@@ -189,6 +190,14 @@ def test_the_command_line_fails_fast_and_names_the_flag(tmp_path, case):
     proc = subprocess.run([sys.executable, f"scripts/{case[0]}.py", *command_line(case, directory)], cwd=ROOT,
                           env=env(), capture_output=True, text=True, timeout=120)
     assert_refused(case, proc.returncode, proc.stdout, proc.stderr, directory)
+
+
+@pytest.mark.parametrize("script", sorted(OUTPUTS))
+def test_every_scripts_help_prints(script):
+    """``--help`` works (a bare ``%`` in a flag's help would break argparse's formatting)."""
+    proc = subprocess.run([sys.executable, f"scripts/{script}.py", "--help"], cwd=ROOT, env=env(),
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and "usage:" in proc.stdout, proc.stderr[-2000:]
 
 
 def test_every_script_has_cases():
