@@ -286,7 +286,8 @@ def _scale_log_std(model, log_std_init: float) -> None:
         model.policy.log_std.copy_(torch.as_tensor(log_std_init + np.log(half), dtype=torch.float32))
 
 
-def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool = True, verbose: int = 0):
+def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool = True, verbose: int = 0,
+          callbacks: tuple[BaseCallback, ...] = ()):
     """Train PPO("MlpPolicy") on :class:`SwarmVecEnv` slots with one shared policy.
 
     Args:
@@ -295,6 +296,8 @@ def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool
             installed); the caller saves the model. ``None`` writes nothing.
         progress_bar: show a progress bar (see :func:`progress_callback`).
         verbose: SB3's verbosity.
+        callbacks: more SB3 callbacks, run after the project's own (``scripts/sweep.py`` evaluates and
+            reports to Ray Tune from one).
     Returns:
         ``(model, history)``: the trained PPO model and the training curve (one dict per rollout,
         keys ``CURVE_FIELDS``).
@@ -322,8 +325,8 @@ def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool
     curve = TrainingCurveCallback(metrics, out_dir / "training_curve.csv" if out_dir is not None else None)
     use_sb3_bar, extra = progress_callback(progress_bar)
     store = [StoreFilteredAction()] if config.store == "filtered" else []
-    callbacks = CallbackList([metrics, curve, *store, *dual, *extra])
-    model.learn(total_timesteps=config.timesteps, callback=callbacks, progress_bar=use_sb3_bar)
+    every = CallbackList([metrics, curve, *store, *dual, *extra, *callbacks])
+    model.learn(total_timesteps=config.timesteps, callback=every, progress_bar=use_sb3_bar)
     venv.close()
     if dual:
         model.lagrange_history = dual[0].history      # (λ, cost rate) per rollout

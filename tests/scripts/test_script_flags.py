@@ -33,6 +33,7 @@ OUTPUTS = {
     "fault_matrix": lambda d: ["--out", str(d / "faults")],
     "bench_libraries": lambda d: ["--markdown", str(d / "libraries.md")],
     "bench_scaleout": lambda d: ["--plot", str(d / "scaleout.png")],
+    "sweep": lambda d: ["--out", str(d / "sweep")],
 }
 
 # (script, the flags the message must name, argv): one representative bad value per flag
@@ -96,6 +97,9 @@ CASES: list[tuple[str, tuple[str, ...], tuple[str, ...]]] = [
         ("--seconds", "0"), ("--seconds", "nan"), ("--copies", "0"), ("--n-robots", "0"), ("--seed", "-1")]),
     *(("bench_scaleout", (flag,), (flag, *values)) for flag, *values in [
         ("--seeds", "0"), ("--max-cycles", "-1")]),
+    *(("sweep", (flag,), (flag, *values)) for flag, *values in [
+        ("--seeds", "0"), ("--timesteps", "0"), ("--eval-every", "0"), ("--eval-episodes", "-1"),
+        ("--n-robots", "0"), ("--cost-limit", "-1"), ("--algos", "trpo"), ("--shields", "none")]),
 ]
 
 # the three cases, and one command line per other script, run as real command lines
@@ -115,6 +119,7 @@ CLI_CASES = [
     ("bench_filter", ("--rounds",), ("--quick", "--rounds", "-1")),
     ("bench_libraries", ("--copies",), ("--copies", "-2")),
     ("bench_scaleout", ("--seeds",), ("--seeds", "0")),
+    ("sweep", ("--seeds",), ("--quick", "--seeds", "0")),
 ]
 
 # runs each case's script as __main__ in this one process; prints [{code, stdout, stderr}] as JSON
