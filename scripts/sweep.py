@@ -9,7 +9,7 @@ evaluation of each trial, averaged over seeds (mean ± sample std). ``--address`
 on this machine, ``auto`` or ``ray://host:10001`` for a cluster (as ``benchmark.py --ray``). Tune's own
 results (per trial, with checkpoints) are under ``OUT/tune/``.
 
-    python scripts/sweep.py --quick                         # ~1 minute: 2 algos × 2 shields × 2 seeds, tiny
+    python scripts/sweep.py --quick          # ~1.5 minutes: 2 algos × 2 shields × 2 seeds, tiny
     python scripts/sweep.py --algos ppo ppo-lagrangian --shields off sampled --seeds 5
 """
 
