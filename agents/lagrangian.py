@@ -9,7 +9,9 @@ The multiplier rises while the policy breaks the requirement more often than the
 back toward 0 once it does not; λ is a gradient-ascent step on the dual of the constrained problem.
 
 :class:`CostPenalty` is a VecEnv wrapper (it works on any SB3 VecEnv whose infos carry ``cost``), and
-:class:`LagrangeMultiplier` the callback that updates the wrapper's λ and logs it.
+:class:`LagrangeMultiplier` the callback that updates the wrapper's λ and logs it. ``train`` puts the
+wrapper outside ``VecMonitor``, so the logged episode returns and the training curve are the task's
+returns, without the penalty.
 """
 
 from __future__ import annotations
