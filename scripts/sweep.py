@@ -89,8 +89,7 @@ def trial(config: dict) -> None:
     a = config["args"]
     cfg = TrainConfig(timesteps=a["timesteps"], n_robots=a["n_robots"], comm_model=config["comm_model"],
                       max_cycles=a["max_cycles"], shield=config["shield"], seed=config["seed"],
-                      n_envs=a["n_envs"], algo=config["algo"], cost_limit=a["cost_limit"],
-                      batch_size=min(2048, 128 * a["n_envs"] * a["n_robots"]))
+                      n_envs=a["n_envs"], algo=config["algo"], cost_limit=a["cost_limit"])
     env = make_env("sampled", n_robots=a["n_robots"], comm_model=config["comm_model"],
                    max_cycles=a["max_cycles"])
 
