@@ -26,12 +26,13 @@ class ArrayPolicy:
     """Base class: subclasses implement :meth:`act_array` on the stacked ``(n, D)`` observations.
 
     Args:
-        env: the (possibly shielded) env; only its action space and agent names are read.
+        env: the (possibly shielded) env, of which only the first agent's action space is read; or
+            that action space itself (a ``Box(2,)``: a policy inside a learner has no env,
+            :mod:`agents.residual`).
     """
 
     def __init__(self, env) -> None:
-        agent = env.possible_agents[0]
-        space = env.action_space(agent)
+        space = env if isinstance(env, spaces.Space) else env.action_space(env.possible_agents[0])
         if not isinstance(space, spaces.Box) or space.shape != (2,):
             raise TypeError(f"{type(self).__name__} needs a Box(2,) action space, got {space}")
         self.low = space.low.astype(np.float64)

@@ -31,9 +31,11 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
 from agents.lagrangian import ALGOS, CostPenalty, LagrangeMultiplier
+from agents.team_reward import TeamReward
 
 SHIELD_MODES = ("sampled", "continuous", "off")
 COMM_MODELS = ("disk", "probability")
+POLICIES = ("mlp", "residual")
 CURVE_FIELDS = ("timesteps", "episodes", "mean_episode_return", "intervention_rate", "cost_rate",
                 "fallbacks", "mean_delta_u", "wall_time_s")
 
@@ -51,6 +53,10 @@ class TrainConfig:
     ``algo``: ``"ppo"``, ``"ppo-penalty"`` (rewards ``r − cost_penalty·cost``) or ``"ppo-lagrangian"``
     (the multiplier starts at ``cost_penalty`` and follows the rollouts' cost rate against ``cost_limit``
     with step ``lambda_lr``; :mod:`agents.lagrangian`).
+    ``policy``: ``"mlp"`` (SB3's ``MlpPolicy``) or ``"residual"`` (:class:`agents.residual.ResidualPolicy`:
+    the MLP learns a correction on top of :class:`~agents.heuristic.GoToGoal`, from which it starts).
+    ``local_ratio``: α of the team reward ``α·r_i + (1 − α)·mean_j r_j`` the learner is given
+    (:mod:`agents.team_reward`; 1, the default, is the env's own per-robot reward).
     ``torch_threads``: torch's intra-op threads. ``store``: what the learner stores, ``"nominal"``
     (the action the policy sampled; the filter is part of the environment it learns) or ``"filtered"``
     (the action the env received, with its log-probability recomputed; :class:`StoreFilteredAction`).
@@ -80,6 +86,8 @@ class TrainConfig:
     torch_threads: int = 1
     store: str = "nominal"
     algo: str = "ppo"
+    policy: str = "mlp"
+    local_ratio: float = 1.0
     cost_penalty: float = 1.0
     cost_limit: float = 0.0
     lambda_lr: float = 0.5
@@ -99,6 +107,7 @@ class TrainConfig:
             "cost_penalty": math.isfinite(self.cost_penalty) and self.cost_penalty >= 0,
             "cost_limit": math.isfinite(self.cost_limit) and self.cost_limit >= 0,
             "lambda_lr": math.isfinite(self.lambda_lr) and self.lambda_lr > 0,
+            "local_ratio": math.isfinite(self.local_ratio) and 0 <= self.local_ratio <= 1,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -106,6 +115,8 @@ class TrainConfig:
                              + ", ".join(f"{k}={getattr(self, k)!r}" for k in bad))
         if self.algo not in ALGOS:
             raise ValueError(f"TrainConfig: algo must be one of {ALGOS}, got {self.algo!r}")
+        if self.policy not in POLICIES:
+            raise ValueError(f"TrainConfig: policy must be one of {POLICIES}, got {self.policy!r}")
         if self.store not in ("nominal", "filtered"):
             raise ValueError(f"TrainConfig: store must be 'nominal' or 'filtered', got {self.store!r}")
         if self.shield not in SHIELD_MODES:
@@ -288,7 +299,7 @@ def _scale_log_std(model, log_std_init: float) -> None:
 
 def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool = True, verbose: int = 0,
           callbacks: tuple[BaseCallback, ...] = ()):
-    """Train PPO("MlpPolicy") on :class:`SwarmVecEnv` slots with one shared policy.
+    """Train PPO (``config.policy``: SB3's MLP or the residual policy) on :class:`SwarmVecEnv` slots with one shared policy.
 
     Args:
         config: the run's :class:`TrainConfig`.
@@ -307,6 +318,8 @@ def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool
 
     torch.set_num_threads(config.torch_threads)
     venv = make_vec_env(config)
+    if config.local_ratio != 1.0:       # outside VecMonitor: the logged returns stay the task's
+        venv = TeamReward(venv, config.local_ratio)
     dual = []
     if config.algo != "ppo":            # the safe-RL baselines: r − λ·cost (agents.lagrangian)
         venv = CostPenalty(venv, config.cost_penalty)
@@ -315,7 +328,11 @@ def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool
     out_dir = Path(out) if out is not None else None
     tb = str(out_dir / "tb") if out_dir is not None and importlib.util.find_spec("tensorboard") else None
     batch = min(config.batch_size, config.rollout_size)
-    model = PPO("MlpPolicy", venv, learning_rate=config.learning_rate, n_steps=config.n_steps,
+    if config.policy == "residual":
+        from agents.residual import ResidualPolicy as policy_class
+    else:
+        policy_class = "MlpPolicy"
+    model = PPO(policy_class, venv, learning_rate=config.learning_rate, n_steps=config.n_steps,
                 batch_size=batch, n_epochs=config.n_epochs, gamma=config.gamma, gae_lambda=config.gae_lambda,
                 clip_range=config.clip_range, ent_coef=config.ent_coef, seed=config.seed, device="cpu",
                 policy_kwargs={"net_arch": list(config.net_arch), "log_std_init": config.log_std_init},

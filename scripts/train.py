@@ -39,7 +39,7 @@ from _common import (
 
 from agents.lagrangian import ALGOS
 from agents.learned import describe_space
-from agents.training import COMM_MODELS, SHIELD_MODES, TrainConfig, train
+from agents.training import COMM_MODELS, POLICIES, SHIELD_MODES, TrainConfig, train
 
 PACKAGES = ("ccbf-marl", "numpy", "scipy", "gymnasium", "pettingzoo", "stable_baselines3", "torch", "osqp")
 
@@ -99,6 +99,12 @@ class Args:
     algo: str = TrainConfig.algo
     """ppo, ppo-penalty (rewards r − cost_penalty·cost) or ppo-lagrangian (a learned multiplier on the
     env's cost; agents/lagrangian.py)"""
+    policy: str = TrainConfig.policy
+    """mlp (SB3's MlpPolicy) or residual (the MLP learns a correction on top of the GoToGoal heuristic,
+    from which it starts; agents/residual.py)"""
+    local_ratio: float = TrainConfig.local_ratio
+    """α in [0, 1] of the team reward α·r_i + (1 − α)·(the swarm's mean reward) the learner is given
+    (MPE's local_ratio; 1: each robot's own reward; agents/team_reward.py)"""
     cost_penalty: float = TrainConfig.cost_penalty
     """λ of ppo-penalty; the multiplier's start for ppo-lagrangian"""
     cost_limit: float = TrainConfig.cost_limit
@@ -128,8 +134,10 @@ TYPES = {"timesteps": positive_int, "n_robots": positive_int, "neighbours": posi
          "n_epochs": positive_int, "gamma": float_in(0.0, 1.0, low_open=True), "gae_lambda": probability,
          "clip_range": positive_float, "ent_coef": nonneg_float, "log_std_init": finite_float,
          "net_arch": positive_int, "torch_threads": positive_int, "verbose": nonneg_int,
-         "cost_penalty": nonneg_float, "cost_limit": nonneg_float, "lambda_lr": positive_float}
-CHOICES = {"shield": SHIELD_MODES, "comm_model": COMM_MODELS, "store": ("nominal", "filtered"), "algo": ALGOS}
+         "cost_penalty": nonneg_float, "cost_limit": nonneg_float, "lambda_lr": positive_float,
+         "local_ratio": probability}
+CHOICES = {"shield": SHIELD_MODES, "comm_model": COMM_MODELS, "store": ("nominal", "filtered"), "algo": ALGOS,
+           "policy": POLICIES}
 
 
 def versions() -> dict[str, str]:

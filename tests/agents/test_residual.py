@@ -1,0 +1,80 @@
+"""The residual policy: PPO starts exactly at the GoToGoal heuristic, learns a correction, saves and loads
+as any PPO model, and stays inside the shield's guarantee."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from stable_baselines3 import PPO
+
+from agents import GoToGoal, SB3Policy, SwarmVecEnv
+from agents.residual import ResidualPolicy
+from agents.training import TrainConfig, train
+from ccbf_marl import CCBFShield
+from envs import swarm_comm_v0
+
+
+def shielded(comm_model: str = "disk"):
+    return CCBFShield(swarm_comm_v0.parallel_env(n_robots=8, comm_model=comm_model), mode="sampled")
+
+
+def observations(env, seeds=range(3), steps: int = 60) -> np.ndarray:
+    """Observation rows along GoToGoal episodes (far from, turning towards and at the goal)."""
+    goto, rows = GoToGoal(env), []
+    for s in seeds:
+        obs, _ = env.reset(seed=s)
+        for t in range(steps):
+            rows.append(np.stack(list(obs.values())))
+            obs, *_ = env.step(goto.act(obs))
+    return np.concatenate(rows).astype(np.float32)
+
+
+@pytest.mark.parametrize("comm_model", ["disk", "probability"])
+def test_the_untrained_policy_is_the_heuristic(comm_model):
+    env = shielded(comm_model)
+    venv = SwarmVecEnv(n_envs=1, shield="sampled", seed=0, n_robots=8, comm_model=comm_model)
+    model = PPO(ResidualPolicy, venv, seed=0, device="cpu")
+    obs = observations(env)
+    policy = SB3Policy(model, env=env)
+    expected = GoToGoal(env).act_array(obs.astype(np.float64))
+    # rows where the turn rate saturates (|ω| = 1) and the speed is at v_max (float32's 0.1) are compared
+    assert np.abs(expected[:, 1]).max() == 1.0 and np.isclose(expected[:, 0], 0.1).mean() > 0.5
+    np.testing.assert_allclose(policy.act_array(obs), expected, atol=1e-6)
+
+
+def test_gains_are_kept_and_a_saved_model_loads_to_the_same_actions(tmp_path):
+    env = shielded()
+    venv = SwarmVecEnv(n_envs=1, shield="sampled", seed=0, n_robots=8)
+    model = PPO(ResidualPolicy, venv, seed=0, device="cpu", policy_kwargs={"k_u": 0.5, "k_w": 1.0})
+    obs = observations(env, seeds=[4], steps=30)
+    np.testing.assert_allclose(SB3Policy(model).act_array(obs),
+                               GoToGoal(env, k_u=0.5, k_w=1.0).act_array(obs.astype(np.float64)), atol=1e-6)
+    with np.errstate(all="ignore"):
+        model.policy.action_net.weight.data.normal_()        # a policy that is no longer the heuristic
+    before = SB3Policy(model).act_array(obs)
+    model.save(tmp_path / "residual.zip")
+    loaded = SB3Policy.load(tmp_path / "residual.zip", env=env)
+    assert isinstance(loaded.model.policy, ResidualPolicy)
+    assert (loaded.model.policy.k_u, loaded.model.policy.k_w) == (0.5, 1.0)
+    np.testing.assert_array_equal(loaded.act_array(obs), before)
+
+
+def test_training_moves_it_off_the_heuristic_and_the_shielded_episodes_stay_safe(tmp_path):
+    config = TrainConfig(timesteps=8 * 2 * 8 * 32, n_envs=2, n_steps=32, policy="residual", log_std_init=-1.5,
+                         seed=3)
+    model, history = train(config, progress_bar=False)
+    assert history and all(row["cost_rate"] == 0.0 for row in history)
+    env = shielded()
+    obs = observations(env, seeds=[7], steps=40)
+    moved = np.abs(SB3Policy(model).act_array(obs) - GoToGoal(env).act_array(obs.astype(np.float64)))
+    assert moved.max() > 1e-4                              # the learner did change the heuristic
+    policy = SB3Policy(model, env=env)
+    obs, _ = env.reset(seed=11)
+    while env.agents:
+        obs, _, _, _, infos = env.step(policy.act(obs))
+        assert env.unwrapped.requirement_met()
+
+
+def test_an_unknown_policy_kind_is_refused_by_name():
+    with pytest.raises(ValueError, match="policy must be one of .*'mlp', 'residual'.*got 'resnet'"):
+        TrainConfig(policy="resnet")
