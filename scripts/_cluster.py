@@ -52,27 +52,46 @@ def stop() -> None:
     ray.shutdown()
 
 
+_MEMO: dict[Any, Any] = {}
+MEMO_SIZE = 4
+
+
+def worker_memo(key: Any, build: Callable[[], Any]) -> Any:
+    """``build()``, kept in this (worker) process under ``key`` for the next tasks that ask for it; the
+    oldest of more than :data:`MEMO_SIZE` entries is dropped. Here and not in the caller's script because
+    a script run as ``__main__`` reaches the workers by value, with fresh copies of its globals."""
+    if key not in _MEMO:
+        while len(_MEMO) >= MEMO_SIZE:
+            _MEMO.pop(next(iter(_MEMO)))
+        _MEMO[key] = build()
+    return _MEMO[key]
+
+
 def run(fn: Callable[..., Any], jobs: list[tuple], retries: int = 2) -> Iterator[tuple[int, Any, list[str]]]:
     """Run ``fn(*job)`` for every job as a Ray task (one CPU each); yield ``(index, result, failures)`` as
     each finishes, ``failures`` the error of every earlier attempt of that job. A job that still fails after
     ``retries`` resubmissions raises ``RuntimeError`` naming it and every error (nothing is dropped)."""
     import ray
 
-    task = ray.remote(num_cpus=1, max_retries=0)(fn)
+    # no task events: they feed Ray's dashboard and state API, which these runs do not start, and cost
+    # every task a report to the GCS (python scripts/bench_scaleout.py)
+    task = ray.remote(num_cpus=1, max_retries=0, enable_task_events=False)(fn)
     pending = {task.remote(*job): i for i, job in enumerate(jobs)}
     failures: dict[int, list[str]] = {i: [] for i in range(len(jobs))}
     while pending:
-        done, _ = ray.wait(list(pending), num_returns=1)
-        ref = done[0]
-        i = pending.pop(ref)
-        try:
-            result = ray.get(ref)
-        except (ray.exceptions.RayTaskError, ray.exceptions.WorkerCrashedError,
-                ray.exceptions.RayActorError) as err:
-            failures[i].append(f"{type(err).__name__}: {str(err).splitlines()[0][:300]}")
-            if len(failures[i]) > retries:
-                raise RuntimeError(f"job {i} {jobs[i]!r} failed {len(failures[i])} times: "
-                                   + " | ".join(failures[i])) from err
-            pending[task.remote(*jobs[i])] = i
-            continue
-        yield i, result, failures[i]
+        # all that finished within the next half second: one call per batch, not one per job (each call
+        # walks every pending reference)
+        done, _ = ray.wait(list(pending), num_returns=len(pending), timeout=0.5)
+        for ref in done:
+            i = pending.pop(ref)
+            try:
+                result = ray.get(ref)
+            except (ray.exceptions.RayTaskError, ray.exceptions.WorkerCrashedError,
+                    ray.exceptions.RayActorError) as err:
+                failures[i].append(f"{type(err).__name__}: {str(err).splitlines()[0][:300]}")
+                if len(failures[i]) > retries:
+                    raise RuntimeError(f"job {i} {jobs[i]!r} failed {len(failures[i])} times: "
+                                       + " | ".join(failures[i])) from err
+                pending[task.remote(*jobs[i])] = i
+                continue
+            yield i, result, failures[i]

@@ -4,7 +4,7 @@ Each setting runs ``scripts/benchmark.py`` as its own process, as a user would (
 on the same matrix; the rows of every Ray run are checked equal to the serial ones (timings aside).
 
     python scripts/bench_scaleout.py                       # the default matrix, ~3 min on 2 cores
-    python scripts/bench_scaleout.py --seeds 3 --plot docs/figures/scaleout.png
+    python scripts/bench_scaleout.py --seeds 30 --plot docs/figures/scaleout.png   # the README's, ~6 min
 
 The target of the Ray issue: 2 workers ≥ 1.6× faster than serial on this 2-core machine.
 """

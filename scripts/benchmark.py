@@ -44,11 +44,11 @@ comm models over dt ∈ {0.01 … 0.3} with a fixed horizon in seconds, and writ
 
 Each finished cell is also written to ``OUT/cells/`` at once, with the settings that made it; ``--resume``
 reuses the cells there that match the current settings and runs only the rest (an interrupted run picks
-up where it stopped). ``--ray`` runs every cell as a Ray task (``scripts/_cluster.py``): a bare ``--ray``
-starts a local Ray on this machine's cores (``--ray-cpus`` of them), ``--ray auto`` or ``--ray
-ray://HOST:10001`` joins a cluster. The rows are those of the serial run (the same function on the same
-seeds; only ``steps_per_s`` is a timing); a cell whose task fails is run again (twice at most), and every
-failure is listed under ``ray.retries`` in ``config.json``.
+up where it stopped). ``--ray`` runs every seed of every cell as a Ray task (``scripts/_cluster.py``): a
+bare ``--ray`` starts a local Ray on this machine's cores (``--ray-cpus`` of them), ``--ray auto`` or
+``--ray ray://HOST:10001`` joins a cluster. The rows are those of the serial run (the same function on the
+same seeds; only ``steps_per_s`` is a timing); a task that fails is run again (twice at most), and every
+failure is listed under ``ray.retries`` in ``config.json``, named ``policy/shield/comm/seed N``.
 
     python scripts/benchmark.py                 # full matrix, about 1 min on 2 cores
     python scripts/benchmark.py --quick         # about 15 s
@@ -67,6 +67,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import _common  # first: it puts this checkout on sys.path
 import numpy as np
@@ -210,16 +211,33 @@ def provenance() -> dict:
 
 
 # -- the matrix ---------------------------------------------------------------------------------------
-def run_cell(args: Args, policy: str, shield: str, comm_model: str, on_episode=None) -> dict:
-    """All seeds and episodes of one cell; returns its row (``on_episode()`` after each episode)."""
+def build_cell(args: Args, policy: str, shield: str, comm_model: str) -> tuple[Any, Any, int]:
+    """The env and the policy of one cell, and the guarantee warnings raised while building them (a
+    cell counts them once, however many parts it runs in)."""
+    built = [0]
+    with count_guarantee_warnings(built):
+        env = make_env(shield, gamma=args.gamma, k_L=args.k_l, n_robots=args.n_robots, dt=args.dt,
+                       comm_model=comm_model, max_cycles=args.max_cycles)
+        pol = make_policy(policy, env)
+    return env, pol, built[0]
+
+
+def run_seeds(args: Args, policy: str, shield: str, comm_model: str, seeds: list[int],
+              on_episode=None, built: tuple[Any, Any, int] | None = None) -> dict:
+    """The episodes of ``seeds`` in one cell, on one env (``on_episode()`` after each episode; ``built``:
+    the cell's :func:`build_cell`, made here if not given). Every episode starts from ``reset(seed)``,
+    so the result does not depend on what the env ran before.
+
+    Returns the per-seed means of every metric (in ``seeds``' order), the build's guarantee warnings
+    (``build_warnings``) and those of the episodes, whether the shield's log agreed with the env, and
+    the env's config. :func:`cell_row` assembles a cell from one or more of these parts.
+    """
+    env, pol, build_warnings = built or build_cell(args, policy, shield, comm_model)
     counter = [0]
     per_seed: dict[str, list[float]] = {m: [] for m in METRICS}
     agree = True
     with count_guarantee_warnings(counter):
-        env = make_env(shield, gamma=args.gamma, k_L=args.k_l, n_robots=args.n_robots, dt=args.dt,
-                       comm_model=comm_model, max_cycles=args.max_cycles)
-        pol = make_policy(policy, env)
-        for s in range(args.first_seed, args.first_seed + args.seeds):
+        for s in seeds:
             eps = [run_episode(env, pol, s + 10000 * e) for e in range(args.episodes_per_seed)]
             for ep in eps:
                 agree &= ep.summary["violation_steps"] == ep.violation_steps
@@ -227,21 +245,45 @@ def run_cell(args: Args, policy: str, shield: str, comm_model: str, on_episode=N
                     on_episode()
             for m in METRICS:
                 per_seed[m].append(float(np.mean([getattr(ep, m) for ep in eps])))
-        env_config = asdict(env.unwrapped.config)
+    return {"per_seed": per_seed, "build_warnings": build_warnings, "episode_warnings": counter[0],
+            "agree": bool(agree), "env_config": asdict(env.unwrapped.config)}
+
+
+def cell_seeds(args: Args) -> list[int]:
+    return list(range(args.first_seed, args.first_seed + args.seeds))
+
+
+def cell_row(args: Args, policy: str, shield: str, comm_model: str, parts: list[dict]) -> dict:
+    """A cell's row from the :func:`run_seeds` parts of all its seeds, in seed order."""
+    per_seed = {m: [v for part in parts for v in part["per_seed"][m]] for m in METRICS}
     row = {"policy": policy, "shield": shield, "comm_model": comm_model, "n_robots": args.n_robots,
            "dt": args.dt, "max_cycles": args.max_cycles, "seeds": args.seeds,
            "episodes": args.seeds * args.episodes_per_seed,
-           "n_gamma_dt": args.n_robots * args.gamma * args.dt, "guarantee_warnings": counter[0],
-           "shield_log_agrees": bool(agree)}
+           "n_gamma_dt": args.n_robots * args.gamma * args.dt,
+           "guarantee_warnings": parts[0]["build_warnings"] + sum(p["episode_warnings"] for p in parts),
+           "shield_log_agrees": all(p["agree"] for p in parts)}
     row.update({m: mean_std(per_seed[m]) for m in METRICS})
-    row["_env_config"] = env_config
+    row["_env_config"] = parts[0]["env_config"]
     return row
 
 
-def ray_cell(args: Args, policy: str, shield: str, comm_model: str) -> dict:
-    """:func:`run_cell` as a Ray task. ``CCBF_BENCHMARK_CRASH_ONCE=PATH`` (forwarded to the workers) makes
-    the first task that finds no file at PATH create it and kill its own worker process: the fault with
-    which tests/scripts/test_benchmark_ray.py checks that a failed cell is run again and reported."""
+def run_cell(args: Args, policy: str, shield: str, comm_model: str, on_episode=None) -> dict:
+    """All seeds and episodes of one cell, on one env; returns its row."""
+    part = run_seeds(args, policy, shield, comm_model, cell_seeds(args), on_episode)
+    return cell_row(args, policy, shield, comm_model, [part])
+
+
+def ray_seed(args: Args, policy: str, shield: str, comm_model: str, seed: int) -> dict:
+    """One seed of one cell (:func:`run_seeds`) as a Ray task: the matrix is split by seed, so that the
+    workers share the work evenly whatever the cells cost (a cell of the continuous shield takes several
+    times one of ``off``) and the last task to finish is short. ``CCBF_BENCHMARK_CRASH_ONCE=PATH``
+    (forwarded to the workers) makes the first task that finds no file at PATH create it and kill its own
+    worker process: the fault with which tests/scripts/test_benchmark_ray.py checks that a failed task is
+    run again and reported.
+
+    A worker keeps the env and the policy of the last cells it ran (``_cluster.worker_memo``), so that the
+    tasks of one cell do not each build them again (loading a PPO model and building a shield cost about
+    as much as a short episode)."""
     marker = os.environ.get("CCBF_BENCHMARK_CRASH_ONCE")
     if marker:
         try:
@@ -251,7 +293,11 @@ def ray_cell(args: Args, policy: str, shield: str, comm_model: str) -> dict:
             pass
         else:
             os._exit(17)
-    return run_cell(args, policy, shield, comm_model)
+    import _cluster
+
+    built = _cluster.worker_memo((repr(args), policy, shield, comm_model),
+                                 lambda: build_cell(args, policy, shield, comm_model))
+    return run_seeds(args, policy, shield, comm_model, [seed], built=built)
 
 
 # What a cell's row depends on: a cell written under other settings (or by other code) is not reused.
@@ -416,13 +462,20 @@ def benchmark(args: Args) -> list[dict]:
             ray_info = {"address": args.ray, "resources": _cluster.start(args.ray, args.ray_cpus or None),
                         "retries": {}}
             ray_info["start_seconds"] = time.perf_counter() - started
+            jobs = [(args, *c, s) for c in todo for s in cell_seeds(args)]
+            parts: dict[tuple[str, str, str], dict[int, dict]] = {c: {} for c in todo}
             try:
-                for i, row, failures in _cluster.run(ray_cell, [(args, *c) for c in todo]):
-                    rows_by_cell[todo[i]] = save_cell(out, fingerprint, todo[i], row)
+                for i, part, failures in _cluster.run(ray_seed, jobs):
+                    cell, seed = tuple(jobs[i][1:4]), jobs[i][4]
+                    parts[cell][seed] = part
                     if failures:
-                        ray_info["retries"]["/".join(todo[i])] = failures
-                        print(f"note: cell {'/'.join(todo[i])} was run again after: {'; '.join(failures)}")
-                    bar.update(per_cell)
+                        name = f"{'/'.join(cell)}/seed {seed}"
+                        ray_info["retries"][name] = failures
+                        print(f"note: {name} was run again after: {'; '.join(failures)}")
+                    if len(parts[cell]) == args.seeds:      # the cell is complete: its row, written at once
+                        row = cell_row(args, *cell, [parts[cell][s] for s in cell_seeds(args)])
+                        rows_by_cell[cell] = save_cell(out, fingerprint, cell, row)
+                    bar.update(args.episodes_per_seed)
             finally:
                 _cluster.stop()
         else:

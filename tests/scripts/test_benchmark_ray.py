@@ -43,9 +43,13 @@ def test_on_ray_the_rows_are_the_serial_ones_and_a_crashed_task_is_run_again(ser
     assert rows_without_timing(data) == rows_without_timing(serial)
     ray = data["config"]["ray"]
     assert ray["address"] == "local" and ray["resources"]["CPU"] == 2
-    (cell, failures), = ray["retries"].items()               # exactly one cell, reported with its error
+    (task, failures), = ray["retries"].items()               # exactly one task, reported with its error
     assert len(failures) == 1 and "WorkerCrashedError" in failures[0], failures
-    assert f"cell {cell} was run again" in data["stdout"]
+    assert f"{task} was run again" in data["stdout"]
+    policy, shield, comm, seed = task.split("/")             # named by its cell and its seed
+    assert {"policy": policy, "shield": shield, "comm_model": comm} in [
+        {k: r[k] for k in ("policy", "shield", "comm_model")} for r in data["rows"]]
+    assert seed in ("seed 0", "seed 1")
 
 
 def test_resume_runs_only_the_missing_and_stale_cells(serial, tmp_path):
@@ -63,3 +67,22 @@ def test_resume_runs_only_the_missing_and_stale_cells(serial, tmp_path):
     assert rows_without_timing(again) == rows_without_timing(first) == rows_without_timing(serial)
     fresh = bench(out)                                       # without --resume every cell runs again
     assert fresh["config"]["resumed_cells"] == []
+
+
+def test_a_worker_builds_a_cell_once_and_keeps_only_the_last_few(monkeypatch):
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import _cluster
+
+    monkeypatch.setattr(_cluster, "_MEMO", {})
+    built = []
+
+    def build(key):
+        built.append(key)
+        return object()
+
+    first = _cluster.worker_memo("a", lambda: build("a"))
+    assert _cluster.worker_memo("a", lambda: build("a")) is first and built == ["a"]
+    for key in "bcde":                                        # one more than MEMO_SIZE = 4
+        _cluster.worker_memo(key, lambda k=key: build(k))
+    assert list(_cluster._MEMO) == list("bcde")               # the oldest, "a", was dropped
+    assert _cluster.worker_memo("a", lambda: build("a")) is not first and built == list("abcdea")
