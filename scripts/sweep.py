@@ -11,6 +11,14 @@ results (per trial, with checkpoints) are under ``OUT/tune/``.
 
     python scripts/sweep.py --quick          # ~1.5 minutes: 2 algos × 2 shields × 2 seeds, tiny
     python scripts/sweep.py --algos ppo ppo-lagrangian --shields off sampled --seeds 5
+    python scripts/sweep.py --algos ppo --shields sampled --policies mlp residual --local-ratios 1 0 \
+        --comm-models disk probability --seeds 5 --timesteps 2000000 --eval-every 2000000 --eval-episodes 20
+
+``--policies`` (``mlp``, ``residual``) and ``--local-ratios`` (the team reward's α) are grid dimensions too;
+``--learning-rate``, ``--gamma`` and ``--log-std-init`` are fixed for the whole sweep. Evaluation episodes
+are seeded ``eval_seed, eval_seed + 1, …`` (those of ``scripts/evaluate.py --seed``), and ``--reference
+goto`` adds the heuristic's row, evaluated on the same episodes, for each comm model. The table gives mean
+± the 95 % confidence half-width over seeds (Student's t); ``sweep.json`` also the sample std.
 """
 
 from __future__ import annotations
@@ -21,10 +29,23 @@ from pathlib import Path
 
 import _common  # first: it puts this checkout on sys.path
 import numpy as np
-from _common import make_env, mean_std, nonneg_float, positive_int, run_episode, save_json
+from _common import (
+    finite_float,
+    float_in,
+    make_env,
+    make_policy,
+    mean_std,
+    nonneg_float,
+    nonneg_int,
+    positive_float,
+    positive_int,
+    probability,
+    run_episode,
+    save_json,
+)
 
 from agents.lagrangian import ALGOS
-from agents.training import COMM_MODELS, SHIELD_MODES
+from agents.training import COMM_MODELS, POLICIES, SHIELD_MODES, TrainConfig
 
 METRICS = ("violation_steps", "success_rate", "mean_return", "intervention_rate", "train_cost_rate")
 
@@ -55,6 +76,20 @@ class Args:
     """swarm copies per training batch"""
     cost_limit: float = 0.0
     """ppo-lagrangian's cost limit per step"""
+    policies: list[str] = field(default_factory=lambda: ["mlp"])
+    """policy networks: mlp (SB3's) or residual (a correction on top of GoToGoal)"""
+    local_ratios: list[float] = field(default_factory=lambda: [1.0])
+    """α of the team reward α·r_i + (1 − α)·mean (1: each robot's own reward)"""
+    learning_rate: float = TrainConfig.learning_rate
+    """Adam learning rate of every trial"""
+    gamma: float = TrainConfig.gamma
+    """discount factor of every trial"""
+    log_std_init: float = TrainConfig.log_std_init
+    """initial log std of every trial's policy"""
+    eval_seed: int = 1000
+    """first seed of the evaluation episodes"""
+    reference: list[str] = field(default_factory=list)
+    """heuristic policies evaluated on the same episodes, one row per comm model (e.g. goto)"""
     address: str = ""
     """Ray address: empty for a local Ray, 'auto' or 'ray://host:10001' for a cluster"""
     out: str = "outputs/sweep"
@@ -71,8 +106,11 @@ class Args:
 
 TYPES = {"seeds": positive_int, "timesteps": positive_int, "eval_every": positive_int,
          "eval_episodes": positive_int, "n_robots": positive_int, "max_cycles": positive_int,
-         "n_envs": positive_int, "cost_limit": nonneg_float}
-CHOICES = {"algos": ALGOS, "shields": SHIELD_MODES, "comm_models": COMM_MODELS}
+         "n_envs": positive_int, "cost_limit": nonneg_float, "local_ratios": probability,
+         "learning_rate": positive_float, "gamma": float_in(0.0, 1.0, low_open=True),
+         "log_std_init": finite_float, "eval_seed": nonneg_int}
+CHOICES = {"algos": ALGOS, "shields": SHIELD_MODES, "comm_models": COMM_MODELS, "policies": POLICIES,
+           "reference": ("goto", "transfer")}
 
 
 def trial(config: dict) -> None:
@@ -89,7 +127,9 @@ def trial(config: dict) -> None:
     a = config["args"]
     cfg = TrainConfig(timesteps=a["timesteps"], n_robots=a["n_robots"], comm_model=config["comm_model"],
                       max_cycles=a["max_cycles"], shield=config["shield"], seed=config["seed"],
-                      n_envs=a["n_envs"], algo=config["algo"], cost_limit=a["cost_limit"])
+                      n_envs=a["n_envs"], algo=config["algo"], cost_limit=a["cost_limit"],
+                      policy=config["policy"], local_ratio=config["local_ratio"],
+                      learning_rate=a["learning_rate"], gamma=a["gamma"], log_std_init=a["log_std_init"])
     env = make_env("sampled", n_robots=a["n_robots"], comm_model=config["comm_model"],
                    max_cycles=a["max_cycles"])
 
@@ -111,8 +151,7 @@ def trial(config: dict) -> None:
         def report(self) -> None:
             self.last = self.num_timesteps
             policy = SB3Policy(self.model, env=env)
-            eps = [run_episode(env, policy, 1000 + e) for e in range(a["eval_episodes"])]
-            metrics = {m: float(np.mean([getattr(ep, m) for ep in eps])) for m in METRICS[:-1]}
+            metrics = evaluate(env, policy, a)
             totals = self.training_env.unwrapped.shield_totals
             metrics["train_cost_rate"] = totals["cost"] / max(totals["slot_steps"], 1.0)
             metrics["timesteps"] = int(self.num_timesteps)
@@ -123,14 +162,46 @@ def trial(config: dict) -> None:
     train(cfg, progress_bar=False, callbacks=(Report(),))
 
 
+def evaluate(env, policy, a: dict) -> dict[str, float]:
+    """The mean of every evaluation metric over ``eval_episodes`` episodes from ``eval_seed`` on."""
+    eps = [run_episode(env, policy, a["eval_seed"] + e) for e in range(a["eval_episodes"])]
+    return {m: float(np.mean([getattr(ep, m) for ep in eps])) for m in METRICS[:-1]}
+
+
+def summary(values: list[float]) -> dict[str, float]:
+    """Mean, sample std and the 95 % confidence half-width of the mean (Student's t; 0 for one value)."""
+    from scipy import stats
+
+    out = mean_std(values)
+    k = len(values)
+    out["ci95"] = float(stats.t.ppf(0.975, k - 1) * out["std"] / np.sqrt(k)) if k > 1 else 0.0
+    return out
+
+
+def reference_rows(args: Args) -> list[dict]:
+    """The heuristics of ``--reference`` on the evaluation episodes (deterministic: one "seed")."""
+    rows = []
+    for name in args.reference:
+        for comm in args.comm_models:
+            env = make_env("sampled", n_robots=args.n_robots, comm_model=comm, max_cycles=args.max_cycles)
+            metrics = {**evaluate(env, make_policy(name, env), asdict(args)), "train_cost_rate": float("nan")}
+            rows.append({"algo": name, "shield": "-", "comm_model": comm, "policy": "heuristic",
+                         "local_ratio": float("nan"), "seeds": 1,
+                         **{m: summary([metrics[m]]) for m in METRICS}})
+    return rows
+
+
 def table(rows: list[dict]) -> str:
-    head = ["algo", "shield (train)", "comm", "seeds", "violation steps (eval, sampled)", "success", "return",
-            "intervention", "training cost rate"]
-    lines = ["| " + " | ".join(head) + " |", "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+    head = ["algo", "policy", "α", "shield (train)", "comm", "seeds", "violation steps (eval, sampled)",
+            "success", "return", "intervention", "training cost rate"]
+    lines = ["| " + " | ".join(head) + " |", "|---|---|---:|---|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        cells = [r["algo"], r["shield"], r["comm_model"], str(r["seeds"])]
-        cells += [f"{r[m]['mean']:.{d}f} ± {r[m]['std']:.{d}f}"
-                  for m, d in zip(METRICS, (1, 2, 2, 3, 3), strict=True)]
+        alpha = "-" if np.isnan(r["local_ratio"]) else f"{r['local_ratio']:g}"
+        cells = [r["algo"], r["policy"], alpha, r["shield"], r["comm_model"], str(r["seeds"])]
+        for m, d in zip(METRICS, (1, 3, 3, 3, 3), strict=True):
+            v = r[m]
+            cells.append("-" if np.isnan(v["mean"]) else
+                         f"{v['mean']:.{d}f}" + (f" ± {v['ci95']:.{d}f}" if r["seeds"] > 1 else ""))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -152,6 +223,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     try:
         space = {"algo": tune.grid_search(args.algos), "shield": tune.grid_search(args.shields),
                  "comm_model": tune.grid_search(args.comm_models),
+                 "policy": tune.grid_search(args.policies), "local_ratio": tune.grid_search(args.local_ratios),
                  "seed": tune.grid_search(list(range(args.seeds))), "args": asdict(args)}
         tuner = tune.Tuner(tune.with_resources(trial, {"cpu": 1}), param_space=space,
                            run_config=tune.RunConfig(storage_path=str(out), name="tune", verbose=0))
@@ -164,15 +236,17 @@ def main(argv: list[str] | None = None) -> list[dict]:
     by_cell: dict[tuple, list[dict]] = {}
     for r in results:
         c = r.config
-        by_cell.setdefault((c["algo"], c["shield"], c["comm_model"]), []).append(r.metrics)
-    rows = [{"algo": k[0], "shield": k[1], "comm_model": k[2], "seeds": len(v),
-             **{m: mean_std([x[m] for x in v]) for m in METRICS}} for k, v in by_cell.items()]
+        key = (c["algo"], c["shield"], c["comm_model"], c["policy"], c["local_ratio"])
+        by_cell.setdefault(key, []).append(r.metrics)
+    rows = [{"algo": k[0], "shield": k[1], "comm_model": k[2], "policy": k[3], "local_ratio": k[4],
+             "seeds": len(v), **{m: summary([x[m] for x in v]) for m in METRICS}} for k, v in by_cell.items()]
+    rows += reference_rows(args)
     text = table(rows)
     config = {"args": asdict(args), "seconds": time.perf_counter() - t0, "tune_dir": str(out / "tune")}
     save_json(out / "sweep.json", {"rows": rows, "config": config})
     (out / "sweep.md").write_text(f"# Training sweep\n\n{args.timesteps:,} timesteps per trial, evaluation "
-                                  f"under the sampled shield ({args.eval_episodes} episodes); mean ± std "
-                                  f"over seeds.\n\n{text}\n")
+                                  f"under the sampled shield ({args.eval_episodes} episodes from seed "
+                                  f"{args.eval_seed}); mean ± 95 % confidence half-width over seeds.\n\n{text}\n")
     print(text)
     print(f"\n{sum(len(v) for v in by_cell.values())} trials in {config['seconds']:.0f} s; outputs in {out}/")
     return rows

@@ -34,6 +34,7 @@ OUTPUTS = {
     "bench_libraries": lambda d: ["--markdown", str(d / "libraries.md")],
     "bench_scaleout": lambda d: ["--plot", str(d / "scaleout.png")],
     "sweep": lambda d: ["--out", str(d / "sweep")],
+    "scaling": lambda d: ["--json", str(d / "scaling.json")],
 }
 
 # (script, the flags the message must name, argv): one representative bad value per flag
@@ -46,7 +47,8 @@ CASES: list[tuple[str, tuple[str, ...], tuple[str, ...]]] = [
         ("--clip-range", "nan"), ("--ent-coef", "inf"), ("--log-std-init", "nan"), ("--net-arch", "64", "0"),
         ("--net-arch",), ("--torch-threads", "0"), ("--verbose", "-1"), ("--shield", "none"),
         ("--comm-model", "wifi"), ("--store", "both"), ("--timesteps", "1e3"), ("--algo", "trpo"),
-        ("--cost-penalty", "-1"), ("--cost-limit", "nan"), ("--lambda-lr", "0")]),
+        ("--cost-penalty", "-1"), ("--cost-limit", "nan"), ("--lambda-lr", "0"), ("--policy", "resnet"),
+        ("--local-ratio", "-0.5"), ("--local-ratio", "2")]),
     *(("evaluate", (flag,), (flag, *values)) for flag, *values in [
         ("--n-robots", "0"), ("--neighbours", "0"), ("--episodes", "0"), ("--episodes", "-2"),
         ("--seed", "-1"), ("--max-cycles", "0"), ("--frame-every", "-3"), ("--shield", "on"),
@@ -99,7 +101,12 @@ CASES: list[tuple[str, tuple[str, ...], tuple[str, ...]]] = [
         ("--seeds", "0"), ("--max-cycles", "-1")]),
     *(("sweep", (flag,), (flag, *values)) for flag, *values in [
         ("--seeds", "0"), ("--timesteps", "0"), ("--eval-every", "0"), ("--eval-episodes", "-1"),
-        ("--n-robots", "0"), ("--cost-limit", "-1"), ("--algos", "trpo"), ("--shields", "none")]),
+        ("--n-robots", "0"), ("--cost-limit", "-1"), ("--algos", "trpo"), ("--shields", "none"),
+        ("--policies", "resnet"), ("--local-ratios", "1.5"), ("--learning-rate", "0"), ("--gamma", "0"),
+        ("--log-std-init", "nan"), ("--eval-seed", "-1"), ("--reference", "ppo")]),
+    *(("scaling", (flag,), (flag, *values)) for flag, *values in [
+        ("--sizes", "8", "0"), ("--sizes",), ("--episodes", "0"), ("--seed", "-1"), ("--policies", "nope"),
+        ("--comm-model", "wifi"), ("--shield", "on")]),
 ]
 
 # the three cases, and one command line per other script, run as real command lines
@@ -120,6 +127,7 @@ CLI_CASES = [
     ("bench_libraries", ("--copies",), ("--copies", "-2")),
     ("bench_scaleout", ("--seeds",), ("--seeds", "0")),
     ("sweep", ("--seeds",), ("--quick", "--seeds", "0")),
+    ("scaling", ("--episodes",), ("--episodes", "0")),
 ]
 
 # runs each case's script as __main__ in this one process; prints [{code, stdout, stderr}] as JSON
