@@ -205,12 +205,22 @@ def test_the_command_line_fails_fast_and_names_the_flag(tmp_path, case):
     assert_refused(case, proc.returncode, proc.stdout, proc.stderr, directory)
 
 
+@pytest.fixture(scope="module")
+def helps() -> dict[str, dict]:
+    """``--help`` of every script, run by ``DRIVER`` in one subprocess (one interpreter start, not one per script)."""
+    scripts = sorted(OUTPUTS)
+    runs = [[f"scripts/{s}.py", ["--help"]] for s in scripts]
+    proc = subprocess.run([sys.executable, "-c", DRIVER, json.dumps(runs)], cwd=ROOT, env=env(),
+                          capture_output=True, text=True, timeout=300, check=True)
+    return dict(zip(scripts, json.loads(proc.stdout.splitlines()[-1]), strict=True))
+
+
 @pytest.mark.parametrize("script", sorted(OUTPUTS))
-def test_every_scripts_help_prints(script):
+def test_every_scripts_help_prints(helps, script):
     """``--help`` works (a bare ``%`` in a flag's help would break argparse's formatting)."""
-    proc = subprocess.run([sys.executable, f"scripts/{script}.py", "--help"], cwd=ROOT, env=env(),
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0 and "usage:" in proc.stdout, proc.stderr[-2000:]
+    result = helps[script]
+    usage = result["stdout"].splitlines()[0] if result["stdout"] else ""
+    assert result["code"] == 0 and usage.startswith("usage:") and f"{script}.py" in usage, result["stderr"][-2000:]
 
 
 def test_every_script_has_cases():
