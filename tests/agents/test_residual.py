@@ -78,3 +78,22 @@ def test_training_moves_it_off_the_heuristic_and_the_shielded_episodes_stay_safe
 def test_an_unknown_policy_kind_is_refused_by_name():
     with pytest.raises(ValueError, match="policy must be one of .*'mlp', 'residual'.*got 'resnet'"):
         TrainConfig(policy="resnet")
+
+
+@pytest.mark.slow
+def test_the_residual_recipe_with_the_team_reward_shares_the_base_better_than_the_heuristic(tmp_path):
+    """The README's recipe (2M steps, ~1.5 min): on the 20 evaluation episodes it leaves at most one robot
+    held back with the base more often than GoToGoal does (success ≥ GoToGoal's), with no violation."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
+    from _common import make_env, run_episode
+
+    config = TrainConfig(policy="residual", local_ratio=0.0, learning_rate=3e-4, gamma=0.995, log_std_init=-2.0)
+    model, _ = train(config, progress_bar=False)
+    env = make_env("sampled")
+    learned = [run_episode(env, SB3Policy(model, env=env), s) for s in range(1000, 1020)]
+    heuristic = [run_episode(env, GoToGoal(env), s) for s in range(1000, 1020)]
+    assert sum(ep.violation_steps for ep in learned) == 0
+    assert np.mean([ep.success_rate for ep in learned]) >= np.mean([ep.success_rate for ep in heuristic])
