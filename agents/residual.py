@@ -15,7 +15,9 @@ noise. The critic is SB3's, unchanged; the heuristic has no parameters and gets 
 The heuristic is the project's own ``GoToGoal.act_array`` (numpy, on the observation rows), not a torch
 re-implementation: one formula, one place. The model saves and loads as any PPO zip
 (``PPO.load`` rebuilds the policy from this importable class), so :class:`agents.SB3Policy`,
-``scripts/evaluate.py`` and the benchmark use it unchanged.
+``scripts/evaluate.py`` and the benchmark use it unchanged. The heuristic reads the goal from the
+observation, so the policy must see the env's own observations: wrapping the env in SB3's
+``VecNormalize`` would feed it scaled ones.
 """
 
 from __future__ import annotations
