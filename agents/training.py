@@ -299,7 +299,8 @@ def _scale_log_std(model, log_std_init: float) -> None:
 
 def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool = True, verbose: int = 0,
           callbacks: tuple[BaseCallback, ...] = ()):
-    """Train PPO (``config.policy``: SB3's MLP or the residual policy) on :class:`SwarmVecEnv` slots with one shared policy.
+    """Train PPO (``config.policy``: SB3's MLP or the residual policy) on :class:`SwarmVecEnv` slots, one
+    policy shared by all robots.
 
     Args:
         config: the run's :class:`TrainConfig`.

@@ -139,8 +139,8 @@ class Args:
     progress: bool = True
     """show a progress bar"""
     ray: str = ""
-    """run every cell as a Ray task: 'local' (or a bare --ray) on this machine, or a cluster address
-    ('auto', 'ray://host:10001'); empty: serial"""
+    """run every seed of every cell as a Ray task: 'local' (or a bare --ray) on this machine, or a cluster
+    address ('auto', 'ray://host:10001'); empty: serial"""
     ray_cpus: int = 0
     """CPUs of a local Ray (0: all of this machine's)"""
     resume: bool = False

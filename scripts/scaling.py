@@ -82,7 +82,8 @@ def markdown(rows: list[dict]) -> str:
     lines = ["| policy | n | success | return | violation steps | intervention rate | fallbacks |",
              "|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        lines.append(f"| {r['policy']} | {r['n_robots']} | {r['success_rate']:.3f} | {r['mean_return']:.3f} | "
+        lines.append(f"| {r['policy']} | {r['n_robots']} | {r['success_rate']:.3f} | "
+                     f"{r['mean_return']:.3f} | "
                      f"{r['violation_steps']:.0f} | {r['intervention_rate']:.3f} | {r['fallbacks']:.0f} |")
     return "\n".join(lines)
 

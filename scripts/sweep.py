@@ -223,7 +223,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     try:
         space = {"algo": tune.grid_search(args.algos), "shield": tune.grid_search(args.shields),
                  "comm_model": tune.grid_search(args.comm_models),
-                 "policy": tune.grid_search(args.policies), "local_ratio": tune.grid_search(args.local_ratios),
+                 "policy": tune.grid_search(args.policies),
+                 "local_ratio": tune.grid_search(args.local_ratios),
                  "seed": tune.grid_search(list(range(args.seeds))), "args": asdict(args)}
         tuner = tune.Tuner(tune.with_resources(trial, {"cpu": 1}), param_space=space,
                            run_config=tune.RunConfig(storage_path=str(out), name="tune", verbose=0))
@@ -246,7 +247,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     save_json(out / "sweep.json", {"rows": rows, "config": config})
     (out / "sweep.md").write_text(f"# Training sweep\n\n{args.timesteps:,} timesteps per trial, evaluation "
                                   f"under the sampled shield ({args.eval_episodes} episodes from seed "
-                                  f"{args.eval_seed}); mean ± 95 % confidence half-width over seeds.\n\n{text}\n")
+                                  f"{args.eval_seed}); mean ± 95 % confidence half-width over "
+                                  f"seeds.\n\n{text}\n")
     print(text)
     print(f"\n{sum(len(v) for v in by_cell.values())} trials in {config['seconds']:.0f} s; outputs in {out}/")
     return rows

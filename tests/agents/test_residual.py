@@ -23,7 +23,7 @@ def observations(env, seeds=range(3), steps: int = 60) -> np.ndarray:
     goto, rows = GoToGoal(env), []
     for s in seeds:
         obs, _ = env.reset(seed=s)
-        for t in range(steps):
+        for _ in range(steps):
             rows.append(np.stack(list(obs.values())))
             obs, *_ = env.step(goto.act(obs))
     return np.concatenate(rows).astype(np.float32)
@@ -71,12 +71,12 @@ def test_training_moves_it_off_the_heuristic_and_the_shielded_episodes_stay_safe
     policy = SB3Policy(model, env=env)
     obs, _ = env.reset(seed=11)
     while env.agents:
-        obs, _, _, _, infos = env.step(policy.act(obs))
+        obs, *_ = env.step(policy.act(obs))
         assert env.unwrapped.requirement_met()
 
 
 def test_an_unknown_policy_kind_is_refused_by_name():
-    with pytest.raises(ValueError, match="policy must be one of .*'mlp', 'residual'.*got 'resnet'"):
+    with pytest.raises(ValueError, match=r"policy must be one of .*'mlp', 'residual'.*got 'resnet'"):
         TrainConfig(policy="resnet")
 
 
@@ -90,7 +90,8 @@ def test_the_residual_recipe_with_the_team_reward_shares_the_base_better_than_th
     sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
     from _common import make_env, run_episode
 
-    config = TrainConfig(policy="residual", local_ratio=0.0, learning_rate=3e-4, gamma=0.995, log_std_init=-2.0)
+    config = TrainConfig(policy="residual", local_ratio=0.0, learning_rate=3e-4, gamma=0.995,
+                         log_std_init=-2.0)
     model, _ = train(config, progress_bar=False)
     env = make_env("sampled")
     learned = [run_episode(env, SB3Policy(model, env=env), s) for s in range(1000, 1020)]

@@ -20,10 +20,10 @@ def stepped(local_ratio: float, steps: int = 30):
         env = TeamReward(venv, local_ratio) if wrap else venv
         env.reset()
         rng = np.random.default_rng(0)
+        lo, hi = venv.action_space.low, venv.action_space.high
         rows = []
         for _ in range(steps):
-            a = np.stack([venv.action_space.low + rng.random(2) * (venv.action_space.high - venv.action_space.low)
-                          for _ in range(venv.num_envs)])
+            a = np.stack([lo + rng.random(2) * (hi - lo) for _ in range(venv.num_envs)])
             rows.append(env.step(a)[1])
         out.append(np.array(rows, dtype=np.float64))
     return out
@@ -54,7 +54,7 @@ def test_a_ratio_outside_0_1_is_refused_naming_it(alpha):
 def test_training_logs_the_tasks_returns_not_the_mixed_ones():
     config = TrainConfig(timesteps=2 * 4 * 64 * 2, n_envs=2, n_robots=4, n_steps=64, max_cycles=40,
                          local_ratio=0.0, seed=1)
-    model, history = train(config, progress_bar=False)
+    model, _ = train(config, progress_bar=False)
     assert isinstance(model.get_env(), TeamReward)
     monitor = model.get_env().venv
     assert isinstance(monitor, VecMonitor)                 # the wrapper sits outside the monitor

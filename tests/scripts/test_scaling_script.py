@@ -17,7 +17,8 @@ def test_small_sizes_give_one_row_per_policy_and_size(tmp_path):
 
     rows = scaling.main(["--policies", "goto", "ppo", "--sizes", "4", "16", "--episodes", "1",
                          "--json", str(tmp_path / "s.json")])
-    assert [(r["policy"], r["n_robots"]) for r in rows] == [("goto", 4), ("ppo", 4), ("goto", 16), ("ppo", 16)]
+    expected = [("goto", 4), ("ppo", 4), ("goto", 16), ("ppo", 16)]
+    assert [(r["policy"], r["n_robots"]) for r in rows] == expected
     assert all(r["violation_steps"] == 0 and r["fallbacks"] == 0 for r in rows)
     goto16 = rows[2]
     assert goto16["success_rate"] > 0.5                       # the heuristic reaches the goal at n = 16

@@ -207,7 +207,8 @@ def test_the_command_line_fails_fast_and_names_the_flag(tmp_path, case):
 
 @pytest.fixture(scope="module")
 def helps() -> dict[str, dict]:
-    """``--help`` of every script, run by ``DRIVER`` in one subprocess (one interpreter start, not one per script)."""
+    """``--help`` of every script, run by ``DRIVER`` in one subprocess (one interpreter start, not one
+    per script)."""
     scripts = sorted(OUTPUTS)
     runs = [[f"scripts/{s}.py", ["--help"]] for s in scripts]
     proc = subprocess.run([sys.executable, "-c", DRIVER, json.dumps(runs)], cwd=ROOT, env=env(),
@@ -220,7 +221,8 @@ def test_every_scripts_help_prints(helps, script):
     """``--help`` works (a bare ``%`` in a flag's help would break argparse's formatting)."""
     result = helps[script]
     usage = result["stdout"].splitlines()[0] if result["stdout"] else ""
-    assert result["code"] == 0 and usage.startswith("usage:") and f"{script}.py" in usage, result["stderr"][-2000:]
+    assert result["code"] == 0, result["stderr"][-2000:]
+    assert usage.startswith("usage:") and f"{script}.py" in usage, usage
 
 
 def test_every_script_has_cases():

@@ -19,7 +19,8 @@ def test_a_small_sweep_trains_reports_checkpoints_and_writes_the_table(tmp_path)
     pytest.importorskip("ray.tune")
     out = tmp_path / "sweep"
     proc = subprocess.run([sys.executable, "scripts/sweep.py", "--quick", "--algos", "ppo-lagrangian",
-                           "--shields", "off", "--seeds", "1", "--policies", "residual", "--local-ratios", "0",
+                           "--shields", "off", "--seeds", "1", "--policies", "residual",
+                           "--local-ratios", "0",
                            "--reference", "goto", "--eval-seed", "1003", "--out", str(out)], cwd=ROOT,
                           env=dict(os.environ), capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -32,7 +33,8 @@ def test_a_small_sweep_trains_reports_checkpoints_and_writes_the_table(tmp_path)
     checkpoints = sorted(p.name for p in (out / "tune").rglob("checkpoint_*") if p.is_dir())
     assert len(checkpoints) == 2, checkpoints               # 4,096 timesteps, every 2,048
     text = (out / "sweep.md").read_text()
-    assert "| ppo-lagrangian | residual | 0 | off | disk | 1 |" in text and "| goto | heuristic | - | - | disk |" in text
+    assert "| ppo-lagrangian | residual | 0 | off | disk | 1 |" in text
+    assert "| goto | heuristic | - | - | disk |" in text
     # the reference row is the heuristic on the same episodes (seeds 1003, 1004) as scripts/evaluate.py's
     sys.path.insert(0, str(ROOT / "scripts"))
     from _common import make_env, make_policy, run_episode
