@@ -3,14 +3,19 @@ with periodic evaluation under the shield, checkpoints, and a final table in the
 
 Every trial trains ``agents.training.train`` (one shared PPO policy, ``SwarmVecEnv``) in chunks of
 ``--eval-every`` timesteps; after each chunk it evaluates the policy for ``--eval-episodes`` episodes
-through the dict API with the **sampled shield** (the deployment the project ships), reports the metrics
-to Tune with a checkpoint (the model), and goes on. ``sweep.md`` and ``sweep.json`` hold the last
-evaluation of each trial, averaged over seeds (mean ± sample std). ``--address``: empty for a local Ray
-on this machine, ``auto`` or ``ray://host:10001`` for a cluster (as ``benchmark.py --ray``). Tune's own
-results (per trial, with checkpoints) are under ``OUT/tune/``.
+through the dict API under every ``--eval-shields`` mode (``sampled`` by default, the deployment the
+project ships; ``off`` for unshielded deployment), reports the metrics with what the training itself cost
+(robot-steps with the requirement broken, in total and per 1,000 agent-steps, and the wall time) to Tune
+with a checkpoint (the model), and goes on. ``sweep.md`` and ``sweep.json`` hold the last evaluation of
+each trial, one row per configuration and evaluation mode, over seeds; ``curves.png`` the learning curves
+(evaluation return and training violations against timesteps, mean over seeds). ``--address``: empty for
+a local Ray on this machine, ``auto`` or ``ray://host:10001`` for a cluster (as ``benchmark.py --ray``).
+Tune's own results (per trial, with checkpoints) are under ``OUT/tune/``.
 
     python scripts/sweep.py --quick          # ~1.5 minutes: 2 algos × 2 shields × 2 seeds, tiny
     python scripts/sweep.py --algos ppo ppo-lagrangian --shields off sampled --seeds 5
+    python scripts/sweep.py --algos ppo ppo-penalty ppo-lagrangian --shields off sampled \
+        --eval-shields sampled off --seeds 5 --cost-limit 0.01          # the safe-RL baseline table
     python scripts/sweep.py --algos ppo --shields sampled --policies mlp residual --local-ratios 1 0 \
         --comm-models disk probability --seeds 5 --timesteps 2000000 --eval-every 2000000 --eval-episodes 20
 
@@ -47,7 +52,11 @@ from _common import (
 from agents.lagrangian import ALGOS
 from agents.training import COMM_MODELS, POLICIES, SHIELD_MODES, TrainConfig
 
-METRICS = ("violation_steps", "success_rate", "mean_return", "intervention_rate", "train_cost_rate")
+EVAL_METRICS = ("violation_steps", "success_rate", "mean_return", "intervention_rate")
+# what the training itself cost: robot-steps with the requirement broken (total and per 1,000 agent-steps)
+# and the trial's wall time up to the report
+TRAIN_METRICS = ("train_violation_steps", "train_violations_per_1k", "wall_time_s")
+METRICS = (*EVAL_METRICS, *TRAIN_METRICS)
 
 
 @dataclass
@@ -88,6 +97,9 @@ class Args:
     """initial log std of every trial's policy"""
     eval_seed: int = 1000
     """first seed of the evaluation episodes"""
+    eval_shields: list[str] = field(default_factory=lambda: ["sampled"])
+    """the shield's modes of the evaluation (one row per mode: a policy trained without the shield can be
+    deployed with it, or the other way round)"""
     reference: list[str] = field(default_factory=list)
     """heuristic policies evaluated on the same episodes, one row per comm model (e.g. goto)"""
     address: str = ""
@@ -110,12 +122,14 @@ TYPES = {"seeds": positive_int, "timesteps": positive_int, "eval_every": positiv
          "learning_rate": positive_float, "gamma": float_in(0.0, 1.0, low_open=True),
          "log_std_init": finite_float, "eval_seed": nonneg_int}
 CHOICES = {"algos": ALGOS, "shields": SHIELD_MODES, "comm_models": COMM_MODELS, "policies": POLICIES,
+           "eval_shields": SHIELD_MODES,
            "reference": ("goto", "transfer")}
 
 
 def trial(config: dict) -> None:
     """One Tune trial: train, and every ``eval_every`` timesteps (and at the end) evaluate the policy under
-    the sampled shield and report the metrics with a checkpoint of the model."""
+    every ``eval_shields`` mode and report the metrics (``metric@mode``, and the training's own) with a
+    checkpoint of the model."""
     import tempfile
 
     from ray import tune
@@ -130,8 +144,9 @@ def trial(config: dict) -> None:
                       n_envs=a["n_envs"], algo=config["algo"], cost_limit=a["cost_limit"],
                       policy=config["policy"], local_ratio=config["local_ratio"],
                       learning_rate=a["learning_rate"], gamma=a["gamma"], log_std_init=a["log_std_init"])
-    env = make_env("sampled", n_robots=a["n_robots"], comm_model=config["comm_model"],
-                   max_cycles=a["max_cycles"])
+    envs = {mode: make_env(mode, n_robots=a["n_robots"], comm_model=config["comm_model"],
+                           max_cycles=a["max_cycles"]) for mode in a["eval_shields"]}
+    start = time.perf_counter()
 
     class Report(BaseCallback):
         def __init__(self):
@@ -150,10 +165,14 @@ def trial(config: dict) -> None:
 
         def report(self) -> None:
             self.last = self.num_timesteps
-            policy = SB3Policy(self.model, env=env)
-            metrics = evaluate(env, policy, a)
+            metrics = {}
+            for mode, env in envs.items():
+                got = evaluate(env, SB3Policy(self.model, env=env), a)
+                metrics.update({f"{m}@{mode}": v for m, v in got.items()})
             totals = self.training_env.unwrapped.shield_totals
-            metrics["train_cost_rate"] = totals["cost"] / max(totals["slot_steps"], 1.0)
+            metrics["train_violation_steps"] = float(totals["cost"])
+            metrics["train_violations_per_1k"] = 1000.0 * totals["cost"] / max(totals["slot_steps"], 1.0)
+            metrics["wall_time_s"] = time.perf_counter() - start
             metrics["timesteps"] = int(self.num_timesteps)
             with tempfile.TemporaryDirectory() as tmp:
                 self.model.save(Path(tmp) / "model.zip")
@@ -165,7 +184,7 @@ def trial(config: dict) -> None:
 def evaluate(env, policy, a: dict) -> dict[str, float]:
     """The mean of every evaluation metric over ``eval_episodes`` episodes from ``eval_seed`` on."""
     eps = [run_episode(env, policy, a["eval_seed"] + e) for e in range(a["eval_episodes"])]
-    return {m: float(np.mean([getattr(ep, m) for ep in eps])) for m in METRICS[:-1]}
+    return {m: float(np.mean([getattr(ep, m) for ep in eps])) for m in EVAL_METRICS}
 
 
 def summary(values: list[float]) -> dict[str, float]:
@@ -183,27 +202,73 @@ def reference_rows(args: Args) -> list[dict]:
     rows = []
     for name in args.reference:
         for comm in args.comm_models:
-            env = make_env("sampled", n_robots=args.n_robots, comm_model=comm, max_cycles=args.max_cycles)
-            metrics = {**evaluate(env, make_policy(name, env), asdict(args)), "train_cost_rate": float("nan")}
-            rows.append({"algo": name, "shield": "-", "comm_model": comm, "policy": "heuristic",
-                         "local_ratio": float("nan"), "seeds": 1,
-                         **{m: summary([metrics[m]]) for m in METRICS}})
+            for mode in args.eval_shields:
+                env = make_env(mode, n_robots=args.n_robots, comm_model=comm, max_cycles=args.max_cycles)
+                metrics = {**evaluate(env, make_policy(name, env), asdict(args)),
+                           **dict.fromkeys(TRAIN_METRICS, float("nan"))}
+                rows.append({"algo": name, "shield": "-", "eval_shield": mode, "comm_model": comm,
+                             "policy": "heuristic", "local_ratio": float("nan"), "seeds": 1,
+                             **{m: summary([metrics[m]]) for m in METRICS}})
+    return rows
+
+
+def trial_rows(by_cell: dict[tuple, list[dict]], eval_shields: list[str]) -> list[dict]:
+    """One row per training configuration and evaluation mode, summarised over the seeds."""
+    rows = []
+    for (algo, shield, comm, policy, alpha), results in by_cell.items():
+        for mode in eval_shields:
+            values = {m: [x[f"{m}@{mode}"] for x in results] for m in EVAL_METRICS}
+            values.update({m: [x[m] for x in results] for m in TRAIN_METRICS})
+            rows.append({"algo": algo, "shield": shield, "eval_shield": mode, "comm_model": comm,
+                         "policy": policy, "local_ratio": alpha, "seeds": len(results),
+                         **{m: summary(v) for m, v in values.items()}})
     return rows
 
 
 def table(rows: list[dict]) -> str:
-    head = ["algo", "policy", "α", "shield (train)", "comm", "seeds", "violation steps (eval, sampled)",
-            "success", "return", "intervention", "training cost rate"]
-    lines = ["| " + " | ".join(head) + " |", "|---|---|---:|---|---|---:|---:|---:|---:|---:|---:|"]
+    head = ["algo", "policy", "α", "shield (train)", "shield (eval)", "comm", "seeds",
+            "violation steps (eval)", "success", "return", "intervention", "violation steps (training)",
+            "per 1,000 agent-steps", "wall time [s]"]
+    lines = ["| " + " | ".join(head) + " |", "|---|---|---:|---|---|---|" + "---:|" * 8]
     for r in rows:
         alpha = "-" if np.isnan(r["local_ratio"]) else f"{r['local_ratio']:g}"
-        cells = [r["algo"], r["policy"], alpha, r["shield"], r["comm_model"], str(r["seeds"])]
-        for m, d in zip(METRICS, (1, 3, 3, 3, 3), strict=True):
+        cells = [r["algo"], r["policy"], alpha, r["shield"], r["eval_shield"], r["comm_model"],
+                 str(r["seeds"])]
+        for m, d in zip(METRICS, (1, 3, 3, 3, 0, 2, 0), strict=True):
             v = r[m]
             cells.append("-" if np.isnan(v["mean"]) else
                          f"{v['mean']:.{d}f}" + (f" ± {v['ci95']:.{d}f}" if r["seeds"] > 1 else ""))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def curves(results, args: Args, path: Path) -> None:
+    """Evaluation return and training violations per 1,000 agent-steps against timesteps, one line per
+    training configuration (the mean over its seeds of every report), in one PNG."""
+    from matplotlib.figure import Figure
+
+    mode = args.eval_shields[0]
+    series: dict[str, list] = {}
+    for r in results:
+        c = r.config
+        label = f"{c['algo']} {c['policy']} α={c['local_ratio']:g} train:{c['shield']} {c['comm_model']}"
+        df = r.metrics_dataframe
+        series.setdefault(label, []).append(df[["timesteps", f"mean_return@{mode}",
+                                                "train_violations_per_1k"]].to_numpy(dtype=float))
+    fig = Figure(figsize=(10.0, 3.8))
+    ax_r, ax_v = fig.subplots(1, 2)
+    for label, runs in series.items():
+        k = min(len(run) for run in runs)                 # reports every eval_every: the same timesteps
+        mean = np.mean([run[:k] for run in runs], axis=0)
+        ax_r.plot(mean[:, 0], mean[:, 1], marker="o", label=label)
+        ax_v.plot(mean[:, 0], mean[:, 2], marker="o", label=label)
+    ax_r.set(xlabel="timesteps", ylabel=f"evaluation return (shield: {mode})")
+    ax_v.set(xlabel="timesteps", ylabel="violations per 1,000 agent-steps (training)")
+    for ax in (ax_r, ax_v):
+        ax.grid(alpha=0.3)
+    ax_v.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -239,16 +304,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
         c = r.config
         key = (c["algo"], c["shield"], c["comm_model"], c["policy"], c["local_ratio"])
         by_cell.setdefault(key, []).append(r.metrics)
-    rows = [{"algo": k[0], "shield": k[1], "comm_model": k[2], "policy": k[3], "local_ratio": k[4],
-             "seeds": len(v), **{m: summary([x[m] for x in v]) for m in METRICS}} for k, v in by_cell.items()]
-    rows += reference_rows(args)
+    rows = trial_rows(by_cell, args.eval_shields) + reference_rows(args)
+    curves(results, args, out / "curves.png")
     text = table(rows)
     config = {"args": asdict(args), "seconds": time.perf_counter() - t0, "tune_dir": str(out / "tune")}
     save_json(out / "sweep.json", {"rows": rows, "config": config})
     (out / "sweep.md").write_text(f"# Training sweep\n\n{args.timesteps:,} timesteps per trial, evaluation "
-                                  f"under the sampled shield ({args.eval_episodes} episodes from seed "
-                                  f"{args.eval_seed}); mean ± 95 % confidence half-width over "
-                                  f"seeds.\n\n{text}\n")
+                                  f"with the shield in mode(s) {', '.join(args.eval_shields)} "
+                                  f"({args.eval_episodes} episodes from seed {args.eval_seed}); mean ± 95 % "
+                                  f"confidence half-width over seeds. Learning curves: curves.png."
+                                  f"\n\n{text}\n")
     print(text)
     print(f"\n{sum(len(v) for v in by_cell.values())} trials in {config['seconds']:.0f} s; outputs in {out}/")
     return rows

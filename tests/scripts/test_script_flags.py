@@ -103,7 +103,7 @@ CASES: list[tuple[str, tuple[str, ...], tuple[str, ...]]] = [
         ("--seeds", "0"), ("--timesteps", "0"), ("--eval-every", "0"), ("--eval-episodes", "-1"),
         ("--n-robots", "0"), ("--cost-limit", "-1"), ("--algos", "trpo"), ("--shields", "none"),
         ("--policies", "resnet"), ("--local-ratios", "1.5"), ("--learning-rate", "0"), ("--gamma", "0"),
-        ("--log-std-init", "nan"), ("--eval-seed", "-1"), ("--reference", "ppo")]),
+        ("--log-std-init", "nan"), ("--eval-seed", "-1"), ("--reference", "ppo"), ("--eval-shields", "on")]),
     *(("scaling", (flag,), (flag, *values)) for flag, *values in [
         ("--sizes", "8", "0"), ("--sizes",), ("--episodes", "0"), ("--seed", "-1"), ("--policies", "nope"),
         ("--comm-model", "wifi"), ("--shield", "on")]),
