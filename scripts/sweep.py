@@ -243,8 +243,9 @@ def table(rows: list[dict]) -> str:
 
 
 def curves(results, args: Args, path: Path) -> None:
-    """Evaluation return and training violations per 1,000 agent-steps against timesteps, one line per
-    training configuration (the mean over its seeds of every report), in one PNG."""
+    """Evaluation return and training violations per 1,000 agent-steps (the running rate since the start)
+    against timesteps, one line per training configuration (the mean over its seeds of every report), in
+    one PNG."""
     from matplotlib.figure import Figure
 
     mode = args.eval_shields[0]
@@ -263,9 +264,10 @@ def curves(results, args: Args, path: Path) -> None:
         ax_r.plot(mean[:, 0], mean[:, 1], marker="o", label=label)
         ax_v.plot(mean[:, 0], mean[:, 2], marker="o", label=label)
     ax_r.set(xlabel="timesteps", ylabel=f"evaluation return (shield: {mode})")
-    ax_v.set(xlabel="timesteps", ylabel="violations per 1,000 agent-steps (training)")
+    ax_v.set(xlabel="timesteps", ylabel="training violations per 1,000 agent-steps, so far")
     for ax in (ax_r, ax_v):
         ax.grid(alpha=0.3)
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
     ax_v.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
