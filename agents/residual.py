@@ -38,9 +38,6 @@ class _WithHeuristic(MlpExtractor):
         self.heuristic = heuristic
         self.latent_dim_pi += 2
 
-    def forward(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        return self.forward_actor(features), self.forward_critic(features)
-
     def forward_actor(self, features: th.Tensor) -> th.Tensor:
         obs = features.detach().cpu().numpy().astype(np.float64)
         u_h = th.as_tensor(self.heuristic.act_array(obs), dtype=features.dtype, device=features.device)

@@ -35,6 +35,7 @@ from pathlib import Path
 import _common  # first: it puts this checkout on sys.path
 import numpy as np
 from _common import (
+    BUILTIN_POLICIES,
     finite_float,
     float_in,
     make_env,
@@ -123,7 +124,7 @@ TYPES = {"seeds": positive_int, "timesteps": positive_int, "eval_every": positiv
          "log_std_init": finite_float, "eval_seed": nonneg_int}
 CHOICES = {"algos": ALGOS, "shields": SHIELD_MODES, "comm_models": COMM_MODELS, "policies": POLICIES,
            "eval_shields": SHIELD_MODES,
-           "reference": ("goto", "transfer")}
+           "reference": tuple(BUILTIN_POLICIES)}
 
 
 def trial(config: dict) -> None:
