@@ -18,6 +18,7 @@ import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 ROOT = Path(__file__).resolve().parents[1]
 ONE_THREAD = {"NUMBA_NUM_THREADS": "1", "CCBF_THREADS": "0", "OMP_NUM_THREADS": "1"}
@@ -32,14 +33,18 @@ def start(address: str, num_cpus: int | None = None) -> dict:
     except ModuleNotFoundError:
         raise SystemExit("--ray needs Ray: pip install -e '.[ray]'") from None
     paths = os.pathsep.join([str(ROOT), str(ROOT / "scripts"), os.environ.get("PYTHONPATH", "")])
-    ours = {k: v for k, v in os.environ.items() if k.startswith("CCBF_")}     # (CCBF_BACKEND, …)
     if address == "local":
+        # A local Ray's workers inherit the environment of the raylet that ray.init starts, so the settings
+        # go there for the length of the call instead of through a runtime_env, which makes every worker
+        # wait for Ray's runtime-env agent (about 1 s more before the first task, measured here).
         # Ray runs its workers at nice 15 unless told otherwise; here they are the work, and at 15 they lose
-        # CPU time to the driver and Ray's own daemons (python scripts/bench_scaleout.py shows the effect)
-        os.environ.setdefault("RAY_worker_niceness", "0")
-        runtime_env = {"env_vars": {**ours, **ONE_THREAD, "PYTHONPATH": paths}}
-        ray.init(num_cpus=num_cpus, include_dashboard=False, runtime_env=runtime_env, log_to_driver=False)
+        # CPU time to the driver and Ray's own daemons (python scripts/bench_scaleout.py shows the effect).
+        settings = {"RAY_worker_niceness": os.environ.get("RAY_worker_niceness", "0"), **ONE_THREAD,
+                    "PYTHONPATH": paths}
+        with mock.patch.dict(os.environ, settings):
+            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
     else:
+        ours = {k: v for k, v in os.environ.items() if k.startswith("CCBF_")}     # (CCBF_BACKEND, …)
         runtime_env = {"working_dir": str(ROOT), "excludes": EXCLUDES,
                        "env_vars": {**ours, **ONE_THREAD, "PYTHONPATH": "scripts"}}
         ray.init(address=address, runtime_env=runtime_env, log_to_driver=False)

@@ -3,8 +3,12 @@
 Each setting runs ``scripts/benchmark.py`` as its own process, as a user would (Ray's start-up included),
 on the same matrix; the rows of every Ray run are checked equal to the serial ones (timings aside).
 
-    python scripts/bench_scaleout.py                       # the default matrix, ~3 min on 2 cores
-    python scripts/bench_scaleout.py --seeds 30 --plot docs/figures/scaleout.png   # the README's, ~6 min
+This machine's speed drifts by up to 2× between minutes (``bench_speed.py`` says the same), more than the
+ratio being measured. ``--rounds R`` runs the three settings R times, each round in a rotated order, and
+reports every round's ratio and their median; the table shows each setting's median wall time.
+
+    python scripts/bench_scaleout.py                       # the default matrix, one round, ~3 min
+    python scripts/bench_scaleout.py --seeds 30 --rounds 3 --plot docs/figures/scaleout.png   # ~16 min
 
 The target of the Ray issue: 2 workers ≥ 1.6× faster than serial on this 2-core machine.
 """
@@ -13,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -60,34 +65,50 @@ def plot(walls: dict[str, float], path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+SETTINGS = {"serial": None, "Ray, 1 worker": 1, "Ray, 2 workers": 2}
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=positive_int, default=10, help="seeds per cell (default 10, as benchmark)")
     p.add_argument("--max-cycles", type=positive_int, default=400, help="steps per episode (default 400)")
+    p.add_argument("--rounds", type=positive_int, default=1,
+                   help="run the settings this many times, in rotated orders; the median counts (default 1)")
     p.add_argument("--plot", type=Path, help="write the bar chart here (PNG)")
     args = p.parse_args(argv)
-    walls, infos = {}, {}
+    names = list(SETTINGS)
+    walls: dict[str, list[float]] = {k: [] for k in names}
+    infos: dict[str, list[dict]] = {k: [] for k in names}
     with tempfile.TemporaryDirectory() as tmp:
-        walls["serial"], serial_rows, infos["serial"] = run(Path(tmp) / "serial", args.seeds,
-                                                            args.max_cycles, None)
-        for cpus in (1, 2):
-            name = f"Ray, {cpus} worker{'s' * (cpus > 1)}"
-            wall, rows, infos[name] = run(Path(tmp) / f"ray{cpus}", args.seeds, args.max_cycles, cpus)
-            if rows != serial_rows:
-                raise SystemExit(f"the rows on Ray with {cpus} worker(s) differ from the serial ones")
-            walls[name] = wall
-    speedup = walls["serial"] / walls["Ray, 2 workers"]
+        serial_rows = None
+        for r in range(args.rounds):
+            for name in names[r % 3:] + names[:r % 3]:
+                wall, rows, info = run(Path(tmp) / f"{r}-{SETTINGS[name]}", args.seeds, args.max_cycles,
+                                       SETTINGS[name])
+                serial_rows = rows if serial_rows is None else serial_rows
+                if rows != serial_rows:
+                    raise SystemExit(f"the rows of {name} (round {r + 1}) differ from the serial ones")
+                walls[name].append(wall)
+                infos[name].append(info)
+    ratios = [s / t for s, t in zip(walls["serial"], walls["Ray, 2 workers"], strict=True)]
+    speedup = statistics.median(ratios)
+    median = {k: statistics.median(v) for k, v in walls.items()}
     print("| run | wall time | × serial | Ray's start-up | env steps/s per cell (mean) |")
     print("|---|---:|---:|---:|---:|")
-    for k, v in walls.items():
-        i = infos[k]
-        print(f"| {k} | {v:.1f} s | {walls['serial'] / v:.2f} | {i['start_seconds']:.1f} s | "
-              f"{i['mean_steps_per_s']:,.0f} |")
+    for k in names:
+        start = statistics.median(i["start_seconds"] for i in infos[k])
+        speed = statistics.median(i["mean_steps_per_s"] for i in infos[k])
+        print(f"| {k} | {median[k]:.1f} s | {median['serial'] / median[k]:.2f} | {start:.1f} s "
+              f"| {speed:,.0f} |")
+    if args.rounds > 1:
+        print("rounds (serial / 2 workers): " + ", ".join(f"{x:.2f}×" for x in ratios))
     met = "met" if speedup >= TARGET_TWO_WORKERS else "NOT met"
-    print(f"2 workers / serial: {speedup:.2f}× (target ≥ {TARGET_TWO_WORKERS}×: {met}); rows equal")
+    what = "median of the rounds' " if args.rounds > 1 else ""
+    print(f"2 workers / serial, {what}ratio: {speedup:.2f}× (target ≥ {TARGET_TWO_WORKERS}×: {met}); "
+          "rows equal")
     if args.plot:
-        plot(walls, args.plot)
-    return {"walls": walls, "speedup": speedup}
+        plot(median, args.plot)
+    return {"walls": walls, "ratios": ratios, "speedup": speedup}
 
 
 if __name__ == "__main__":

@@ -86,3 +86,31 @@ def test_a_worker_builds_a_cell_once_and_keeps_only_the_last_few(monkeypatch):
         _cluster.worker_memo(key, lambda k=key: build(k))
     assert list(_cluster._MEMO) == list("bcde")               # the oldest, "a", was dropped
     assert _cluster.worker_memo("a", lambda: build("a")) is not first and built == list("abcdea")
+
+
+def _worker_environment() -> dict:
+    import ccbf_marl.threads as threads
+
+    return {"env": {k: os.environ.get(k) for k in ("NUMBA_NUM_THREADS", "CCBF_THREADS", "OMP_NUM_THREADS",
+                                                     "CCBF_SEEN_BY_WORKERS")},
+            "path": os.environ.get("PYTHONPATH", "").split(os.pathsep), "threads_off": threads._state["off"]}
+
+
+def test_a_local_ray_gives_its_workers_one_thread_and_this_checkout_and_leaves_the_driver_as_it_was(
+        monkeypatch):
+    ray = pytest.importorskip("ray")
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import _cluster
+
+    monkeypatch.setenv("CCBF_SEEN_BY_WORKERS", "yes")         # the user's settings reach the workers too
+    monkeypatch.delenv("NUMBA_NUM_THREADS", raising=False)
+    before = dict(os.environ)
+    _cluster.start("local", 1)
+    try:
+        assert dict(os.environ) == before                     # the one-thread settings are the workers' only
+        seen = ray.get(ray.remote(num_cpus=1)(_worker_environment).remote())
+    finally:
+        _cluster.stop()
+    assert seen["env"] == {**_cluster.ONE_THREAD, "CCBF_SEEN_BY_WORKERS": "yes"}
+    assert seen["threads_off"] is True
+    assert str(ROOT) in seen["path"] and str(ROOT / "scripts") in seen["path"]

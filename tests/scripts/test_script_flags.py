@@ -98,7 +98,7 @@ CASES: list[tuple[str, tuple[str, ...], tuple[str, ...]]] = [
     *(("bench_libraries", (flag,), (flag, *values)) for flag, *values in [
         ("--seconds", "0"), ("--seconds", "nan"), ("--copies", "0"), ("--n-robots", "0"), ("--seed", "-1")]),
     *(("bench_scaleout", (flag,), (flag, *values)) for flag, *values in [
-        ("--seeds", "0"), ("--max-cycles", "-1")]),
+        ("--seeds", "0"), ("--max-cycles", "-1"), ("--rounds", "0")]),
     *(("sweep", (flag,), (flag, *values)) for flag, *values in [
         ("--seeds", "0"), ("--timesteps", "0"), ("--eval-every", "0"), ("--eval-episodes", "-1"),
         ("--n-robots", "0"), ("--cost-limit", "-1"), ("--algos", "trpo"), ("--shields", "none"),
