@@ -36,7 +36,7 @@ def start(address: str, num_cpus: int | None = None) -> dict:
     if address == "local":
         # A local Ray's workers inherit the environment of the raylet that ray.init starts, so the settings
         # go there for the length of the call instead of through a runtime_env, which makes every worker
-        # wait for Ray's runtime-env agent (about 1 s more before the first task, measured here).
+        # wait for Ray's runtime-env agent before its first task.
         # Ray runs its workers at nice 15 unless told otherwise; here they are the work, and at 15 they lose
         # CPU time to the driver and Ray's own daemons (python scripts/bench_scaleout.py shows the effect).
         settings = {"RAY_worker_niceness": os.environ.get("RAY_worker_niceness", "0"), **ONE_THREAD,
