@@ -36,6 +36,7 @@ from agents.team_reward import TeamReward
 SHIELD_MODES = ("sampled", "continuous", "off")
 COMM_MODELS = ("disk", "probability")
 POLICIES = ("mlp", "residual")
+LR_SCHEDULES = ("constant", "linear")
 CURVE_FIELDS = ("timesteps", "episodes", "mean_episode_return", "intervention_rate", "cost_rate",
                 "fallbacks", "mean_delta_u", "wall_time_s")
 
@@ -57,6 +58,13 @@ class TrainConfig:
     the MLP learns a correction on top of :class:`~agents.heuristic.GoToGoal`, from which it starts).
     ``local_ratio``: α of the team reward ``α·r_i + (1 − α)·mean_j r_j`` the learner is given
     (:mod:`agents.team_reward`; 1, the default, is the env's own per-robot reward).
+    ``lr_schedule``: ``"constant"`` (``learning_rate`` throughout) or ``"linear"`` (from
+    ``learning_rate`` down to 0 at the last update, SB3's ``progress_remaining·learning_rate``), which keeps
+    a policy near a good optimum from drifting off it late in the run.
+    ``critic_warmup``: timesteps at the start during which only the critic learns (the actor's
+    parameters, its log std included, are frozen: :class:`FreezeActor`); the burn-in of residual policy
+    learning (Silver et al., 2018), so that the first actor updates of a policy that starts at a working
+    controller follow a critic that has learned its returns instead of a random one.
     ``torch_threads``: torch's intra-op threads. ``store``: what the learner stores, ``"nominal"``
     (the action the policy sampled; the filter is part of the environment it learns) or ``"filtered"``
     (the action the env received, with its log-probability recomputed; :class:`StoreFilteredAction`).
@@ -88,6 +96,8 @@ class TrainConfig:
     algo: str = "ppo"
     policy: str = "mlp"
     local_ratio: float = 1.0
+    critic_warmup: int = 0
+    lr_schedule: str = "constant"
     cost_penalty: float = 1.0
     cost_limit: float = 0.0
     lambda_lr: float = 0.5
@@ -108,6 +118,7 @@ class TrainConfig:
             "cost_limit": math.isfinite(self.cost_limit) and self.cost_limit >= 0,
             "lambda_lr": math.isfinite(self.lambda_lr) and self.lambda_lr > 0,
             "local_ratio": math.isfinite(self.local_ratio) and 0 <= self.local_ratio <= 1,
+            "critic_warmup": 0 <= self.critic_warmup < self.timesteps,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -117,6 +128,9 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: algo must be one of {ALGOS}, got {self.algo!r}")
         if self.policy not in POLICIES:
             raise ValueError(f"TrainConfig: policy must be one of {POLICIES}, got {self.policy!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"TrainConfig: lr_schedule must be one of {LR_SCHEDULES}, "
+                             f"got {self.lr_schedule!r}")
         if self.store not in ("nominal", "filtered"):
             raise ValueError(f"TrainConfig: store must be 'nominal' or 'filtered', got {self.store!r}")
         if self.shield not in SHIELD_MODES:
@@ -196,6 +210,36 @@ class StoreFilteredAction(BaseCallback):
                 _, log_prob, _ = self.model.policy.evaluate_actions(self.locals["obs_tensor"], act)
             self.locals["log_probs"].copy_(log_prob)
         return True
+
+
+class FreezeActor(BaseCallback):
+    """Freeze the actor (its network, head and log std) for the first ``until`` timesteps: PPO's updates
+    then train the critic alone. The check runs at the end of each rollout, before SB3's update, so the
+    first update after ``until`` trains both. Frozen parameters get no gradient, and torch's optimizers
+    skip a parameter without one (Adam's moments stay at zero), so nothing moves them."""
+
+    def __init__(self, until: int) -> None:
+        super().__init__()
+        self.until = int(until)
+
+    def _actor(self):
+        policy = self.model.policy
+        return [*policy.mlp_extractor.policy_net.parameters(), *policy.action_net.parameters(),
+                policy.log_std]
+
+    def _set(self, learn: bool) -> None:
+        for param in self._actor():
+            param.requires_grad_(learn)
+
+    def _on_training_start(self) -> None:
+        self._set(self.num_timesteps >= self.until)
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        if self.num_timesteps >= self.until:
+            self._set(True)
 
 
 class TrainingCurveCallback(BaseCallback):
@@ -333,7 +377,11 @@ def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool
         from agents.residual import ResidualPolicy as policy_class
     else:
         policy_class = "MlpPolicy"
-    model = PPO(policy_class, venv, learning_rate=config.learning_rate, n_steps=config.n_steps,
+    lr = config.learning_rate
+    if config.lr_schedule == "linear":       # SB3 calls it with the fraction of the run still to come
+        def lr(progress_remaining: float, start: float = config.learning_rate) -> float:
+            return progress_remaining * start
+    model = PPO(policy_class, venv, learning_rate=lr, n_steps=config.n_steps,
                 batch_size=batch, n_epochs=config.n_epochs, gamma=config.gamma, gae_lambda=config.gae_lambda,
                 clip_range=config.clip_range, ent_coef=config.ent_coef, seed=config.seed, device="cpu",
                 policy_kwargs={"net_arch": list(config.net_arch), "log_std_init": config.log_std_init},
@@ -343,7 +391,8 @@ def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool
     curve = TrainingCurveCallback(metrics, out_dir / "training_curve.csv" if out_dir is not None else None)
     use_sb3_bar, extra = progress_callback(progress_bar)
     store = [StoreFilteredAction()] if config.store == "filtered" else []
-    every = CallbackList([metrics, curve, *store, *dual, *extra, *callbacks])
+    warmup = [FreezeActor(config.critic_warmup)] if config.critic_warmup else []
+    every = CallbackList([metrics, curve, *store, *dual, *warmup, *extra, *callbacks])
     model.learn(total_timesteps=config.timesteps, callback=every, progress_bar=use_sb3_bar)
     venv.close()
     if dual:

@@ -124,6 +124,15 @@ def field_type(name: str, default: Any, types: dict[str, Callable[[str], Any]]) 
 Check = Callable[[Any], str | None]
 
 
+def check_warmup(args) -> str | None:
+    """The critic's warm-up must leave the actor some of the run (``TrainConfig``'s own check, said as the
+    flags of ``train.py`` and ``sweep.py``)."""
+    if args.critic_warmup >= args.timesteps:
+        return (f"arguments --critic-warmup, --timesteps: the warm-up must be shorter than the run, got "
+                f"--critic-warmup {args.critic_warmup} with --timesteps {args.timesteps}")
+    return None
+
+
 def parse_dataclass(cls: type, argv: list[str] | None, description: str,
                     choices: dict[str, tuple] | None = None,
                     types: dict[str, Callable[[str], Any]] | None = None,

@@ -51,7 +51,7 @@ from _common import (
 )
 
 from agents.lagrangian import ALGOS
-from agents.training import COMM_MODELS, POLICIES, SHIELD_MODES, TrainConfig
+from agents.training import COMM_MODELS, LR_SCHEDULES, POLICIES, SHIELD_MODES, TrainConfig
 
 EVAL_METRICS = ("violation_steps", "success_rate", "mean_return", "intervention_rate")
 # what the training itself cost: robot-steps with the requirement broken (total and per 1,000 agent-steps)
@@ -96,6 +96,10 @@ class Args:
     """discount factor of every trial"""
     log_std_init: float = TrainConfig.log_std_init
     """initial log std of every trial's policy"""
+    critic_warmup: int = TrainConfig.critic_warmup
+    """timesteps at the start of every trial during which only the critic learns"""
+    lr_schedule: str = TrainConfig.lr_schedule
+    """every trial's learning-rate schedule: constant, or linear (down to 0 at the end)"""
     eval_seed: int = 1000
     """first seed of the evaluation episodes"""
     eval_shields: list[str] = field(default_factory=lambda: ["sampled"])
@@ -121,9 +125,9 @@ TYPES = {"seeds": positive_int, "timesteps": positive_int, "eval_every": positiv
          "eval_episodes": positive_int, "n_robots": positive_int, "max_cycles": positive_int,
          "n_envs": positive_int, "cost_limit": nonneg_float, "local_ratios": probability,
          "learning_rate": positive_float, "gamma": float_in(0.0, 1.0, low_open=True),
-         "log_std_init": finite_float, "eval_seed": nonneg_int}
+         "log_std_init": finite_float, "eval_seed": nonneg_int, "critic_warmup": nonneg_int}
 CHOICES = {"algos": ALGOS, "shields": SHIELD_MODES, "comm_models": COMM_MODELS, "policies": POLICIES,
-           "eval_shields": SHIELD_MODES,
+           "eval_shields": SHIELD_MODES, "lr_schedule": LR_SCHEDULES,
            "reference": tuple(BUILTIN_POLICIES)}
 
 
@@ -144,7 +148,8 @@ def trial(config: dict) -> None:
                       max_cycles=a["max_cycles"], shield=config["shield"], seed=config["seed"],
                       n_envs=a["n_envs"], algo=config["algo"], cost_limit=a["cost_limit"],
                       policy=config["policy"], local_ratio=config["local_ratio"],
-                      learning_rate=a["learning_rate"], gamma=a["gamma"], log_std_init=a["log_std_init"])
+                      learning_rate=a["learning_rate"], gamma=a["gamma"], log_std_init=a["log_std_init"],
+                      critic_warmup=a["critic_warmup"], lr_schedule=a["lr_schedule"])
     envs = {mode: make_env(mode, n_robots=a["n_robots"], comm_model=config["comm_model"],
                            max_cycles=a["max_cycles"]) for mode in a["eval_shields"]}
     start = time.perf_counter()
@@ -275,8 +280,8 @@ def curves(results, args: Args, path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
-    args = _common.parse_dataclass(Args, argv, __doc__.splitlines()[0], choices=CHOICES,
-                                   types=TYPES).resolved()
+    args = _common.parse_dataclass(Args, argv, __doc__.splitlines()[0], choices=CHOICES, types=TYPES,
+                                   checks=(lambda a: _common.check_warmup(a.resolved()),)).resolved()
     try:
         import ray
         from ray import tune

@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import _common  # noqa: F401  (puts this checkout first on sys.path)
+import _common  # (first: it puts this checkout first on sys.path)
 from _common import (
     ROOT,
     finite_float,
@@ -39,7 +39,7 @@ from _common import (
 
 from agents.lagrangian import ALGOS
 from agents.learned import describe_space
-from agents.training import COMM_MODELS, POLICIES, SHIELD_MODES, TrainConfig, train
+from agents.training import COMM_MODELS, LR_SCHEDULES, POLICIES, SHIELD_MODES, TrainConfig, train
 
 PACKAGES = ("ccbf-marl", "numpy", "scipy", "gymnasium", "pettingzoo", "stable_baselines3", "torch", "osqp")
 
@@ -105,6 +105,12 @@ class Args:
     local_ratio: float = TrainConfig.local_ratio
     """α in [0, 1] of the team reward α·r_i + (1 − α)·(the swarm's mean reward) the learner is given
     (MPE's local_ratio; 1: each robot's own reward; agents/team_reward.py)"""
+    critic_warmup: int = TrainConfig.critic_warmup
+    """timesteps at the start during which only the critic learns (the actor is frozen): the burn-in of
+    residual policy learning, so that a policy that starts at the heuristic is first moved by a critic
+    that knows its returns"""
+    lr_schedule: str = TrainConfig.lr_schedule
+    """constant (the learning rate throughout) or linear (down to 0 at the end of the run)"""
     cost_penalty: float = TrainConfig.cost_penalty
     """λ of ppo-penalty; the multiplier's start for ppo-lagrangian"""
     cost_limit: float = TrainConfig.cost_limit
@@ -135,9 +141,9 @@ TYPES = {"timesteps": positive_int, "n_robots": positive_int, "neighbours": posi
          "clip_range": positive_float, "ent_coef": nonneg_float, "log_std_init": finite_float,
          "net_arch": positive_int, "torch_threads": positive_int, "verbose": nonneg_int,
          "cost_penalty": nonneg_float, "cost_limit": nonneg_float, "lambda_lr": positive_float,
-         "local_ratio": probability}
+         "local_ratio": probability, "critic_warmup": nonneg_int}
 CHOICES = {"shield": SHIELD_MODES, "comm_model": COMM_MODELS, "store": ("nominal", "filtered"), "algo": ALGOS,
-           "policy": POLICIES}
+           "policy": POLICIES, "lr_schedule": LR_SCHEDULES}
 
 
 def versions() -> dict[str, str]:
@@ -166,7 +172,8 @@ def git_commit() -> dict[str, str | bool | None]:
 
 def main(argv: list[str] | None = None) -> dict:
     """Train, save the model, the config and the curve; returns the config record."""
-    args = parse_dataclass(Args, argv, __doc__.splitlines()[0], choices=CHOICES, types=TYPES)
+    args = parse_dataclass(Args, argv, __doc__.splitlines()[0], choices=CHOICES, types=TYPES,
+                           checks=(_common.check_warmup,))
     config = args.config()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

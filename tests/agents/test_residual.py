@@ -3,6 +3,8 @@ as any PPO model, and stays inside the shield's guarantee."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from stable_baselines3 import PPO
@@ -73,6 +75,70 @@ def test_training_moves_it_off_the_heuristic_and_the_shielded_episodes_stay_safe
     while env.agents:
         obs, *_ = env.step(policy.act(obs))
         assert env.unwrapped.requirement_met()
+
+
+@pytest.mark.parametrize("policy", ["residual", "mlp"])
+def test_during_the_critic_warmup_only_the_critic_learns(policy):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    rollout = 2 * 8 * 16                                      # n_envs · n_robots · n_steps
+    snapshots = []
+
+    class Snapshot(BaseCallback):                              # the parameters before each rollout
+        def _on_rollout_start(self) -> None:
+            p = self.model.policy
+            snapshots.append({"actor": [t.detach().clone() for t in (*p.mlp_extractor.policy_net.parameters(),
+                                                                      *p.action_net.parameters(), p.log_std)],
+                              "critic": [t.detach().clone() for t in (*p.mlp_extractor.value_net.parameters(),
+                                                                       *p.value_net.parameters())]})
+
+        def _on_step(self) -> bool:
+            return True
+
+    config = TrainConfig(timesteps=3 * rollout, n_envs=2, n_steps=16, policy=policy, seed=1,
+                         critic_warmup=rollout + 1)            # the first update is a warm-up, the second not
+    model, _ = train(config, progress_bar=False, callbacks=(Snapshot(),))
+    p = model.policy
+    final = {"actor": [*p.mlp_extractor.policy_net.parameters(), *p.action_net.parameters(), p.log_std]}
+
+    def same(a, b):
+        return all(bool((x == y).all()) for x, y in zip(a, b, strict=True))
+
+    first, second, third = snapshots
+    assert same(first["actor"], second["actor"])               # warm-up: the actor did not move
+    assert not same(first["critic"], second["critic"])         # the critic did
+    assert not same(second["actor"], third["actor"])           # after it, both learn
+    assert not same(third["actor"], final["actor"]) and all(t.requires_grad for t in final["actor"])
+
+
+def test_the_linear_schedule_takes_the_learning_rate_down_to_zero_over_the_run():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    rollout = 2 * 8 * 16
+    rates = []
+
+    class Rate(BaseCallback):                                  # the rate the update before this rollout used
+        def _on_rollout_start(self) -> None:
+            rates.append(self.model.policy.optimizer.param_groups[0]["lr"])
+
+        def _on_step(self) -> bool:
+            return True
+
+    config = TrainConfig(timesteps=4 * rollout, n_envs=2, n_steps=16, policy="residual", seed=1,
+                         learning_rate=1e-3, lr_schedule="linear")
+    train(config, progress_bar=False, callbacks=(Rate(),))
+    # SB3 sets the rate before each update from the fraction of the run still to come (1 − t/T)
+    assert rates[1:] == pytest.approx([7.5e-4, 5e-4, 2.5e-4])
+    rates.clear()
+    train(dataclasses.replace(config, lr_schedule="constant"), progress_bar=False, callbacks=(Rate(),))
+    assert rates[1:] == pytest.approx([1e-3] * 3)
+    with pytest.raises(ValueError, match=r"lr_schedule must be one of .*'constant', 'linear'.*got 'cosine'"):
+        TrainConfig(lr_schedule="cosine")
+
+
+def test_a_critic_warmup_as_long_as_the_run_is_refused_by_name():
+    with pytest.raises(ValueError, match=r"critic_warmup.*critic_warmup=100"):
+        TrainConfig(timesteps=100, critic_warmup=100)
 
 
 def test_an_unknown_policy_kind_is_refused_by_name():
