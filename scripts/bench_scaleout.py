@@ -8,7 +8,7 @@ ratio being measured. ``--rounds R`` runs the three settings R times, each round
 reports every round's ratio and their median; the table shows each setting's median wall time.
 
     python scripts/bench_scaleout.py                       # the default matrix, one round, ~3 min
-    python scripts/bench_scaleout.py --seeds 30 --rounds 3 --plot docs/figures/scaleout.png   # ~16 min
+    python scripts/bench_scaleout.py --seeds 30 --rounds 3 --plot docs/figures/scaleout.png   # ~22 min
 
 The target of the Ray issue: 2 workers ≥ 1.6× faster than serial on this 2-core machine.
 """
