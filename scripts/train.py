@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import _common  # (first: it puts this checkout first on sys.path)
+import _common  # first: it puts this checkout on sys.path
 from _common import (
     ROOT,
     finite_float,

@@ -1,5 +1,6 @@
 """The residual policy: PPO starts exactly at the GoToGoal heuristic, learns a correction, saves and loads
-as any PPO model, and stays inside the shield's guarantee."""
+as any PPO model, and stays inside the shield's guarantee. Also the training options made for it: the
+critic's warm-up and the linear learning-rate schedule."""
 
 from __future__ import annotations
 
