@@ -12,6 +12,14 @@ stops a robot, which robot keeps the link, how hard to turn. This is residual RL
 Silver et al., 2018), the usual way to make a learner start from a working controller instead of from
 noise. The critic is SB3's, unchanged; the heuristic has no parameters and gets no gradient.
 
+With ``gate_radius = r > 0`` the learned part fades inside the goal region,
+
+    μ(o) = W·(g·h(o)) + c·g + A·u_h(o),      g = min(1, ‖goal(o)‖ / r),
+
+(no free bias: ``c·g`` takes its place), so that at the goal centre the mean is ``A·u_h = 0`` and the
+robot stops where the heuristic stops it. Without the gate a learned correction leaves a small offset
+there, and the final distance is what the potential-based reward pays for.
+
 The heuristic is the project's own ``GoToGoal.act_array`` (numpy, on the observation rows), not a torch
 re-implementation: one formula, one place. The model saves and loads as any PPO zip
 (``PPO.load`` rebuilds the policy from this importable class), so :class:`agents.SB3Policy`,
@@ -27,21 +35,27 @@ import torch as th
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import MlpExtractor
 
-from agents.heuristic import GoToGoal
+from agents.heuristic import GOAL, GoToGoal
 
 
 class _WithHeuristic(MlpExtractor):
-    """SB3's MLP extractor whose actor latent is ``[h(o), u_h(o)]`` (the heuristic's action appended)."""
+    """SB3's MLP extractor whose actor latent is ``[h(o), u_h(o)]`` (the heuristic's action appended), or
+    ``[g·h(o), u_h(o), g]`` with the goal gate ``g`` of the module docstring when ``gate_radius > 0``."""
 
-    def __init__(self, feature_dim, net_arch, activation_fn, device, heuristic: GoToGoal) -> None:
+    def __init__(self, feature_dim, net_arch, activation_fn, device, heuristic: GoToGoal,
+                 gate_radius: float = 0.0) -> None:
         super().__init__(feature_dim, net_arch=net_arch, activation_fn=activation_fn, device=device)
-        self.heuristic = heuristic
-        self.latent_dim_pi += 2
+        self.heuristic, self.gate_radius = heuristic, float(gate_radius)
+        self.latent_dim_pi += 3 if self.gate_radius > 0 else 2
 
     def forward_actor(self, features: th.Tensor) -> th.Tensor:
         obs = features.detach().cpu().numpy().astype(np.float64)
         u_h = th.as_tensor(self.heuristic.act_array(obs), dtype=features.dtype, device=features.device)
-        return th.cat([super().forward_actor(features), u_h], dim=1)
+        h = super().forward_actor(features)
+        if self.gate_radius <= 0:
+            return th.cat([h, u_h], dim=1)
+        gate = th.clamp(features[:, GOAL].norm(dim=1, keepdim=True) / self.gate_radius, max=1.0)
+        return th.cat([gate * h, u_h, gate], dim=1)
 
 
 class ResidualPolicy(ActorCriticPolicy):
@@ -49,26 +63,36 @@ class ResidualPolicy(ActorCriticPolicy):
 
     Args:
         k_u, k_w: the :class:`~agents.heuristic.GoToGoal` gains of the heuristic it starts from.
+        gate_radius: r of the goal gate (module docstring); 0, the default, is no gate.
         *args, **kwargs: those of ``ActorCriticPolicy`` (SB3 passes the spaces and the schedule).
     """
 
-    def __init__(self, *args, k_u: float = 1.0, k_w: float = 2.0, **kwargs) -> None:
-        self.k_u, self.k_w = float(k_u), float(k_w)
+    def __init__(self, *args, k_u: float = 1.0, k_w: float = 2.0, gate_radius: float = 0.0, **kwargs) -> None:
+        if not (np.isfinite(gate_radius) and gate_radius >= 0):
+            raise ValueError(f"ResidualPolicy: gate_radius must be a finite number >= 0, got {gate_radius!r}")
+        self.k_u, self.k_w, self.gate_radius = float(k_u), float(k_w), float(gate_radius)
         super().__init__(*args, **kwargs)
 
     def _build_mlp_extractor(self) -> None:
         heuristic = GoToGoal(self.action_space, k_u=self.k_u, k_w=self.k_w)
         self.mlp_extractor = _WithHeuristic(self.features_dim, self.net_arch, self.activation_fn,
-                                            self.device, heuristic)
+                                            self.device, heuristic, self.gate_radius)
 
     def _build(self, lr_schedule) -> None:
         super()._build(lr_schedule)
-        # start exactly at the heuristic: μ = 0·h + I·u_h + 0 (the optimizer holds these same tensors)
+        if self.gate_radius > 0:     # no free bias (c·g replaces it), and an optimizer over these parameters
+            self.action_net = th.nn.Linear(self.mlp_extractor.latent_dim_pi, 2, bias=False)
+            self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1),
+                                                  **self.optimizer_kwargs)
+        # start exactly at the heuristic: μ = 0·h + I·u_h (+ 0) (the optimizer holds these same tensors)
+        u_h = slice(-3, -1) if self.gate_radius > 0 else slice(-2, None)
         with th.no_grad():
             w = self.action_net.weight
             w.zero_()
-            w[:, -2:] = th.eye(2, dtype=w.dtype)
-            self.action_net.bias.zero_()
+            w[:, u_h] = th.eye(2, dtype=w.dtype)
+            if self.action_net.bias is not None:
+                self.action_net.bias.zero_()
 
     def _get_constructor_parameters(self) -> dict:
-        return {**super()._get_constructor_parameters(), "k_u": self.k_u, "k_w": self.k_w}
+        return {**super()._get_constructor_parameters(), "k_u": self.k_u, "k_w": self.k_w,
+                "gate_radius": self.gate_radius}

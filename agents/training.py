@@ -56,6 +56,8 @@ class TrainConfig:
     with step ``lambda_lr``; :mod:`agents.lagrangian`).
     ``policy``: ``"mlp"`` (SB3's ``MlpPolicy``) or ``"residual"`` (:class:`agents.residual.ResidualPolicy`:
     the MLP learns a correction on top of :class:`~agents.heuristic.GoToGoal`, from which it starts).
+    ``residual_gate``: with ``policy="residual"``, the radius in metres inside which its learned correction
+    fades to 0 at the goal centre (``ResidualPolicy(gate_radius=...)``; 0, the default, is no gate).
     ``local_ratio``: α of the team reward ``α·r_i + (1 − α)·mean_j r_j`` the learner is given
     (:mod:`agents.team_reward`; 1, the default, is the env's own per-robot reward).
     ``lr_schedule``: ``"constant"`` (``learning_rate`` throughout) or ``"linear"`` (from
@@ -97,6 +99,7 @@ class TrainConfig:
     policy: str = "mlp"
     local_ratio: float = 1.0
     critic_warmup: int = 0
+    residual_gate: float = 0.0
     lr_schedule: str = "constant"
     cost_penalty: float = 1.0
     cost_limit: float = 0.0
@@ -119,6 +122,7 @@ class TrainConfig:
             "lambda_lr": math.isfinite(self.lambda_lr) and self.lambda_lr > 0,
             "local_ratio": math.isfinite(self.local_ratio) and 0 <= self.local_ratio <= 1,
             "critic_warmup": 0 <= self.critic_warmup < self.timesteps,
+            "residual_gate": math.isfinite(self.residual_gate) and self.residual_gate >= 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -128,6 +132,9 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: algo must be one of {ALGOS}, got {self.algo!r}")
         if self.policy not in POLICIES:
             raise ValueError(f"TrainConfig: policy must be one of {POLICIES}, got {self.policy!r}")
+        if self.residual_gate > 0 and self.policy != "residual":
+            raise ValueError(f"TrainConfig: residual_gate={self.residual_gate!r} applies to "
+                             f"policy='residual' only, got policy={self.policy!r}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"TrainConfig: lr_schedule must be one of {LR_SCHEDULES}, "
                              f"got {self.lr_schedule!r}")
@@ -373,8 +380,10 @@ def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool
     out_dir = Path(out) if out is not None else None
     tb = str(out_dir / "tb") if out_dir is not None and importlib.util.find_spec("tensorboard") else None
     batch = min(config.batch_size, config.rollout_size)
+    policy_kwargs = {"net_arch": list(config.net_arch), "log_std_init": config.log_std_init}
     if config.policy == "residual":
         from agents.residual import ResidualPolicy as policy_class
+        policy_kwargs["gate_radius"] = config.residual_gate
     else:
         policy_class = "MlpPolicy"
     lr = config.learning_rate
@@ -384,7 +393,7 @@ def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool
     model = PPO(policy_class, venv, learning_rate=lr, n_steps=config.n_steps,
                 batch_size=batch, n_epochs=config.n_epochs, gamma=config.gamma, gae_lambda=config.gae_lambda,
                 clip_range=config.clip_range, ent_coef=config.ent_coef, seed=config.seed, device="cpu",
-                policy_kwargs={"net_arch": list(config.net_arch), "log_std_init": config.log_std_init},
+                policy_kwargs=policy_kwargs,
                 tensorboard_log=tb, verbose=verbose)
     _scale_log_std(model, config.log_std_init)
     metrics = ShieldMetricsCallback()

@@ -96,6 +96,8 @@ class Args:
     """discount factor of every trial"""
     log_std_init: float = TrainConfig.log_std_init
     """initial log std of every trial's policy"""
+    residual_gate: float = TrainConfig.residual_gate
+    """residual policy: radius of its goal gate in every trial (0: none)"""
     critic_warmup: int = TrainConfig.critic_warmup
     """timesteps at the start of every trial during which only the critic learns"""
     lr_schedule: str = TrainConfig.lr_schedule
@@ -125,7 +127,8 @@ TYPES = {"seeds": positive_int, "timesteps": positive_int, "eval_every": positiv
          "eval_episodes": positive_int, "n_robots": positive_int, "max_cycles": positive_int,
          "n_envs": positive_int, "cost_limit": nonneg_float, "local_ratios": probability,
          "learning_rate": positive_float, "gamma": float_in(0.0, 1.0, low_open=True),
-         "log_std_init": finite_float, "eval_seed": nonneg_int, "critic_warmup": nonneg_int}
+         "log_std_init": finite_float, "eval_seed": nonneg_int, "critic_warmup": nonneg_int,
+         "residual_gate": nonneg_float}
 CHOICES = {"algos": ALGOS, "shields": SHIELD_MODES, "comm_models": COMM_MODELS, "policies": POLICIES,
            "eval_shields": SHIELD_MODES, "lr_schedule": LR_SCHEDULES,
            "reference": tuple(BUILTIN_POLICIES)}
@@ -149,7 +152,8 @@ def trial(config: dict) -> None:
                       n_envs=a["n_envs"], algo=config["algo"], cost_limit=a["cost_limit"],
                       policy=config["policy"], local_ratio=config["local_ratio"],
                       learning_rate=a["learning_rate"], gamma=a["gamma"], log_std_init=a["log_std_init"],
-                      critic_warmup=a["critic_warmup"], lr_schedule=a["lr_schedule"])
+                      critic_warmup=a["critic_warmup"], lr_schedule=a["lr_schedule"],
+                      residual_gate=a["residual_gate"] if config["policy"] == "residual" else 0.0)
     envs = {mode: make_env(mode, n_robots=a["n_robots"], comm_model=config["comm_model"],
                            max_cycles=a["max_cycles"]) for mode in a["eval_shields"]}
     start = time.perf_counter()

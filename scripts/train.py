@@ -105,6 +105,9 @@ class Args:
     local_ratio: float = TrainConfig.local_ratio
     """α in [0, 1] of the team reward α·r_i + (1 − α)·(the swarm's mean reward) the learner is given
     (MPE's local_ratio; 1: each robot's own reward; agents/team_reward.py)"""
+    residual_gate: float = TrainConfig.residual_gate
+    """residual policy: the radius (m) inside which its learned correction fades to 0 at the goal centre, so
+    that robots stop there as the heuristic stops them (0: no gate)"""
     critic_warmup: int = TrainConfig.critic_warmup
     """timesteps at the start during which only the critic learns (the actor is frozen): the burn-in of
     residual policy learning, so that a policy that starts at the heuristic is first moved by a critic
@@ -141,9 +144,17 @@ TYPES = {"timesteps": positive_int, "n_robots": positive_int, "neighbours": posi
          "clip_range": positive_float, "ent_coef": nonneg_float, "log_std_init": finite_float,
          "net_arch": positive_int, "torch_threads": positive_int, "verbose": nonneg_int,
          "cost_penalty": nonneg_float, "cost_limit": nonneg_float, "lambda_lr": positive_float,
-         "local_ratio": probability, "critic_warmup": nonneg_int}
+         "local_ratio": probability, "critic_warmup": nonneg_int, "residual_gate": nonneg_float}
 CHOICES = {"shield": SHIELD_MODES, "comm_model": COMM_MODELS, "store": ("nominal", "filtered"), "algo": ALGOS,
            "policy": POLICIES, "lr_schedule": LR_SCHEDULES}
+
+
+def check_gate(args) -> str | None:
+    """The goal gate belongs to the residual policy."""
+    if args.residual_gate > 0 and args.policy != "residual":
+        return (f"arguments --residual-gate, --policy: the gate applies to --policy residual only, got "
+                f"--residual-gate {args.residual_gate:g} with --policy {args.policy}")
+    return None
 
 
 def versions() -> dict[str, str]:
@@ -173,7 +184,7 @@ def git_commit() -> dict[str, str | bool | None]:
 def main(argv: list[str] | None = None) -> dict:
     """Train, save the model, the config and the curve; returns the config record."""
     args = parse_dataclass(Args, argv, __doc__.splitlines()[0], choices=CHOICES, types=TYPES,
-                           checks=(_common.check_warmup,))
+                           checks=(_common.check_warmup, check_gate))
     config = args.config()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

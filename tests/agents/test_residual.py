@@ -32,11 +32,12 @@ def observations(env, seeds=range(3), steps: int = 60) -> np.ndarray:
     return np.concatenate(rows).astype(np.float32)
 
 
+@pytest.mark.parametrize("gate_radius", [0.0, 0.15])
 @pytest.mark.parametrize("comm_model", ["disk", "probability"])
-def test_the_untrained_policy_is_the_heuristic(comm_model):
+def test_the_untrained_policy_is_the_heuristic(comm_model, gate_radius):
     env = shielded(comm_model)
     venv = SwarmVecEnv(n_envs=1, shield="sampled", seed=0, n_robots=8, comm_model=comm_model)
-    model = PPO(ResidualPolicy, venv, seed=0, device="cpu")
+    model = PPO(ResidualPolicy, venv, seed=0, device="cpu", policy_kwargs={"gate_radius": gate_radius})
     obs = observations(env)
     policy = SB3Policy(model, env=env)
     expected = GoToGoal(env).act_array(obs.astype(np.float64))
@@ -140,6 +141,42 @@ def test_the_linear_schedule_takes_the_learning_rate_down_to_zero_over_the_run()
 def test_a_critic_warmup_as_long_as_the_run_is_refused_by_name():
     with pytest.raises(ValueError, match=r"critic_warmup.*critic_warmup=100"):
         TrainConfig(timesteps=100, critic_warmup=100)
+
+
+def test_with_the_goal_gate_a_trained_correction_fades_to_nothing_at_the_goal_centre(tmp_path):
+    env = shielded()
+    obs = observations(env, seeds=[5], steps=40)
+    at_goal = obs.copy()
+    at_goal[:, 2:4] = 0.0                                     # the goal at the robot's own position
+    near = obs.copy()
+    near[:, 2:4] *= 0.05 / np.linalg.norm(obs[:, 2:4], axis=1, keepdims=True)   # 5 cm from it
+    moved = {}
+    for gate in (0.0, 0.15):
+        config = TrainConfig(timesteps=4 * 2 * 8 * 32, n_envs=2, n_steps=32, policy="residual",
+                             log_std_init=-1.5, seed=3, residual_gate=gate)
+        model, _ = train(config, progress_bar=False)
+        policy = SB3Policy(model)
+
+        def correction(o, policy=policy):
+            return np.abs(policy.act_array(o) - GoToGoal(env).act_array(o.astype(np.float64))).max()
+
+        assert correction(obs) > 1e-4                         # both learned a correction
+        moved[gate] = (np.abs(policy.act_array(at_goal)).max(), correction(near))
+        if gate:
+            model.save(tmp_path / "gated.zip")
+            loaded = SB3Policy.load(tmp_path / "gated.zip", env=env)
+            assert loaded.model.policy.gate_radius == 0.15
+            np.testing.assert_array_equal(loaded.act_array(obs), policy.act_array(obs))
+    assert moved[0.15][0] == 0.0                              # at the centre the robot stops, exactly
+    assert moved[0.0][0] > 1e-4                               # without the gate the correction stays there
+    assert moved[0.15][1] < moved[0.0][1]                     # near it, a smaller one
+    agent = env.possible_agents[0]
+    with pytest.raises(ValueError, match=r"gate_radius must be a finite number >= 0, got -0.1"):
+        ResidualPolicy(env.observation_space(agent), env.action_space(agent), lambda _: 1e-3,
+                       gate_radius=-0.1)
+    with pytest.raises(ValueError, match=r"residual_gate=0.1 applies to policy='residual' only, got "
+                                         r"policy='mlp'"):
+        TrainConfig(residual_gate=0.1)
 
 
 def test_an_unknown_policy_kind_is_refused_by_name():

@@ -49,7 +49,7 @@ CASES: list[tuple[str, tuple[str, ...], tuple[str, ...]]] = [
         ("--comm-model", "wifi"), ("--store", "both"), ("--timesteps", "1e3"), ("--algo", "trpo"),
         ("--cost-penalty", "-1"), ("--cost-limit", "nan"), ("--lambda-lr", "0"), ("--policy", "resnet"),
         ("--local-ratio", "-0.5"), ("--local-ratio", "2"), ("--critic-warmup", "-1"),
-        ("--lr-schedule", "cosine")]),
+        ("--lr-schedule", "cosine"), ("--residual-gate", "-0.1"), ("--residual-gate", "nan")]),
     *(("evaluate", (flag,), (flag, *values)) for flag, *values in [
         ("--n-robots", "0"), ("--neighbours", "0"), ("--episodes", "0"), ("--episodes", "-2"),
         ("--seed", "-1"), ("--max-cycles", "0"), ("--frame-every", "-3"), ("--shield", "on"),
@@ -105,8 +105,9 @@ CASES: list[tuple[str, tuple[str, ...], tuple[str, ...]]] = [
         ("--n-robots", "0"), ("--cost-limit", "-1"), ("--algos", "trpo"), ("--shields", "none"),
         ("--policies", "resnet"), ("--local-ratios", "1.5"), ("--learning-rate", "0"), ("--gamma", "0"),
         ("--log-std-init", "nan"), ("--eval-seed", "-1"), ("--reference", "ppo"), ("--eval-shields", "on"),
-        ("--critic-warmup", "-5"), ("--lr-schedule", "step")]),
+        ("--critic-warmup", "-5"), ("--lr-schedule", "step"), ("--residual-gate", "inf")]),
     ("train", ("--critic-warmup", "--timesteps"), ("--timesteps", "1000", "--critic-warmup", "1000")),
+    ("train", ("--residual-gate", "--policy"), ("--residual-gate", "0.1", "--policy", "mlp")),
     ("sweep", ("--critic-warmup", "--timesteps"), ("--quick", "--critic-warmup", "5000")),   # 4,096 steps
     *(("scaling", (flag,), (flag, *values)) for flag, *values in [
         ("--sizes", "8", "0"), ("--sizes",), ("--episodes", "0"), ("--seed", "-1"), ("--policies", "nope"),
