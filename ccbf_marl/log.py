@@ -52,9 +52,10 @@ class EpisodeStats:
             self.min_estimate = min(self.min_estimate, float(estimate.min()))
         self.interventions += int(np.count_nonzero(intervened))
         self.delta_u_sum += float(delta.sum())
-        counts = np.bincount(status, minlength=len(STATUS_NAMES))    # one pass for the status counts
-        self.fallbacks += int(sum(counts[s] for s in FALLBACK_STATUSES))
-        self.invalid_nominals += int(counts[INVALID_NOMINAL])
+        if np.count_nonzero(status):        # (the usual step is all ``ok``: no counts to take)
+            counts = np.bincount(status, minlength=len(STATUS_NAMES))    # one pass for the status counts
+            self.fallbacks += int(sum(counts[s] for s in FALLBACK_STATUSES))
+            self.invalid_nominals += int(counts[INVALID_NOMINAL])
         self.clipped += int(np.count_nonzero(clipped))
 
     def summary(self) -> dict:
@@ -120,6 +121,8 @@ class ViolationLog:
 
     def record(self, episode: int, step: int, barrier_true: float, estimate: np.ndarray, status: np.ndarray,
                intervened: np.ndarray, delta: np.ndarray, violated: bool) -> None:
+        if not (self.log_all or violated or np.count_nonzero(intervened) or np.count_nonzero(status)):
+            return                          # nothing happened on this step (the usual case: one cheap test)
         keep = np.ones(status.size, bool) if (self.log_all or violated) else (intervened | (status != 0))
         idx = np.flatnonzero(keep)
         if not idx.size:

@@ -180,7 +180,7 @@ class CCBFShield(BaseParallelWrapper):
         ``step_array``) with the shield's fields appended."""
         base = self.env.unwrapped
         mask = base.neighbour_mask
-        if not self.core.live.all():  # a failed neighbour sends no message
+        if not self.core.all_live:  # a failed neighbour sends no message
             mask = mask & self.core.live[base.neighbour_slots]
         if isinstance(obs, np.ndarray):
             names, arr = self._agents, obs
@@ -286,20 +286,20 @@ class CCBFShield(BaseParallelWrapper):
                           f"{self.k_L:g}). "
                           "shield.core.gain counts every step; lower k_L or dt to run the paper's gain "
                           "exactly.", GainWarning, stacklevel=2)
-        self.stats.add(b, violated, est if live.all() else est[live], res.status, res.intervened, res.delta,
-                       res.clipped)
+        self.stats.add(b, violated, est if self.core.all_live else est[live], res.status, res.intervened,
+                       res.delta, res.clipped)
         self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated)
         if self.core.hold_steps is not None:
             self.stats.holds += int(np.count_nonzero(self.core.held))
         if self.mode != "off" and violated and not self._warned_violation:
             self._warned_violation = True  # once per episode; every violation step is counted and logged
-            dead = self.core.live is not None and not self.core.live.all()
+            dead = not self.core.all_live
             cause = ("robots have failed: if the last ones in range failed, no action restores the "
                      "requirement at once" if dead else "an assumption of the guarantee broke")
             warnings.warn(f"CCBFShield step {self._t}: the requirement is broken under the shield "
                           f"(B(x) = {b:.3g}); {cause} (README, Reliability; the log and the episode summary "
                           "count every step).", GuaranteeWarning, stacklevel=2)
-        if self.mode != "off" and fallback.any() and not self._warned:
+        if not self._warned and self.mode != "off" and fallback.any():
             self._warned = True  # once per episode; every event is counted in the summary and the log
             names = [self._agents[i] for i in np.flatnonzero(fallback)[:10]]
             warnings.warn(f"CCBFShield step {self._t}: no admissible action for {names} "
@@ -317,10 +317,17 @@ class CCBFShield(BaseParallelWrapper):
             per_agent = zip(infos.values(), *columns, strict=True)
         else:
             per_agent = ((info, *(col[self._row[a]] for col in columns)) for a, info in infos.items())
-        for info, e, itv, un, uf, d, st, fb, lo in per_agent:
-            info.update(shield_barrier_true=b, shield_barrier_estimate=e, shield_intervened=itv,
-                        shield_delta_u=d, shield_status=st, shield_fallback=fb, shield_links_lost=lo,
-                        shield_message_age=age, shield_action_nominal=un, shield_action_filtered=uf)
+        for info, e, itv, un, uf, d, st, fb, lo in per_agent:   # (item assignments: a third of the time
+            info["shield_barrier_true"] = b                     # of one update(**kwargs) per agent)
+            info["shield_barrier_estimate"] = e
+            info["shield_intervened"] = itv
+            info["shield_delta_u"] = d
+            info["shield_status"] = st
+            info["shield_fallback"] = fb
+            info["shield_links_lost"] = lo
+            info["shield_message_age"] = age
+            info["shield_action_nominal"] = un
+            info["shield_action_filtered"] = uf
         return self._observe(obs, est), rewards, terms, truncs, infos
 
     def _resync(self, base) -> None:

@@ -141,6 +141,7 @@ class ShieldCore:
         self._est_box = (-OBS_CLIP, OBS_CLIP)
         self.exchange = check_choice("exchange", exchange, EXCHANGES)
         self.live: np.ndarray | None = None
+        self.all_live = True                             # live.all(), kept by reset and fail (read per step)
         self.t = 0                                       # decisions since the reset
         # continuous mode (eq. 16 as written): how often eq. (15)'s k_L·dt met the weight cap (_weight_cap)
         self.gain = {"edge_steps": 0, "capped": 0, "capped_now": 0, "min_k_L": float(k_L)}
@@ -156,6 +157,7 @@ class ShieldCore:
         """
         y = self.consensus.reset(np.asarray(x, dtype=float))
         self.live = np.ones(len(y), dtype=bool)
+        self.all_live = True
         self.t = 0
         self.gain.update(edge_steps=0, capped=0, capped_now=0, min_k_L=self.consensus.k_L)
         self.hold_until = np.zeros(len(y), dtype=np.int64)
@@ -292,6 +294,7 @@ class ShieldCore:
                 self.event[touched] = self.t
         self.consensus.remove(robots)
         self.live[robots] = False
+        self.all_live = False
         self.n = int(self.live.sum())
         self.filter.set_swarm_size(max(self.n, 1))
 
@@ -308,7 +311,7 @@ class ShieldCore:
         Returns ``(filter result, the robots that failed on this step, payload)``.
         """
         res = self.decide(x, edges, u_nominal, delivery=delivery)
-        if not self.live.all():  # failed robots: their actions do not matter, mark them
+        if not self.all_live:  # failed robots: their actions do not matter, mark them
             dead = ~self.live
             res.status[dead] = ROBOT_FAILED
             res.intervened[dead] = False

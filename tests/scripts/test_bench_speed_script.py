@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -21,7 +22,7 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
         [sys.executable, "scripts/bench_speed.py", "--sizes", "8", "10", "1000",
          "--modes", "raw", "sampled", "continuous-osqp", "--large", "1000", "--large-modes", "raw", "sampled",
          "--array-sizes", "8", "1000", "--batch", "1", "1024", "--filter-sizes", "8", "1000", "--mpe", "10",
-         "--ppo-envs", "2", "--ppo-steps", "16", "--ppo-epochs", "1", "--ppo-rounds", "1",
+         "--ppo-envs", "2", "--ppo-steps", "16", "--ppo-epochs", "1", "--ppo-rounds", "2",
          "--seconds", "0.05", "--pair-rounds", "2", "--json", str(out), "--plot", str(fig),
          "--markdown", str(tmp_path / "speed.md")],
         cwd=ROOT, check=True, capture_output=True, text=True, timeout=300)
@@ -46,7 +47,7 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
         assert math.isclose(r["agent_steps_per_s"], r["env_steps_per_s"] * r["agents"])
         assert r["agents"] == r["envs"] * r["robots"]
     ppo = {r["shield"]: r for r in rows if r["kind"] == "ppo"}
-    assert all(r["agents"] == 16 and r["iterations"] == 1 for r in ppo.values())
+    assert all(r["agents"] == 16 and r["iterations"] == 2 for r in ppo.values())
     assert ppo["zero-cost"]["shield_calls"] == 0 and ppo["sampled"]["shield_calls"] > 0
     assert ppo["sampled-numpy"]["shield_calls"] > 0 and ppo["off"]["shield_calls"] == 0
     assert 0 < ppo["sampled"]["shield_share"] < 1 and ppo["sampled"]["vs_ceiling"] > 0
@@ -65,6 +66,13 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
     for key, target in (("vs_mpe", targets[1]),):
         assert len(pairs[key]["rounds"]) == 2 and all(a > 0 and b > 0 for a, b in pairs[key]["rounds"])
         assert target["value"] == pairs[key]["ratio"] and "interleaved" in target["target"]
+    # the two iteration-time targets: medians over the interleaved rounds of the per-round ratios
+    def per_round(a, b):
+        its = [[r["rollout_s"] + r["train_s"] for r in ppo[s]["rounds"]] for s in (a, b)]
+        return statistics.median(x / y for x, y in zip(*its, strict=True))
+
+    assert targets[4]["value"] == pytest.approx(per_round("off", "sampled"), rel=1e-12)
+    assert targets[5]["value"] == pytest.approx(per_round("sampled-numpy", "sampled"), rel=1e-12)
     for t in targets:
         assert isinstance(t["met"], bool), t
         assert isinstance(t["value"], float) and t["threshold"] > 0 and t["op"] in (">=", "<=")
