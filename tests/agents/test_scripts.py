@@ -94,6 +94,24 @@ def test_ppo_on_the_probability_model_takes_its_own_pretrained_model(tmp_path):
     assert s["success_rate"] >= 0.4 and s["mean_return"] > 8.0
 
 
+@pytest.mark.slow   # 80 evaluation episodes
+@pytest.mark.parametrize("comm", ["disk", "probability"])
+def test_the_shipped_model_beats_gotogoal_on_the_readme_episodes(tmp_path, comm):
+    """The README's claim for ``agents/pretrained/`` (the gated residual recipe, seed chosen on validation
+    episodes 2000–2099): on its 20 evaluation episodes (seeds 1000–1019, sampled shield) the shipped
+    model of each comm model has a higher mean return than GoToGoal, at least its success, and no
+    violation or fallback."""
+    got = {}
+    for policy in ("ppo", "goto"):
+        out = tmp_path / f"{policy}.json"
+        run_script("evaluate.py", "--policy", policy, "--comm-model", comm, "--episodes", "20", "--seed",
+                   "1000", "--json", str(out), timeout=300)
+        got[policy] = json.loads(out.read_text())["summary"]
+    assert got["ppo"]["violation_steps"] == 0 and got["ppo"]["fallbacks"] == 0
+    assert got["ppo"]["mean_return"] > got["goto"]["mean_return"]
+    assert got["ppo"]["success_rate"] >= got["goto"]["success_rate"]
+
+
 def test_train_records_the_shield_metrics_to_sb3s_logger_and_the_curve(tmp_path):
     from stable_baselines3.common.logger import configure
 
