@@ -227,12 +227,13 @@ def formulas_match(params, phi, outer) -> bool:
     declares the closed form but changes φ, parameters edited after construction) fails by far more.
     """
     rng = np.random.default_rng(0)
-    r = math.sqrt(params[3])
+    p = params[0]                            # (a builtin.RADIAL_PARAMS record)
+    r = math.sqrt(p["r2"])
     ang = rng.uniform(-math.pi, math.pi, 320)
     rad = np.concatenate([3.0 * r * np.sqrt(rng.uniform(0.0, 1.0, 192)), np.full(64, r),
                           rng.uniform(10.0, 1e3, 64) * r])
-    xs = np.column_stack([params[1] + rad * np.cos(ang), params[2] + rad * np.sin(ang), ang])
-    c = np.concatenate([rng.uniform(-30.0, 1.0, 128), rng.uniform(-1.0, 1.0, 64) * params[3] * 100.0])
+    xs = np.column_stack([p["ox"] + rad * np.cos(ang), p["oy"] + rad * np.sin(ang), ang])
+    c = np.concatenate([rng.uniform(-30.0, 1.0, 128), rng.uniform(-1.0, 1.0, 64) * p["r2"] * 100.0])
     try:
         b_phi = np.asarray(phi(xs), dtype=np.float64).reshape(len(xs))
         b_out = np.asarray(outer(c[:, None, None]), dtype=np.float64).reshape(len(c))

@@ -5,10 +5,10 @@ Written by ``python -m ccbf_marl.refresh_mirrors``; do not edit by hand.
 
 FINGERPRINTS = {
     "ccbf_marl.consensus": "b6570d2cfcc03664",
-    "ccbf_marl.safety_filter": "211fd7b508a32a50",
+    "ccbf_marl.safety_filter": "75b356f9744f3947",
     "ccbf_marl.solvers": "72fba2ac5a892e27",
     "ccbf_marl.dynamics": "a126eb3502c2a112",
-    "ccbf_marl.barriers.builtin": "62d62e6c67a8aaf3",
+    "ccbf_marl.barriers.builtin": "15a2aed98ea7c716",
     "ccbf_marl.shield_core": "3c7bf3a8394bb33c",
     "envs.swarm_comm.rewards": "a5995c4678a3983f",
     "envs.swarm_comm.observations": "8d976d30170174de",

@@ -20,6 +20,7 @@ import numpy as np
 
 from ccbf_marl import dynamics, threads
 from ccbf_marl.barriers import builtin
+from ccbf_marl.barriers.builtin import DISC
 from ccbf_marl.solvers import CLIPPED, INFEASIBLE, INVALID_NOMINAL, OK, SHRINK
 
 # Units of rounding the verification of the condition allows, relative to the quantities involved
@@ -37,21 +38,24 @@ MODE_CODES = {"off": OFF, "sampled": SAMPLED, "continuous": CONTINUOUS}   # the 
 
 
 def _phi_k(x, y, P):
-    """φ at the position ``(x, y)`` of the radial barrier with parameters ``P`` (``OrBarrier.phi``:
-    ``max(r² − ‖p − o‖², 0)``; ``RadialProbabilityBarrier.phi``: ``log(1 − p_max·e^{−‖p − o‖²/R²})``).
+    """φ at the position ``(x, y)`` of the radial barrier with parameters ``P`` (its ``radial_params``, a
+    ``builtin.RADIAL_PARAMS`` record: ``OrBarrier.phi``, ``max(r² − ‖p − o‖², 0)``, or
+    ``RadialProbabilityBarrier.phi``, ``log(1 − p_max·e^{−‖p − o‖²/R²})``).
     :func:`ccbf_marl.backend.formulas_match` holds it to the barrier object's own ``phi``."""
-    if P[0] == 0.0:
-        return disc_phi(x - P[1], y - P[2], P[3])
-    return gaussian_log_failure(x - P[1], y - P[2], P[3], P[5])
+    p = P[0]
+    if p["kind"] == DISC:
+        return disc_phi(x - p["ox"], y - p["oy"], p["r2"])
+    return gaussian_log_failure(x - p["ox"], y - p["oy"], p["r2"], p["p_max"])
 
 
 def _outer_k(c, P):
     """Φ(c) of the radial barrier with parameters ``P`` (``c − ε``, or ``1 − q − ε − e^c``), and |Φ'(c)|.
     :func:`ccbf_marl.backend.formulas_match` holds it to the barrier object's own ``outer``."""
-    if P[0] == 0.0:
-        return c - P[4], 1.0
+    p = P[0]
+    if p["kind"] == DISC:
+        return c - p["eps"], 1.0
     e = math.exp(c)
-    return 1.0 - P[6] - P[4] - e, e
+    return 1.0 - p["q"] - p["eps"] - e, e
 
 
 def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mode):
@@ -59,7 +63,8 @@ def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mo
     |Δv|, clipped, dx, dy). ``mode``: OFF (sanitise and clip only), SAMPLED (``w`` is the mixed value) or
     CONTINUOUS (eq. 16; ``w`` is the robot's y). ``(dx, dy)`` is the unit-speed arc ``d(θ, ω)`` the
     sampled mode predicted with, NaN where none was computed."""
-    kind, ox, oy, s2, eps = P[0], P[1], P[2], P[3], P[4]
+    p = P[0]
+    ox, oy, s2, eps = p["ox"], p["oy"], p["r2"], p["eps"]
     # estimate Σ_m Φ_m(n·w) and the fallback's verdict (it keeps φ: Φ(nw) ≥ ρΦ(nw) ⟺ Φ(nw) ≥ 0)
     est = _outer_k(n * w, P)[0]
     rhs = rho * est
@@ -78,11 +83,11 @@ def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mo
         return v, om, status, est, dv, clipped, math.nan, math.nan
     dx, dy = arc(om, th, dt)             # the reference's own formula (ccbf_marl.dynamics.arc), compiled
     # the admissible disc ‖p⁺ − o‖² ≤ D² (OrBarrier / RadialProbabilityBarrier.sampled_sq_radius)
-    if kind == 0.0:
+    if p["kind"] == DISC:
         tau = (rho * (n * w - eps) + eps) / n - w + phi
         d2 = math.inf if tau <= 0.0 else s2 - tau
     else:
-        arg = (1.0 - P[6] - eps) - rhs
+        arg = (1.0 - p["q"] - eps) - rhs
         if arg <= 0.0:
             d2 = -1.0
         else:
@@ -90,7 +95,7 @@ def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mo
             if tau >= 0.0:
                 d2 = math.inf
             else:
-                d2 = -s2 * math.log(-math.expm1(tau) / P[5])
+                d2 = -s2 * math.log(-math.expm1(tau) / p["p_max"])
     rx, ry = x - ox, y - oy
     lo, hi, ok = 0.0, vmax, True
     if d2 != math.inf:
@@ -131,15 +136,15 @@ def _robot(x, y, th, w, phi, v_raw, om_raw, n, rho, gamma, dt, vmax, wmax, P, mo
 def _continuous(x, y, th, yi, v_nom, om, n, gamma, vmax, P, est, status, clipped):
     """Eq. (16) for the unicycle: ``a_v·v ≥ b`` with ``a_v = Φ'(n y)·∂φ/∂p·(cos θ, sin θ)`` (ω does not
     enter: φ depends on the position only) and ``b = −γ·Φ(n y)``; v nearest the nominal in [0, v_max]."""
-    kind, ox, oy, s2 = P[0], P[1], P[2], P[3]
-    rx, ry = x - ox, y - oy
+    p = P[0]
+    rx, ry, s2 = x - p["ox"], y - p["oy"], p["r2"]
     q2 = rx * rx + ry * ry
-    if kind == 0.0:
+    if p["kind"] == DISC:
         gx, gy = (-2.0 * rx, -2.0 * ry) if q2 <= s2 else (0.0, 0.0)   # d_φ of eq. (20)
         dphi_outer = 1.0
     else:
-        p = P[5] * math.exp(-q2 / s2)
-        c = 2.0 * p / (s2 * (1.0 - p))                                 # ∂/∂p log(1 − p(x))
+        prob = p["p_max"] * math.exp(-q2 / s2)
+        c = 2.0 * prob / (s2 * (1.0 - prob))                           # ∂/∂p log(1 − p(x))
         gx, gy = c * rx, c * ry
         dphi_outer = -math.exp(n * yi)
     av = dphi_outer * (gx * math.cos(th) + gy * math.sin(th))

@@ -248,13 +248,13 @@ class SafetyFilter:
         """Whether the compiled kernel's φ and Φ for the barrier's ``radial_params`` are the barrier object's
         own ``phi`` and ``outer`` (:func:`ccbf_marl.backend.formulas_match`); remembers the parameters."""
         params = self.barrier.radial_params
-        self._checked_params = np.asarray(params, dtype=np.float64).tobytes()
+        self._checked_params = np.asarray(params).tobytes()
         return backend_mod.formulas_match(params, self.barrier.phi, self.barrier.outer)
 
     def _kernel_stale(self) -> bool:
         """True (and the general path from now on, with a warning) if the barrier's parameters changed
         since they were checked and the kernel's formulas no longer match the barrier object's."""
-        if np.asarray(self.barrier.radial_params, dtype=np.float64).tobytes() == self._checked_params:
+        if np.asarray(self.barrier.radial_params).tobytes() == self._checked_params:
             return False
         if self._kernel_matches():
             return False

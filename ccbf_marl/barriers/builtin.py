@@ -152,6 +152,21 @@ def _read_only(a: np.ndarray) -> np.ndarray:
     return a
 
 
+# A radial barrier's constants for the compiled filter (ccbf_marl.kernels): one read-only record, read by
+# field name there. ``kind``: DISC (the OR barrier: φ = max(r2 − ‖p − o‖², 0), Φ(c) = c − eps) or GAUSSIAN
+# (φ = log(1 − p_max·e^{−‖p − o‖²/r2}), Φ(c) = 1 − q − eps − e^c); ``o = (ox, oy)`` the centre.
+DISC, GAUSSIAN = 0, 1
+RADIAL_PARAMS = np.dtype([("kind", np.int64), ("ox", np.float64), ("oy", np.float64), ("r2", np.float64),
+                          ("eps", np.float64), ("p_max", np.float64), ("q", np.float64)])
+
+
+def radial_params(kind: int, center, r2: float, eps: float, p_max: float = 0.0, q: float = 0.0) -> np.ndarray:
+    """``(1,)`` read-only array of :data:`RADIAL_PARAMS`: a built-in barrier's ``radial_params``."""
+    rec = np.zeros(1, dtype=RADIAL_PARAMS)
+    rec[0] = (kind, center[0], center[1], r2, eps, p_max, q)
+    return _read_only(rec)
+
+
 class OrBarrier(_Frozen, ConsensusBarrier):
     """At least one robot within ``radius`` of ``center`` (eqs. 17–21), with a margin.
 
@@ -178,8 +193,7 @@ class OrBarrier(_Frozen, ConsensusBarrier):
                     inner_jac=_DiscJacobian(c, r2), concave=True, monotone="increasing",
                     sample_range=(-10.0 * r2, 10.0 * r2), name="or", phi_range=(0.0, r2))
         super().__init__([term], name="or_constraint")
-        # (kind, ox, oy, r², ε, unused…): the fused kernels of ccbf_marl.kernels evaluate φ and Φ from these
-        self.radial_params = _read_only(np.array([0.0, o[0], o[1], r2, eps, 0.0, 0.0]))
+        self.radial_params = radial_params(DISC, o, r2, eps)   # (the compiled filter's φ and Φ)
         self._built = True
 
     def min_margin(self, n: int) -> float:
@@ -260,9 +274,8 @@ class RadialProbabilityBarrier(ProbabilityBarrier):
     def __init__(self, link: GaussianLink, q: float, margin: float, max_margin: float = MAX_MARGIN) -> None:
         super().__init__(link, q, margin, max_margin)
         self.center = _read_only(np.array(link.center, dtype=float))
-        # (kind, ox, oy, R², ε, p_max, q): see OrBarrier.radial_params
-        self.radial_params = _read_only(np.array([1.0, *self.center, link.radius**2, self.margin, link.p_max,
-                                                  self.q]))
+        self.radial_params = radial_params(GAUSSIAN, self.center, link.radius**2, self.margin, link.p_max,
+                                           self.q)
         self._built = True
 
     def phi(self, x: States) -> Locals:

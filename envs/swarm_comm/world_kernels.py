@@ -40,11 +40,12 @@ HAVE_NUMBA = numba is not None
 def score(x, y, v, w, d_prev, reached, P):
     """One robot at its new position ``(x, y)`` after moving with ``(v, w)``: ``(distance to the goal, q²
     to the base station, first arrival, reward)``; ``P`` = :func:`advance_params`."""
-    vmax, wmax, goal_radius, progress_coef, bonus, effort_coef = P[1], P[2], P[5], P[6], P[7], P[8]
-    d = np.hypot(x - P[9], y - P[10])
-    rx, ry = x - P[11], y - P[12]
-    paid, now_reached = arrival(d, goal_radius, reached, bonus)      # (rewards.total's terms, in its order)
-    reward = progress(d_prev, d, progress_coef) + paid + effort2(v / vmax, w / wmax, effort_coef)
+    p = P[0]
+    d = np.hypot(x - p["goal_x"], y - p["goal_y"])
+    rx, ry = x - p["base_x"], y - p["base_y"]
+    paid, now_reached = arrival(d, p["goal_radius"], reached, p["arrival_bonus"])   # (rewards.total's order)
+    reward = (progress(d_prev, d, p["progress_coef"]) + paid
+              + effort2(v / p["v_max"], w / p["w_max"], p["effort_coef"]))
     return d, rx * rx + ry * ry, now_reached, reward
 
 
@@ -55,7 +56,8 @@ def _advance(poses, u, frozen, d_prev, reached, P, out_poses, out_f, out_b):
     probability: filled by the caller), reward, q² (squared distance to the base station); ``out_b`` rows:
     in range (disk), clipped.
     """
-    dt, vmax, wmax, disk, r2 = P[0], P[1], P[2], P[3] != 0.0, P[4]
+    p = P[0]
+    dt, vmax, wmax, disk, r2 = p["dt"], p["v_max"], p["w_max"], p["disk"], p["comm_r2"]
     for i in range(poses.shape[0]):
         v_raw, w_raw = u[i, 0], u[i, 1]
         v = min(max(v_raw, 0.0), vmax)
@@ -123,11 +125,18 @@ if HAVE_NUMBA:
     _observe_blocks = numba.njit(cache=True, parallel=True)(_observe_blocks)
 
 
+ADVANCE_PARAMS = np.dtype([(name, np.bool_ if name == "disk" else np.float64) for name in (
+    "dt", "v_max", "w_max", "disk", "comm_r2", "goal_radius", "progress_coef", "arrival_bonus", "effort_coef",
+    "goal_x", "goal_y", "base_x", "base_y")])
+
+
 def advance_params(cfg, goal, base) -> np.ndarray:
-    """The constants :func:`advance` needs, packed once per env (fewer arguments to dispatch)."""
-    return np.array([cfg.dt, cfg.v_max, cfg.w_max, float(cfg.comm_model == "disk"),
-                     float(cfg.comm_radius) ** 2, cfg.goal_radius, cfg.progress_coef, cfg.arrival_bonus,
-                     cfg.effort_coef, goal[0], goal[1], base[0], base[1]], dtype=np.float64)
+    """The constants :func:`advance` needs, one record of :data:`ADVANCE_PARAMS` made once per env (one
+    argument to dispatch, read by field name)."""
+    rec = np.zeros(1, dtype=ADVANCE_PARAMS)
+    rec[0] = (cfg.dt, cfg.v_max, cfg.w_max, cfg.comm_model == "disk", float(cfg.comm_radius) ** 2,
+              cfg.goal_radius, cfg.progress_coef, cfg.arrival_bonus, cfg.effort_coef, *goal[:2], *base[:2])
+    return rec
 
 
 def advance(poses, u, frozen, cfg, params, d_prev, reached) -> tuple:

@@ -157,7 +157,7 @@ def test_the_kernel_is_dropped_when_the_barrier_no_longer_matches_it(mode):
     assert f.fused
     right = f(x, w, u)
     moved = barrier.radial_params.copy()
-    moved[1] += 0.2
+    moved["ox"] += 0.2
     object.__setattr__(barrier, "radial_params", moved)
     with pytest.warns(CCBFWarning, match="no longer match its phi and outer"):
         res = f(x, w, u)
