@@ -7,8 +7,9 @@ through the dict API under every ``--eval-shields`` mode (``sampled`` by default
 project ships; ``off`` for unshielded deployment), reports the metrics with what the training itself cost
 (robot-steps with the requirement broken, in total and per 1,000 agent-steps, and the wall time) to Tune
 with a checkpoint (the model), and goes on. ``sweep.md`` and ``sweep.json`` hold the last evaluation of
-each trial, one row per configuration and evaluation mode, over seeds; ``curves.png`` the learning curves
-(evaluation return and training violations against timesteps, mean over seeds). ``--address``: empty for
+each trial, one row per configuration and evaluation mode, over seeds, and below it (``curve_rows``) the
+same summary at every evaluation; ``curves.png`` the learning curves (evaluation return and training
+violations against timesteps, mean over seeds). ``--address``: empty for
 a local Ray on this machine, ``auto`` or ``ray://host:10001`` for a cluster (as ``benchmark.py --ray``).
 Tune's own results (per trial, with checkpoints) are under ``OUT/tune/``.
 
@@ -252,6 +253,42 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def curve_rows(results, args: Args) -> list[dict]:
+    """Every evaluation of every training configuration, summarised over its seeds like the final rows:
+    success and return (mean, std, 95 % half-width) at each report's timesteps, per evaluation mode, so
+    that a run can be judged where it was best and not only at its end. Seeds report at the same
+    timesteps (every ``eval_every``, and at the end); a seed with fewer reports shortens its cell's rows."""
+    runs: dict[tuple, list] = {}
+    for r in results:
+        c = r.config
+        runs.setdefault((c["algo"], c["shield"], c["comm_model"], c["policy"], c["local_ratio"]), []).append(
+            r.metrics_dataframe)
+    rows = []
+    for (algo, shield, comm, policy, alpha), dfs in runs.items():
+        k = min(len(df) for df in dfs)
+        for mode in args.eval_shields:
+            for i in range(k):
+                rows.append({"algo": algo, "shield": shield, "eval_shield": mode, "comm_model": comm,
+                             "policy": policy, "local_ratio": alpha, "seeds": len(dfs),
+                             "timesteps": int(dfs[0]["timesteps"].iloc[i]),
+                             **{m: summary([float(df[f"{m}@{mode}"].iloc[i]) for df in dfs])
+                                for m in ("success_rate", "mean_return")}})
+    return rows
+
+
+def curve_table(rows: list[dict]) -> str:
+    lines = ["| algo | policy | α | shield (train) | shield (eval) | comm | timesteps | success | return |",
+             "|---|---|---:|---|---|---|---:|---:|---:|"]
+    for r in rows:
+        cells = [r["algo"], r["policy"], f"{r['local_ratio']:g}", r["shield"], r["eval_shield"],
+                 r["comm_model"], f"{r['timesteps']:,}"]
+        for m in ("success_rate", "mean_return"):
+            v = r[m]
+            cells.append(f"{v['mean']:.3f}" + (f" ± {v['ci95']:.3f}" if r["seeds"] > 1 else ""))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def curves(results, args: Args, path: Path) -> None:
     """Evaluation return and training violations per 1,000 agent-steps (the running rate since the start)
     against timesteps, one line per training configuration (the mean over its seeds of every report), in
@@ -318,14 +355,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
         by_cell.setdefault(key, []).append(r.metrics)
     rows = trial_rows(by_cell, args.eval_shields) + reference_rows(args)
     curves(results, args, out / "curves.png")
+    along = curve_rows(results, args)
     text = table(rows)
     config = {"args": asdict(args), "seconds": time.perf_counter() - t0, "tune_dir": str(out / "tune")}
-    save_json(out / "sweep.json", {"rows": rows, "config": config})
+    save_json(out / "sweep.json", {"rows": rows, "curve_rows": along, "config": config})
     (out / "sweep.md").write_text(f"# Training sweep\n\n{args.timesteps:,} timesteps per trial, evaluation "
                                   f"with the shield in mode(s) {', '.join(args.eval_shields)} "
                                   f"({args.eval_episodes} episodes from seed {args.eval_seed}); mean ± 95 % "
                                   f"confidence half-width over seeds. Learning curves: curves.png."
-                                  f"\n\n{text}\n")
+                                  f"\n\n{text}\n\n## Every evaluation (every {args.eval_every:,} "
+                                  f"timesteps, and at the end)\n\n{curve_table(along)}\n")
     print(text)
     print(f"\n{sum(len(v) for v in by_cell.values())} trials in {config['seconds']:.0f} s; outputs in {out}/")
     return rows

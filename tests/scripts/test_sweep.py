@@ -45,6 +45,14 @@ def test_a_small_sweep_trains_reports_checkpoints_and_writes_the_table(tmp_path)
     assert "| ppo-lagrangian | residual | 0 | off | off | disk | 1 |" in text
     assert "| goto | heuristic | - | - | sampled | disk |" in text
     assert (out / "curves.png").stat().st_size > 10_000     # the learning curves
+    # every evaluation, summarised like the final rows: two reports per mode, the last one the final row's
+    along = data["curve_rows"]
+    assert [(r["eval_shield"], r["timesteps"]) for r in along] == [
+        ("sampled", 2048), ("sampled", 4096), ("off", 2048), ("off", 4096)]
+    for row, last in ((shielded, along[1]), (unshielded, along[3])):
+        for m in ("success_rate", "mean_return"):
+            assert last[m] == row[m]
+    assert "| ppo-lagrangian | residual | 0 | off | sampled | disk | 2,048 |" in text
     # the reference rows are the heuristic on the same episodes (seeds 1003, 1004) as scripts/evaluate.py's
     sys.path.insert(0, str(ROOT / "scripts"))
     from _common import make_env, make_policy, run_episode
