@@ -253,16 +253,20 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def cell(config: dict) -> tuple:
+    """A trial's training configuration (its grid point without the seed): the rows' unit."""
+    return config["algo"], config["shield"], config["comm_model"], config["policy"], config["local_ratio"]
+
+
 def curve_rows(results, args: Args) -> list[dict]:
     """Every evaluation of every training configuration, summarised over its seeds like the final rows:
-    success and return (mean, std, 95 % half-width) at each report's timesteps, per evaluation mode, so
-    that a run can be judged where it was best and not only at its end. Seeds report at the same
-    timesteps (every ``eval_every``, and at the end); a seed with fewer reports shortens its cell's rows."""
+    success and return (mean, std, 95 % half-width) at each report's timesteps, per evaluation mode, and
+    the training violations so far, so that a run can be judged where it was best and not only at its
+    end. Seeds report at the same timesteps (every ``eval_every``, and at the end); a seed with fewer
+    reports shortens its cell's rows."""
     runs: dict[tuple, list] = {}
     for r in results:
-        c = r.config
-        runs.setdefault((c["algo"], c["shield"], c["comm_model"], c["policy"], c["local_ratio"]), []).append(
-            r.metrics_dataframe)
+        runs.setdefault(cell(r.config), []).append(r.metrics_dataframe)
     rows = []
     for (algo, shield, comm, policy, alpha), dfs in runs.items():
         k = min(len(df) for df in dfs)
@@ -272,7 +276,9 @@ def curve_rows(results, args: Args) -> list[dict]:
                              "policy": policy, "local_ratio": alpha, "seeds": len(dfs),
                              "timesteps": int(dfs[0]["timesteps"].iloc[i]),
                              **{m: summary([float(df[f"{m}@{mode}"].iloc[i]) for df in dfs])
-                                for m in ("success_rate", "mean_return")}})
+                                for m in ("success_rate", "mean_return")},
+                             "train_violations_per_1k": summary([float(df["train_violations_per_1k"].iloc[i])
+                                                                 for df in dfs])})
     return rows
 
 
@@ -289,27 +295,25 @@ def curve_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def curves(results, args: Args, path: Path) -> None:
-    """Evaluation return and training violations per 1,000 agent-steps (the running rate since the start)
-    against timesteps, one line per training configuration (the mean over its seeds of every report), in
-    one PNG."""
+def curves(along: list[dict], args: Args, path: Path) -> None:
+    """Evaluation return (under the first evaluation mode) and training violations per 1,000 agent-steps
+    (the running rate since the start) against timesteps, one line per training configuration: the means
+    over seeds of :func:`curve_rows`, in one PNG."""
     from matplotlib.figure import Figure
 
     mode = args.eval_shields[0]
     series: dict[str, list] = {}
-    for r in results:
-        c = r.config
-        label = f"{c['algo']} {c['policy']} α={c['local_ratio']:g} train:{c['shield']} {c['comm_model']}"
-        df = r.metrics_dataframe
-        series.setdefault(label, []).append(df[["timesteps", f"mean_return@{mode}",
-                                                "train_violations_per_1k"]].to_numpy(dtype=float))
+    for r in along:
+        if r["eval_shield"] == mode:
+            label = f"{r['algo']} {r['policy']} α={r['local_ratio']:g} train:{r['shield']} {r['comm_model']}"
+            series.setdefault(label, []).append((r["timesteps"], r["mean_return"]["mean"],
+                                                 r["train_violations_per_1k"]["mean"]))
     fig = Figure(figsize=(10.0, 3.8))
     ax_r, ax_v = fig.subplots(1, 2)
-    for label, runs in series.items():
-        k = min(len(run) for run in runs)                 # reports every eval_every: the same timesteps
-        mean = np.mean([run[:k] for run in runs], axis=0)
-        ax_r.plot(mean[:, 0], mean[:, 1], marker="o", label=label)
-        ax_v.plot(mean[:, 0], mean[:, 2], marker="o", label=label)
+    for label, points in series.items():
+        t, ret, viol = np.array(points, dtype=float).T
+        ax_r.plot(t, ret, marker="o", label=label)
+        ax_v.plot(t, viol, marker="o", label=label)
     ax_r.set(xlabel="timesteps", ylabel=f"evaluation return (shield: {mode})")
     ax_v.set(xlabel="timesteps", ylabel="training violations per 1,000 agent-steps, so far")
     for ax in (ax_r, ax_v):
@@ -350,12 +354,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
         raise SystemExit(f"{len(errors)} trial(s) failed: " + " | ".join(e.splitlines()[0] for e in errors))
     by_cell: dict[tuple, list[dict]] = {}
     for r in results:
-        c = r.config
-        key = (c["algo"], c["shield"], c["comm_model"], c["policy"], c["local_ratio"])
-        by_cell.setdefault(key, []).append(r.metrics)
+        by_cell.setdefault(cell(r.config), []).append(r.metrics)
     rows = trial_rows(by_cell, args.eval_shields) + reference_rows(args)
-    curves(results, args, out / "curves.png")
     along = curve_rows(results, args)
+    curves(along, args, out / "curves.png")
     text = table(rows)
     config = {"args": asdict(args), "seconds": time.perf_counter() - t0, "tune_dir": str(out / "tune")}
     save_json(out / "sweep.json", {"rows": rows, "curve_rows": along, "config": config})

@@ -50,7 +50,7 @@ def test_a_small_sweep_trains_reports_checkpoints_and_writes_the_table(tmp_path)
     assert [(r["eval_shield"], r["timesteps"]) for r in along] == [
         ("sampled", 2048), ("sampled", 4096), ("off", 2048), ("off", 4096)]
     for row, last in ((shielded, along[1]), (unshielded, along[3])):
-        for m in ("success_rate", "mean_return"):
+        for m in ("success_rate", "mean_return", "train_violations_per_1k"):
             assert last[m] == row[m]
     assert "| ppo-lagrangian | residual | 0 | off | sampled | disk | 2,048 |" in text
     # the reference rows are the heuristic on the same episodes (seeds 1003, 1004) as scripts/evaluate.py's
