@@ -13,5 +13,5 @@ FINGERPRINTS = {
     "envs.swarm_comm.rewards": "a5995c4678a3983f",
     "envs.swarm_comm.observations": "8d976d30170174de",
     "envs.swarm_comm.world": "f1f4bb49a02b8924",
-    "envs.swarm_comm.graph": "f53cd18f18b6e220",
+    "envs.swarm_comm.graph": "10804dec936aa849",
 }

@@ -144,8 +144,9 @@ def edges_from_slots(slots: IntArray, mask: BoolArray, compiled: bool = False) -
     j = np.asarray(slots, dtype=np.int64).ravel()[keep]
     # the pair codes, sorted, each once (np.unique's own steps, without its overhead)
     code = np.sort(np.minimum(i, j) * n + np.maximum(i, j))
-    code = code[np.r_[True, code[1:] != code[:-1]]] if code.size else code
-    return np.stack([code // n, code % n], axis=1).astype(np.intp)
+    first = np.ones(code.size, dtype=bool)
+    np.not_equal(code[1:], code[:-1], out=first[1:])
+    return np.stack(np.divmod(code[first], n), axis=1).astype(np.intp, copy=False)
 
 
 def k_nearest_batched(positions: FloatArray, k: int, neighbour_range: float | None = None,

@@ -3,7 +3,8 @@ of :func:`envs.swarm_comm.graph.k_nearest` and :func:`~envs.swarm_comm.graph.edg
 (one large swarm's edges are numpy's: :func:`~envs.swarm_comm.graph.edges_from_slots`).
 
 Both searches select each robot's k nearest by the key ``(squared distance, index)``, the order of the
-reference's stable argsort, with the reference's distance formula (:func:`_insert`, :func:`_fill`):
+reference's stable argsort, with the reference's distance formula (each loop writes its insertion out;
+:func:`_fill`):
 
 * :func:`knn_small` (n ≤ ``BRUTE_MAX`` = 64, often thousands of copies in training): every pair;
   :func:`edges_small` reads the undirected union off an adjacency matrix.
@@ -33,26 +34,6 @@ except ImportError:  # pragma: no cover - exercised where numba is absent
 GRID_PPC = 2.0        # mean robots per grid cell
 GRID_GIVE_UP = 32.0   # a cell with more than this × GRID_PPC robots: too clumped for a grid (the KD-tree)
 SLACK = 1e-9          # relative: what the block's edge distance gives up for the rounding of the distances
-
-
-def _insert(best_d, best_j, cnt, k_eff, d, j):
-    """Insert candidate ``(d, j)`` into the sorted top ``k_eff`` (``cnt`` held so far); returns ``cnt``.
-    Candidates come in increasing ``j`` within a robot's search only for the brute force, so ties are
-    broken by comparing indices."""
-    if cnt < k_eff:
-        pos = cnt
-        cnt += 1
-    elif d < best_d[k_eff - 1] or (d == best_d[k_eff - 1] and j < best_j[k_eff - 1]):
-        pos = k_eff - 1
-    else:
-        return cnt
-    while pos > 0 and (best_d[pos - 1] > d or (best_d[pos - 1] == d and best_j[pos - 1] > j)):
-        best_d[pos] = best_d[pos - 1]
-        best_j[pos] = best_j[pos - 1]
-        pos -= 1
-    best_d[pos] = d
-    best_j[pos] = j
-    return cnt
 
 
 def _fill(p, i, k, cnt, r2, best_d, best_j, slots, mask, rel, row0):
@@ -90,8 +71,8 @@ def _knn(p, k, r2, e0, slots, mask, rel):
                 dx = pe[j, 0] - xi
                 dy = pe[j, 1] - yi
                 d = dx * dx + dy * dy
-                # _insert for candidates in increasing j (an equal distance keeps the lower index), which
-                # needs no index comparison (measurably faster at 1024 × 8 than calling _insert)
+                # the insertion of _ring_search for candidates in increasing j (an equal distance keeps
+                # the lower index), which needs no index comparison
                 if cnt < k_eff:
                     pos = cnt
                     cnt += 1
@@ -203,10 +184,25 @@ def _ring_search(lo, hi, p, k, r2, gx, gy, bx, by, cell, start, items, slots, ma
                     c = qy * gx + qx
                     for t in range(start[c], start[c + 1]):
                         j = items[t]
-                        if j != i:
-                            dx = p[j, 0] - p[i, 0]
-                            dy = p[j, 1] - p[i, 1]
-                            cnt = _insert(best_d, best_j, cnt, k_eff, dx * dx + dy * dy, j)
+                        dx = p[j, 0] - p[i, 0]
+                        dy = p[j, 1] - p[i, 1]
+                        d = dx * dx + dy * dy
+                        # insert (d, j) into the sorted top k_eff by the key (distance, index); written out,
+                        # not a helper: numba's inline="always" call ran far slower (bench_speed's k-NN rows)
+                        if j == i:
+                            continue
+                        if cnt < k_eff:
+                            pos = cnt
+                            cnt += 1
+                        elif d < best_d[k_eff - 1] or (d == best_d[k_eff - 1] and j < best_j[k_eff - 1]):
+                            pos = k_eff - 1
+                        else:
+                            continue
+                        while pos > 0 and (best_d[pos - 1] > d
+                                           or (best_d[pos - 1] == d and best_j[pos - 1] > j)):
+                            best_d[pos], best_j[pos] = best_d[pos - 1], best_j[pos - 1]
+                            pos -= 1
+                        best_d[pos], best_j[pos] = d, j
             # a robot beyond the block of rings 0…r is at least as far as the block's nearest edge line
             b = min(p[i, 0] - bx[max(cx - r, 0)], bx[min(cx + r + 1, gx)] - p[i, 0],
                     p[i, 1] - by[max(cy - r, 0)], by[min(cy + r + 1, gy)] - p[i, 1]) * (1.0 - SLACK)
@@ -228,7 +224,6 @@ def _ring_search_blocks(blocks, lo, hi, p, k, r2, gx, gy, bx, by, cell, start, i
 HAVE_NUMBA = numba is not None
 if HAVE_NUMBA:
     # (inlined into the loops: a call per candidate would cost more than the candidate)
-    _insert = numba.njit(cache=True, inline="always")(_insert)
     _fill = numba.njit(cache=True, inline="always")(_fill)
     _knn, _edges = numba.njit(cache=True)(_knn), numba.njit(cache=True)(_edges)
     _knn_blocks = numba.njit(cache=True, parallel=True)(_knn_blocks)
