@@ -12,7 +12,7 @@ import importlib
 from typing import Any
 
 from agents.base import ArrayPolicy, Policy
-from agents.heuristic import GoToGoal, TransferGoToGoal
+from agents.heuristic import GoToGoal, RelayGoToGoal, TransferGoToGoal
 from agents.simple import AdversarialPolicy, RandomPolicy
 
 _LAZY = {"SB3Policy": "agents.learned", "SwarmVecEnv": "agents.vec_env",
@@ -20,9 +20,9 @@ _LAZY = {"SB3Policy": "agents.learned", "SwarmVecEnv": "agents.vec_env",
          "train": "agents.training", "SwarmTorchRLEnv": "agents.torchrl_env"}
 _EXTRAS = {"torchrl": "torchrl", "tensordict": "torchrl", "stable_baselines3": "rl", "torch": "rl"}
 
-__all__ = ["AdversarialPolicy", "ArrayPolicy", "GoToGoal", "Policy", "RandomPolicy", "SB3Policy",
-           "ShieldMetricsCallback", "SwarmTorchRLEnv", "SwarmVecEnv", "TrainConfig", "TransferGoToGoal",
-           "train"]
+__all__ = ["AdversarialPolicy", "ArrayPolicy", "GoToGoal", "Policy", "RandomPolicy", "RelayGoToGoal",
+           "SB3Policy", "ShieldMetricsCallback", "SwarmTorchRLEnv", "SwarmVecEnv", "TrainConfig",
+           "TransferGoToGoal", "train"]
 
 
 def __getattr__(name: str) -> Any:

@@ -1,4 +1,5 @@
-"""The paper's go-to-goal controller (§VI, eqs. 28–32) on a robot's local observation."""
+"""The paper's go-to-goal controller (§VI, eqs. 28–32) on a robot's local observation, and a variant that
+keeps one robot back as the swarm's link to the base."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from agents.base import ArrayPolicy
 from ccbf_marl.transfer import transfer_control
 
 GOAL = slice(2, 4)  # the goal, robot frame (envs.swarm_comm.observations)
+BASE, LINK, HEAD = slice(4, 6), 6, 7   # the base station (robot frame), the link entry, the neighbours' start
 
 
 class GoToGoal(ArrayPolicy):
@@ -28,6 +30,71 @@ class GoToGoal(ArrayPolicy):
 
     def act_array(self, obs: np.ndarray) -> np.ndarray:
         k = self.k_u * obs[:, GOAL]
+        return self._steer(k, obs, self.k_w, k[:, 0])
+
+
+class RelayGoToGoal(ArrayPolicy):
+    """:class:`GoToGoal`, except that one robot turns back as the swarm's link to the base.
+
+    Under the shield, GoToGoal's robots all head for the goal until the requirement binds; then the shield
+    holds back whichever robots are still in the way, often several, each at the edge of its link. This
+    law keeps the requirement met with one robot instead: a robot turns toward the base station when
+
+    * it is the nearest to the base among itself and its visible neighbours (from its own base offset and
+      their offsets in its observation),
+    * its own estimate of the swarm's barrier (the shield's field) is below ``hold_below`` (the swarm is
+      near the edge of the safe set), and
+    * its link entry is above ``min_link`` (probability model: ``p_i``; disk model: 1 in range), so it
+      adds to the requirement (a robot already at the goal does not turn back);
+
+    else it drives to the goal as GoToGoal does. A relay that restores the estimate above ``hold_below``
+    heads for the goal again, so it hovers where its link holds the others' way open. Local information
+    only, memoryless; the shield still filters every action.
+
+    Args:
+        env: the shielded env (:class:`ccbf_marl.CCBFShield`, for the column of the estimate field), or,
+            inside a learner, the action space with ``estimate_column`` and ``neighbours`` given.
+        hold_below: the estimate of B below which the rear robot turns back (units of the env's B).
+        min_link: the link entry above which a robot may be the relay.
+        k_u, k_w: GoToGoal's gains.
+        estimate_column, neighbours: the observation's column of the robot's own estimate and the
+            number k of neighbour slots (read from ``env`` when it is the shield).
+    """
+
+    def __init__(self, env, hold_below: float = 0.03, min_link: float = 0.02, k_u: float = 1.0,
+                 k_w: float = 2.0, estimate_column: int | None = None, neighbours: int | None = None) -> None:
+        super().__init__(env)
+        if estimate_column is None or neighbours is None:
+            core = getattr(env, "core", None)
+            if core is None or not hasattr(env, "barrier"):
+                raise TypeError("RelayGoToGoal reads the shield's estimate field: pass a "
+                                "ccbf_marl.CCBFShield, or estimate_column and neighbours, got "
+                                f"{type(env).__name__}")
+            agent = env.possible_agents[0]
+            # the shield appends [own y (K), own estimate, the neighbours' y (k·K)] to the env's observation
+            K = env.barrier.n_terms * env.barrier.width
+            estimate_column = env.env.observation_space(agent).shape[0] + K
+            neighbours = env.env.unwrapped.layout.k
+        for name, value in (("hold_below", hold_below), ("min_link", min_link)):
+            if not np.isfinite(value):
+                raise ValueError(f"RelayGoToGoal: {name} must be a finite number, got {value!r}")
+        self.hold_below, self.min_link = float(hold_below), float(min_link)
+        self.k_u, self.k_w = float(k_u), float(k_w)
+        self.estimate_column, self.neighbours = int(estimate_column), int(neighbours)
+
+    def relays(self, obs: np.ndarray) -> np.ndarray:
+        """``(n,)`` bool: the rows that turn back to the base (class docstring)."""
+        k = self.neighbours
+        base = obs[:, BASE]
+        rel = obs[:, HEAD:HEAD + 2 * k].reshape(-1, k, 2)
+        real = obs[:, HEAD + 2 * k:HEAD + 3 * k] > 0.5
+        own = np.hypot(base[:, 0], base[:, 1])
+        theirs = np.hypot(base[:, None, 0] - rel[..., 0], base[:, None, 1] - rel[..., 1])
+        rear = np.all(~real | (own[:, None] <= theirs), axis=1)
+        return rear & (obs[:, self.estimate_column] < self.hold_below) & (obs[:, LINK] > self.min_link)
+
+    def act_array(self, obs: np.ndarray) -> np.ndarray:
+        k = self.k_u * np.where(self.relays(obs)[:, None], obs[:, BASE], obs[:, GOAL])
         return self._steer(k, obs, self.k_w, k[:, 0])
 
 

@@ -20,7 +20,11 @@ With ``gate_radius = r > 0`` the learned part fades inside the goal region,
 robot stops where the heuristic stops it. Without the gate a learned correction leaves a small offset
 there, and the final distance is what the potential-based reward pays for.
 
-The heuristic is the project's own ``GoToGoal.act_array`` (numpy, on the observation rows), not a torch
+``base="relay"`` starts from :class:`~agents.heuristic.RelayGoToGoal` instead (GoToGoal, with the rear
+robot turning back as the swarm's link to the base when the swarm is near the edge of the safe set); it
+reads the shield's estimate field, whose column the learner passes (``base_kwargs``).
+
+The heuristic is the project's own ``act_array`` (numpy, on the observation rows), not a torch
 re-implementation: one formula, one place. The model saves and loads as any PPO zip
 (``PPO.load`` rebuilds the policy from this importable class), so :class:`agents.SB3Policy`,
 ``scripts/evaluate.py`` and the benchmark use it unchanged. The heuristic reads the goal from the
@@ -35,14 +39,16 @@ import torch as th
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import MlpExtractor
 
-from agents.heuristic import GOAL, GoToGoal
+from agents.heuristic import GOAL, GoToGoal, RelayGoToGoal
+
+BASES = {"goto": GoToGoal, "relay": RelayGoToGoal}   # the heuristics a residual policy can start from
 
 
 class _WithHeuristic(MlpExtractor):
     """SB3's MLP extractor whose actor latent is ``[h(o), u_h(o)]`` (the heuristic's action appended), or
     ``[g·h(o), u_h(o), g]`` with the goal gate ``g`` of the module docstring when ``gate_radius > 0``."""
 
-    def __init__(self, feature_dim, net_arch, activation_fn, device, heuristic: GoToGoal,
+    def __init__(self, feature_dim, net_arch, activation_fn, device, heuristic: GoToGoal | RelayGoToGoal,
                  gate_radius: float = 0.0) -> None:
         super().__init__(feature_dim, net_arch=net_arch, activation_fn=activation_fn, device=device)
         self.heuristic, self.gate_radius = heuristic, float(gate_radius)
@@ -62,19 +68,27 @@ class ResidualPolicy(ActorCriticPolicy):
     """``ActorCriticPolicy`` with the heuristic's action in the actor's head (module docstring).
 
     Args:
-        k_u, k_w: the :class:`~agents.heuristic.GoToGoal` gains of the heuristic it starts from.
+        k_u, k_w: the gains of the heuristic it starts from.
         gate_radius: r of the goal gate (module docstring); 0, the default, is no gate.
+        base: the heuristic it starts from, ``"goto"`` (:class:`~agents.heuristic.GoToGoal`) or ``"relay"``
+            (:class:`~agents.heuristic.RelayGoToGoal`).
+        base_kwargs: more keyword arguments of that heuristic (``"relay"``: ``estimate_column`` and
+            ``neighbours``, which the learner reads off its env; ``hold_below``, ``min_link``).
         *args, **kwargs: those of ``ActorCriticPolicy`` (SB3 passes the spaces and the schedule).
     """
 
-    def __init__(self, *args, k_u: float = 1.0, k_w: float = 2.0, gate_radius: float = 0.0, **kwargs) -> None:
+    def __init__(self, *args, k_u: float = 1.0, k_w: float = 2.0, gate_radius: float = 0.0,
+                 base: str = "goto", base_kwargs: dict | None = None, **kwargs) -> None:
         if not (np.isfinite(gate_radius) and gate_radius >= 0):
             raise ValueError(f"ResidualPolicy: gate_radius must be a finite number >= 0, got {gate_radius!r}")
+        if base not in BASES:
+            raise ValueError(f"ResidualPolicy: base must be one of {tuple(BASES)}, got {base!r}")
         self.k_u, self.k_w, self.gate_radius = float(k_u), float(k_w), float(gate_radius)
+        self.base, self.base_kwargs = base, dict(base_kwargs or {})
         super().__init__(*args, **kwargs)
 
     def _build_mlp_extractor(self) -> None:
-        heuristic = GoToGoal(self.action_space, k_u=self.k_u, k_w=self.k_w)
+        heuristic = BASES[self.base](self.action_space, k_u=self.k_u, k_w=self.k_w, **self.base_kwargs)
         self.mlp_extractor = _WithHeuristic(self.features_dim, self.net_arch, self.activation_fn,
                                             self.device, heuristic, self.gate_radius)
 
@@ -95,4 +109,4 @@ class ResidualPolicy(ActorCriticPolicy):
 
     def _get_constructor_parameters(self) -> dict:
         return {**super()._get_constructor_parameters(), "k_u": self.k_u, "k_w": self.k_w,
-                "gate_radius": self.gate_radius}
+                "gate_radius": self.gate_radius, "base": self.base, "base_kwargs": self.base_kwargs}

@@ -35,7 +35,8 @@ from agents.team_reward import TeamReward
 
 SHIELD_MODES = ("sampled", "continuous", "off")
 COMM_MODELS = ("disk", "probability")
-POLICIES = ("mlp", "residual")
+POLICIES = ("mlp", "residual", "residual-relay")
+RESIDUAL_BASES = {"residual": "goto", "residual-relay": "relay"}   # policy -> ResidualPolicy(base=...)
 LR_SCHEDULES = ("constant", "linear")
 CURVE_FIELDS = ("timesteps", "episodes", "mean_episode_return", "intervention_rate", "cost_rate",
                 "fallbacks", "mean_delta_u", "wall_time_s")
@@ -55,8 +56,9 @@ class TrainConfig:
     (the multiplier starts at ``cost_penalty`` and follows the rollouts' cost rate against ``cost_limit``
     with step ``lambda_lr``; :mod:`agents.lagrangian`).
     ``policy``: ``"mlp"`` (SB3's ``MlpPolicy``) or ``"residual"`` (:class:`agents.residual.ResidualPolicy`:
-    the MLP learns a correction on top of :class:`~agents.heuristic.GoToGoal`, from which it starts).
-    ``residual_gate``: with ``policy="residual"``, the radius in metres inside which its learned correction
+    the MLP learns a correction on top of :class:`~agents.heuristic.GoToGoal`, from which it starts) or
+    ``"residual-relay"`` (the same on top of :class:`~agents.heuristic.RelayGoToGoal`).
+    ``residual_gate``: with a residual policy, the radius in metres inside which its learned correction
     fades to 0 at the goal centre (``ResidualPolicy(gate_radius=...)``; 0, the default, is no gate).
     ``local_ratio``: α of the team reward ``α·r_i + (1 − α)·mean_j r_j`` the learner is given
     (:mod:`agents.team_reward`; 1, the default, is the env's own per-robot reward).
@@ -132,9 +134,9 @@ class TrainConfig:
             raise ValueError(f"TrainConfig: algo must be one of {ALGOS}, got {self.algo!r}")
         if self.policy not in POLICIES:
             raise ValueError(f"TrainConfig: policy must be one of {POLICIES}, got {self.policy!r}")
-        if self.residual_gate > 0 and self.policy != "residual":
-            raise ValueError(f"TrainConfig: residual_gate={self.residual_gate!r} applies to "
-                             f"policy='residual' only, got policy={self.policy!r}")
+        if self.residual_gate > 0 and self.policy not in RESIDUAL_BASES:
+            raise ValueError(f"TrainConfig: residual_gate={self.residual_gate!r} applies to the residual "
+                             f"policies {tuple(RESIDUAL_BASES)} only, got policy={self.policy!r}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"TrainConfig: lr_schedule must be one of {LR_SCHEDULES}, "
                              f"got {self.lr_schedule!r}")
@@ -381,9 +383,12 @@ def train(config: TrainConfig, out: str | Path | None = None, progress_bar: bool
     tb = str(out_dir / "tb") if out_dir is not None and importlib.util.find_spec("tensorboard") else None
     batch = min(config.batch_size, config.rollout_size)
     policy_kwargs = {"net_arch": list(config.net_arch), "log_std_init": config.log_std_init}
-    if config.policy == "residual":
+    if config.policy in RESIDUAL_BASES:
         from agents.residual import ResidualPolicy as policy_class
-        policy_kwargs["gate_radius"] = config.residual_gate
+        policy_kwargs.update(gate_radius=config.residual_gate, base=RESIDUAL_BASES[config.policy])
+        if config.policy == "residual-relay":     # where the shield's estimate field sits in the slots' rows
+            policy_kwargs["base_kwargs"] = {"estimate_column": venv.unwrapped.estimate_column,
+                                            "neighbours": config.neighbours}
     else:
         policy_class = "MlpPolicy"
     lr = config.learning_rate

@@ -38,7 +38,8 @@ DEFAULT_PPO = ROOT / "agents" / "pretrained" / "ppo_swarm.zip"
 PRETRAINED_PPO = {"disk": DEFAULT_PPO,
                   "probability": ROOT / "agents" / "pretrained" / "ppo_swarm_probability.zip"}
 BUILTIN_POLICIES = {"goto": agents.GoToGoal, "transfer": agents.TransferGoToGoal,
-                    "random": agents.RandomPolicy, "adversarial": agents.AdversarialPolicy}
+                    "relay": agents.RelayGoToGoal, "random": agents.RandomPolicy,
+                    "adversarial": agents.AdversarialPolicy}
 
 
 # -- argument validators -----------------------------------------------------------------------------

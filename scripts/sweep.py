@@ -52,7 +52,7 @@ from _common import (
 )
 
 from agents.lagrangian import ALGOS
-from agents.training import COMM_MODELS, LR_SCHEDULES, POLICIES, SHIELD_MODES, TrainConfig
+from agents.training import COMM_MODELS, LR_SCHEDULES, POLICIES, RESIDUAL_BASES, SHIELD_MODES, TrainConfig
 
 EVAL_METRICS = ("violation_steps", "success_rate", "mean_return", "intervention_rate")
 # what the training itself cost: robot-steps with the requirement broken (total and per 1,000 agent-steps)
@@ -154,7 +154,7 @@ def trial(config: dict) -> None:
                       policy=config["policy"], local_ratio=config["local_ratio"],
                       learning_rate=a["learning_rate"], gamma=a["gamma"], log_std_init=a["log_std_init"],
                       critic_warmup=a["critic_warmup"], lr_schedule=a["lr_schedule"],
-                      residual_gate=a["residual_gate"] if config["policy"] == "residual" else 0.0)
+                      residual_gate=a["residual_gate"] if config["policy"] in RESIDUAL_BASES else 0.0)
     envs = {mode: make_env(mode, n_robots=a["n_robots"], comm_model=config["comm_model"],
                            max_cycles=a["max_cycles"]) for mode in a["eval_shields"]}
     start = time.perf_counter()

@@ -39,7 +39,15 @@ from _common import (
 
 from agents.lagrangian import ALGOS
 from agents.learned import describe_space
-from agents.training import COMM_MODELS, LR_SCHEDULES, POLICIES, SHIELD_MODES, TrainConfig, train
+from agents.training import (
+    COMM_MODELS,
+    LR_SCHEDULES,
+    POLICIES,
+    RESIDUAL_BASES,
+    SHIELD_MODES,
+    TrainConfig,
+    train,
+)
 
 PACKAGES = ("ccbf-marl", "numpy", "scipy", "gymnasium", "pettingzoo", "stable_baselines3", "torch", "osqp")
 
@@ -100,8 +108,8 @@ class Args:
     """ppo, ppo-penalty (rewards r − cost_penalty·cost) or ppo-lagrangian (a learned multiplier on the
     env's cost; agents/lagrangian.py)"""
     policy: str = TrainConfig.policy
-    """mlp (SB3's MlpPolicy) or residual (the MLP learns a correction on top of the GoToGoal heuristic,
-    from which it starts; agents/residual.py)"""
+    """mlp (SB3's MlpPolicy), residual (the MLP learns a correction on top of the GoToGoal heuristic,
+    from which it starts; agents/residual.py) or residual-relay (the same on top of RelayGoToGoal)"""
     local_ratio: float = TrainConfig.local_ratio
     """α in [0, 1] of the team reward α·r_i + (1 − α)·(the swarm's mean reward) the learner is given
     (MPE's local_ratio; 1: each robot's own reward; agents/team_reward.py)"""
@@ -151,8 +159,8 @@ CHOICES = {"shield": SHIELD_MODES, "comm_model": COMM_MODELS, "store": ("nominal
 
 def check_gate(args) -> str | None:
     """The goal gate belongs to the residual policy."""
-    if args.residual_gate > 0 and args.policy != "residual":
-        return (f"arguments --residual-gate, --policy: the gate applies to --policy residual only, got "
+    if args.residual_gate > 0 and args.policy not in RESIDUAL_BASES:
+        return (f"arguments --residual-gate, --policy: the gate applies to the residual policies only, got "
                 f"--residual-gate {args.residual_gate:g} with --policy {args.policy}")
     return None
 

@@ -174,8 +174,8 @@ def test_with_the_goal_gate_a_trained_correction_fades_to_nothing_at_the_goal_ce
     with pytest.raises(ValueError, match=r"gate_radius must be a finite number >= 0, got -0.1"):
         ResidualPolicy(env.observation_space(agent), env.action_space(agent), lambda _: 1e-3,
                        gate_radius=-0.1)
-    with pytest.raises(ValueError, match=r"residual_gate=0.1 applies to policy='residual' only, got "
-                                         r"policy='mlp'"):
+    with pytest.raises(ValueError, match=r"residual_gate=0.1 applies to the residual policies "
+                                         r"\('residual', 'residual-relay'\) only, got policy='mlp'"):
         TrainConfig(residual_gate=0.1)
 
 
