@@ -2,7 +2,8 @@
 
 The matrix is policy × shield × comm model × seeds:
 
-* policies ``goto`` (the paper's §VI go-to-goal controller), ``random``, ``adversarial`` (drives away
+* policies ``goto`` (the paper's §VI go-to-goal controller), ``relay`` (``agents.RelayGoToGoal``: goto
+  whose rear robot turns back as the swarm's link), ``random``, ``adversarial`` (drives away
   from the base station) and ``ppo`` (``agents.SB3Policy.load`` of the comm model's pretrained model,
   ``agents/pretrained/ppo_swarm.zip`` or ``ppo_swarm_probability.zip``; ``ppo:PATH`` loads another
   file). A policy that cannot be built here (no ``SB3Policy``, no file) is skipped with a printed note
@@ -114,8 +115,8 @@ class Args:
     """γ of the shield's condition"""
     k_l: float = 5.0
     """consensus gain k_L of eq. (15)"""
-    policies: list[str] = field(default_factory=lambda: ["goto", "random", "adversarial", "ppo"])
-    """policies: goto, random, adversarial, ppo (default pretrained file) or ppo:PATH"""
+    policies: list[str] = field(default_factory=lambda: ["goto", "relay", "random", "adversarial", "ppo"])
+    """policies: goto, relay, random, adversarial, ppo (default pretrained file) or ppo:PATH"""
     shields: list[str] = field(default_factory=lambda: ["off", "continuous", "sampled"])
     """shield modes"""
     comm_models: list[str] = field(default_factory=lambda: ["disk", "probability"])

@@ -96,20 +96,22 @@ def test_ppo_on_the_probability_model_takes_its_own_pretrained_model(tmp_path):
 
 @pytest.mark.slow   # 80 evaluation episodes
 @pytest.mark.parametrize("comm", ["disk", "probability"])
-def test_the_shipped_model_beats_gotogoal_on_the_readme_episodes(tmp_path, comm):
-    """The README's claim for ``agents/pretrained/`` (the gated residual recipe, seed chosen on validation
-    episodes 2000–2099): on its 20 evaluation episodes (seeds 1000–1019, sampled shield) the shipped
-    model of each comm model has a higher mean return than GoToGoal, at least its success, and no
-    violation or fallback."""
+def test_the_shipped_model_beats_the_heuristics_on_the_readme_episodes(tmp_path, comm):
+    """The README's claim for ``agents/pretrained/`` (the gated residual recipe on GoToGoal for the disk
+    model, on RelayGoToGoal for the probability model; seed chosen on validation episodes 2000–2099): on
+    its 20 evaluation episodes (seeds 1000–1019, sampled shield) the shipped model of each comm model has
+    a higher mean return than GoToGoal and than RelayGoToGoal, at least their success, and no violation
+    or fallback."""
     got = {}
-    for policy in ("ppo", "goto"):
+    for policy in ("ppo", "goto", "relay"):
         out = tmp_path / f"{policy}.json"
         run_script("evaluate.py", "--policy", policy, "--comm-model", comm, "--episodes", "20", "--seed",
                    "1000", "--json", str(out), timeout=300)
         got[policy] = json.loads(out.read_text())["summary"]
     assert got["ppo"]["violation_steps"] == 0 and got["ppo"]["fallbacks"] == 0
-    assert got["ppo"]["mean_return"] > got["goto"]["mean_return"]
-    assert got["ppo"]["success_rate"] >= got["goto"]["success_rate"]
+    for heuristic in ("goto", "relay"):
+        assert got["ppo"]["mean_return"] > got[heuristic]["mean_return"]
+        assert got["ppo"]["success_rate"] >= got[heuristic]["success_rate"]
 
 
 def test_train_records_the_shield_metrics_to_sb3s_logger_and_the_curve(tmp_path):
