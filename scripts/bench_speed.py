@@ -20,7 +20,8 @@ All rates come from one run, so ratios compare like with like on a noisy machine
   ceiling. Rollout slot-steps/s and the iteration (rollout + train) time; the shield's own time is its
   ``ShieldCore.decide/observe/features/reset_rows`` calls, timed in place.
   The four models run interleaved, one iteration each per round, the first round discarded; the two
-  iteration-time targets are medians of the per-round ratios.
+  iteration-time targets are medians of the per-round ratios, each iteration its rollout plus the
+  round's mean update time (SB3's update is the same work for the four models).
 * The MPE2 ratio target (shielded dict env at n = 10 / MPE2 at N = 10) comes from **interleaved
   pairs**: both sides stepped in turn, ``--pair-rounds`` rounds of ``seconds / rounds`` each, the median
   of the per-round ratios. The rows above are minutes apart, and this machine's speed drifts by up to 2×
@@ -481,14 +482,20 @@ def targets(rows: list[dict], args: Args, spread_name: str, agreement: list[dict
         val("swarm_comm_v0 n=10 sampled", "agent_steps_per_s"),
         val(f"mpe2 {spread_name} N=10", "agent_steps_per_s"))
     def iterations(a, b):
-        """The median over rounds of the iteration time of ``a`` / that of ``b``: the models ran one
-        iteration each per round, back to back, and SB3's update phase (~85 % of an iteration) varies
-        by ±20 % between rounds on this shared machine, so a ratio of totals measures the noise."""
+        """The median over rounds of the iteration time of ``a`` / that of ``b``, each iteration its own
+        rollout plus the round's update time. The models ran one iteration each per round, back to back.
+        SB3's update phase (~85 % of an iteration) is the same work for every model (the same network,
+        batch and epochs, no early stop), but its time varies by ±20 % between iterations on this shared
+        machine: taken per model, it made the ratio of one run 0.94 and of the next 1.00 with the
+        rollouts the same. So every model's iteration in a round counts the round's mean update time
+        (over the models that ran), and the ratio measures what differs: the rollouts."""
+        names = [r["name"] for r in rows if r["kind"] == "ppo"]
         ra, rb = val(f"PPO rollout E={E} n=8 {a}", "rounds"), val(f"PPO rollout E={E} n=8 {b}", "rounds")
         if ra is None or rb is None:
             return None
-        return float(np.median([(x["rollout_s"] + x["train_s"]) / (y["rollout_s"] + y["train_s"])
-                                for x, y in zip(ra, rb, strict=True)]))
+        update = np.mean([[x["train_s"] for x in val(name, "rounds")] for name in names], axis=0)
+        return float(np.median([(x["rollout_s"] + u) / (y["rollout_s"] + u)
+                                for x, y, u in zip(ra, rb, update, strict=True)]))
 
     lines, _ = compiled_lines()
     return [
@@ -499,9 +506,10 @@ def targets(rows: list[dict], args: Args, spread_name: str, agreement: list[dict
               val("SwarmVecEnv E=1024 n=8 sampled", "agent_steps_per_s"), TARGET_BATCHED, ">=", "/s"),
         check("n=1000, one env, shielded step (array path, sampled), µs",
               array_1000, TARGET_STEP_US, "<=", "µs"),
-        check(f"PPO iteration (E={E} x 8), time off / time sampled (median of rounds)",
+        check(f"PPO iteration (E={E} x 8), time off / time sampled (median of rounds, the round's update)",
               iterations("off", "sampled"), TARGET_PPO_SHIELDED, ">=", ""),
-        check(f"PPO iteration (E={E} x 8, sampled), time numpy backend / numba backend (median of rounds)",
+        check(f"PPO iteration (E={E} x 8, sampled), time numpy / numba backend (median of rounds, "
+              "the round's update)",
               iterations("sampled-numpy", "sampled"), TARGET_PPO_NUMPY, "<=", "x"),
         check(f"shield time / PPO iteration time (E={E} x 8, sampled)",
               val(f"PPO rollout E={E} n=8 sampled", "shield_share"), TARGET_SHIELD_SHARE, "<=", ""),

@@ -66,9 +66,11 @@ def test_bench_speed_writes_every_row_and_the_targets(tmp_path):
     for key, target in (("vs_mpe", targets[1]),):
         assert len(pairs[key]["rounds"]) == 2 and all(a > 0 and b > 0 for a, b in pairs[key]["rounds"])
         assert target["value"] == pairs[key]["ratio"] and "interleaved" in target["target"]
-    # the two iteration-time targets: medians over the interleaved rounds of the per-round ratios
+    # the two iteration-time targets: medians over the interleaved rounds of the per-round ratios, each
+    # iteration its own rollout plus the round's mean update time (the same work for every model)
     def per_round(a, b):
-        its = [[r["rollout_s"] + r["train_s"] for r in ppo[s]["rounds"]] for s in (a, b)]
+        update = [statistics.mean(ppo[s]["rounds"][k]["train_s"] for s in ppo) for k in range(2)]
+        its = [[r["rollout_s"] + u for r, u in zip(ppo[s]["rounds"], update, strict=True)] for s in (a, b)]
         return statistics.median(x / y for x, y in zip(*its, strict=True))
 
     assert targets[4]["value"] == pytest.approx(per_round("off", "sampled"), rel=1e-12)
