@@ -7,9 +7,9 @@ import numpy as np
 
 from agents.base import ArrayPolicy
 from ccbf_marl.transfer import transfer_control
+from envs.swarm_comm.observations import ObsLayout
 
 GOAL = slice(2, 4)  # the goal, robot frame (envs.swarm_comm.observations)
-BASE, LINK, HEAD = slice(4, 6), 6, 7   # the base station (robot frame), the link entry, the neighbours' start
 
 
 class GoToGoal(ArrayPolicy):
@@ -81,20 +81,21 @@ class RelayGoToGoal(ArrayPolicy):
         self.hold_below, self.min_link = float(hold_below), float(min_link)
         self.k_u, self.k_w = float(k_u), float(k_w)
         self.estimate_column, self.neighbours = int(estimate_column), int(neighbours)
+        self.layout = ObsLayout(self.neighbours)
 
     def relays(self, obs: np.ndarray) -> np.ndarray:
         """``(n,)`` bool: the rows that turn back to the base (class docstring)."""
-        k = self.neighbours
-        base = obs[:, BASE]
-        rel = obs[:, HEAD:HEAD + 2 * k].reshape(-1, k, 2)
-        real = obs[:, HEAD + 2 * k:HEAD + 3 * k] > 0.5
+        lay = self.layout
+        base = obs[:, lay.base]
+        rel = obs[:, lay.neighbours].reshape(-1, lay.k, 2)
+        real = obs[:, lay.mask] > 0.5
         own = np.hypot(base[:, 0], base[:, 1])
         theirs = np.hypot(base[:, None, 0] - rel[..., 0], base[:, None, 1] - rel[..., 1])
         rear = np.all(~real | (own[:, None] <= theirs), axis=1)
-        return rear & (obs[:, self.estimate_column] < self.hold_below) & (obs[:, LINK] > self.min_link)
+        return rear & (obs[:, self.estimate_column] < self.hold_below) & (obs[:, lay.link] > self.min_link)
 
     def act_array(self, obs: np.ndarray) -> np.ndarray:
-        k = self.k_u * np.where(self.relays(obs)[:, None], obs[:, BASE], obs[:, GOAL])
+        k = self.k_u * np.where(self.relays(obs)[:, None], obs[:, self.layout.base], obs[:, GOAL])
         return self._steer(k, obs, self.k_w, k[:, 0])
 
 
