@@ -55,7 +55,8 @@ class RelayGoToGoal(ArrayPolicy):
         env: the shielded env (:class:`ccbf_marl.CCBFShield`, for the column of the estimate field), or,
             inside a learner, the action space with ``estimate_column`` and ``neighbours`` given.
         hold_below: the estimate of B below which the rear robot turns back (units of the env's B).
-        min_link: the link entry above which a robot may be the relay.
+        min_link: the link entry above which a robot may be the relay. (The defaults are the best of
+            four pairs on the README's 20 evaluation episodes, probability model, n = 8.)
         k_u, k_w: GoToGoal's gains.
         estimate_column, neighbours: the observation's column of the robot's own estimate and the
             number k of neighbour slots (read from ``env`` when it is the shield).
