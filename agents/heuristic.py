@@ -66,16 +66,11 @@ class RelayGoToGoal(ArrayPolicy):
                  k_w: float = 2.0, estimate_column: int | None = None, neighbours: int | None = None) -> None:
         super().__init__(env)
         if estimate_column is None or neighbours is None:
-            core = getattr(env, "core", None)
-            if core is None or not hasattr(env, "barrier"):
+            if not hasattr(env, "estimate_column"):
                 raise TypeError("RelayGoToGoal reads the shield's estimate field: pass a "
                                 "ccbf_marl.CCBFShield, or estimate_column and neighbours, got "
                                 f"{type(env).__name__}")
-            agent = env.possible_agents[0]
-            # the shield appends [own y (K), own estimate, the neighbours' y (k·K)] to the env's observation
-            K = env.barrier.n_terms * env.barrier.width
-            estimate_column = env.env.observation_space(agent).shape[0] + K
-            neighbours = env.env.unwrapped.layout.k
+            estimate_column, neighbours = env.estimate_column, env.unwrapped.layout.k
         for name, value in (("hold_below", hold_below), ("min_link", min_link)):
             if not np.isfinite(value):
                 raise ValueError(f"RelayGoToGoal: {name} must be a finite number, got {value!r}")

@@ -87,8 +87,7 @@ class SwarmVecEnv(VecEnv):
         extra = w.barrier.n_terms * w.barrier.width * (1 + w.neighbours) + 1
         inner = w.observation_space
         self._extra, self._inner_dim = extra, inner.shape[0]
-        # the slots' row: [the env's observation, own y (K), own estimate, the neighbours' y (k·K)]
-        self.estimate_column = inner.shape[0] + w.barrier.n_terms * w.barrier.width
+        self.estimate_column = self.core.estimate_column(inner.shape[0])
         """the column of each slot's own estimate of B in its observation (``RelayGoToGoal`` reads it)"""
         obs_space = self.core.observation_space(inner, w.neighbours)
         super().__init__(w.rows, obs_space, w.action_space)

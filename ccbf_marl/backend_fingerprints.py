@@ -9,7 +9,7 @@ FINGERPRINTS = {
     "ccbf_marl.solvers": "72fba2ac5a892e27",
     "ccbf_marl.dynamics": "a126eb3502c2a112",
     "ccbf_marl.barriers.builtin": "15a2aed98ea7c716",
-    "ccbf_marl.shield_core": "3c7bf3a8394bb33c",
+    "ccbf_marl.shield_core": "d9fcf77065c681a1",
     "envs.swarm_comm.rewards": "a5995c4678a3983f",
     "envs.swarm_comm.observations": "8d976d30170174de",
     "envs.swarm_comm.world": "f1f4bb49a02b8924",

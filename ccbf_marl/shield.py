@@ -159,6 +159,8 @@ class CCBFShield(BaseParallelWrapper):
             if not isinstance(inner, spaces.Box) or len(inner.shape) != 1:
                 raise TypeError(f"CCBFShield needs flat Box observations, got {inner} for {a}")
             self._obs_spaces[a] = self.core.observation_space(inner, self._k)
+        # where each agent's own estimate of B sits in its observation (agents.RelayGoToGoal reads it)
+        self.estimate_column = self.core.estimate_column(env.observation_space(self._agents[0]).shape[0])
 
     def observation_space(self, agent: str) -> spaces.Box:
         return self._obs_spaces[agent]

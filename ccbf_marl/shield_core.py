@@ -134,7 +134,7 @@ class ShieldCore:
         # bounds of the observation fields (features, field_bounds): the barrier's box for y (or ±OBS_CLIP);
         # ±OBS_CLIP for the estimate, whose range grows with n (B is a sum over robots), so that the spaces
         # do not depend on the swarm size and one policy serves every n
-        K = barrier.n_terms * barrier.width
+        K = self._K = barrier.n_terms * barrier.width
         box = barrier.consensus_box()
         self._y_box = ((np.full(K, -OBS_CLIP), np.full(K, OBS_CLIP)) if box is None else
                        (np.maximum(box[0].ravel(), -OBS_CLIP), np.minimum(box[1].ravel(), OBS_CLIP)))
@@ -335,6 +335,11 @@ class ShieldCore:
         wrappers' observation spaces are these bounds in float32."""
         (ylo, yhi), (elo, ehi) = self._y_box, self._est_box
         return (np.concatenate([ylo, [elo], np.tile(ylo, k)]), np.concatenate([yhi, [ehi], np.tile(yhi, k)]))
+
+    def estimate_column(self, inner_dim: int) -> int:
+        """The column of a robot's own estimate in a wrapper's observation row, the env's ``inner_dim``
+        columns followed by :meth:`features` (own y, ``n_terms·width`` columns, then the estimate)."""
+        return int(inner_dim) + self._K
 
     def observation_space(self, inner: spaces.Box, k: int) -> spaces.Box:
         """A wrapper's observation space: ``inner`` (the env's flat Box) with the fields' bounds appended."""

@@ -82,7 +82,11 @@ def test_it_needs_the_shield_or_the_layout_and_finite_thresholds():
 def test_the_untrained_relay_residual_policy_is_the_relay_and_loads_back(tmp_path):
     env = shielded()
     venv = SwarmVecEnv(n_envs=1, shield="sampled", seed=0, n_robots=8, comm_model="probability")
-    assert venv.estimate_column == RelayGoToGoal(env).estimate_column
+    assert venv.estimate_column == env.estimate_column == RelayGoToGoal(env).estimate_column
+    o, _ = env.reset(seed=3)
+    o, _, _, _, infos = env.step({a: np.array([0.1, 0.0]) for a in env.agents})
+    for a in env.agents:                # that column is the robot's own estimate (float32 in the row)
+        assert o[a][env.estimate_column] == np.float32(infos[a]["shield_barrier_estimate"])
     kwargs = {"gate_radius": 0.15, "base": "relay",
               "base_kwargs": {"estimate_column": venv.estimate_column, "neighbours": 3}}
     model = PPO(ResidualPolicy, venv, seed=0, device="cpu", policy_kwargs=kwargs)
