@@ -172,8 +172,9 @@ class ConsensusFilter:
         if (edge_mask is None and self.flows is None and self.backend.compiled
                 and isinstance(edges, np.ndarray) and edges.ndim == 2 and edges.shape[1] == 2
                 and edges.dtype == np.intp):
-            # the compiled mirror of mixing_weights + mix (numba backend; it imports this module)
-            from ccbf_marl import consensus_kernels
+            # the compiled mirror of mixing_weights + mix (numba backend; it imports this module, hence
+            # the import here; this form skips importlib's Python-level from-list step)
+            import ccbf_marl.consensus_kernels as consensus_kernels
 
             w, bad = consensus_kernels.mix(np.ascontiguousarray(self.y.reshape(n, -1)), edges,
                                            self.k_L * self.dt)

@@ -238,8 +238,10 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, mode=S
     out_est = np.empty(N)
     out_delta = np.empty(N)
     out_flags = np.empty((N, 2), dtype=np.bool_)
-    # (writable: an env's poses may come as a read-only view, a type of its own to numba, compiled again)
-    args = (np.require(x, np.float64, ("C", "W")), np.ascontiguousarray(w, dtype=np.float64),
+    # (writable: an env's poses may come as a read-only view, a type of its own to numba, compiled again;
+    # a copy of it costs a tenth of np.require)
+    args = (np.ascontiguousarray(x if x.flags.writeable else x.copy(), dtype=np.float64),
+            np.ascontiguousarray(w, dtype=np.float64),
             np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
             float(n), float(rho), float(gamma), float(dt), float(vmax), float(wmax), params, int(mode), out_u,
             out_status, out_est, out_delta, out_flags)

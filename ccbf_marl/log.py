@@ -41,22 +41,23 @@ class EpisodeStats:
     resyncs: int = 0
     holds: int = 0
 
-    def add(self, barrier_true: float, violated: bool, estimate: np.ndarray, status: np.ndarray,
-            intervened: np.ndarray, delta: np.ndarray, clipped: np.ndarray) -> None:
-        """One step's decisions, row per robot."""
+    def add(self, barrier_true: float, violated: bool, estimate: list[float], status: list[int],
+            intervened: list[bool], delta: list[float], clipped: list[bool]) -> None:
+        """One step's decisions, one entry per robot, as the Python lists the shield builds for its infos
+        anyway (on lists of ten robots the builtins ``min``/``sum``/``any`` cost a fifth of numpy's
+        reductions, and the step is as long as the lists it already converts)."""
         self.steps += 1
-        self.robot_steps += status.size
+        self.robot_steps += len(status)
         self.violation_steps += int(violated)
         self.min_barrier = min(self.min_barrier, barrier_true)
-        if estimate.size:                       # (every robot may have failed)
-            self.min_estimate = min(self.min_estimate, float(estimate.min()))
-        self.interventions += int(np.count_nonzero(intervened))
-        self.delta_u_sum += float(delta.sum())
-        if np.count_nonzero(status):        # (the usual step is all ``ok``: no counts to take)
-            counts = np.bincount(status, minlength=len(STATUS_NAMES))    # one pass for the status counts
-            self.fallbacks += int(sum(counts[s] for s in FALLBACK_STATUSES))
-            self.invalid_nominals += int(counts[INVALID_NOMINAL])
-        self.clipped += int(np.count_nonzero(clipped))
+        if estimate:                            # (every robot may have failed)
+            self.min_estimate = min(self.min_estimate, min(estimate))
+        self.interventions += sum(intervened)
+        self.delta_u_sum += sum(delta)
+        if any(status):                         # (the usual step is all ``ok``: no counts to take)
+            self.fallbacks += sum(status.count(s) for s in FALLBACK_STATUSES)
+            self.invalid_nominals += status.count(INVALID_NOMINAL)
+        self.clipped += sum(clipped)
 
     def summary(self) -> dict:
         """The episode summary that the last step's info carries (plain floats and ints)."""

@@ -127,6 +127,8 @@ class CCBFShield(BaseParallelWrapper):
         self._row = {a: i for i, a in enumerate(self._agents)}
         self._agent_set = frozenset(self._agents)
         n = len(self._agents)
+        # the fallback and links-lost columns of a step where nothing happened
+        self._none_n, self._zero_n = [False] * n, [0] * n
         self._channel = bool(getattr(base, "imperfect_channel", False)) and hasattr(base, "deliver")
         self._can_fail = bool(getattr(base, "can_fail", False)) and hasattr(base, "failed")
         # faults can leave estimates negative (a repair, stale or noisy messages): hold then (ShieldCore);
@@ -219,14 +221,14 @@ class CCBFShield(BaseParallelWrapper):
                 raise ValueError(f"CCBFShield: no action for live agent(s) {missing}; every live agent must "
                                  "act")
         c = self.core.filter.dynamics.control_dim
-        u = np.zeros((len(self._agents), c))
         try:  # fast path: every action converts at once (real numbers only); the loop names a bad one
             stacked = as_action_array([actions[a] for a in live], "CCBFShield: actions", (len(live), c))
         except ValueError:
             stacked = None
+        if stacked is not None and live == self._agents:   # every agent acts, in agent order: rows as they are
+            return stacked
+        u = np.zeros((len(self._agents), c))
         if stacked is not None:
-            if live == self._agents:                 # every agent acts, in agent order: rows as they are
-                return stacked
             u[[self._row[a] for a in live]] = stacked
             return u
         for a in live:                               # the first bad action raises, naming its agent
@@ -277,7 +279,16 @@ class CCBFShield(BaseParallelWrapper):
         else:
             costs = [info["cost"] for info in infos.values() if "cost" in info]
             violated = any(c > 0.0 for c in costs) if costs else b < 0.0
-        fallback = is_fallback(res.status)
+        # per-robot columns as Python lists, once: the infos take them, and on them the episode totals are
+        # builtins (cheaper than numpy's reductions at the sizes the dict API runs); the action rows are
+        # views of arrays made fresh this step, so nothing aliases later state
+        est_l, status_l, delta_l = est.tolist(), res.status.tolist(), res.delta.tolist()
+        intervened_l = res.intervened.tolist()
+        if any(status_l):           # (the usual step is all ``ok``: nobody got the fallback)
+            fallback = is_fallback(res.status)
+            fallback_l = fallback.tolist()
+        else:
+            fallback, fallback_l = None, self._none_n
         if self.core.gain["capped_now"] and not self._warned_gain:
             self._warned_gain = True
             g, kdt = self.core.gain, self.k_L * base.dt
@@ -288,8 +299,8 @@ class CCBFShield(BaseParallelWrapper):
                           f"{self.k_L:g}). "
                           "shield.core.gain counts every step; lower k_L or dt to run the paper's gain "
                           "exactly.", GainWarning, stacklevel=2)
-        self.stats.add(b, violated, est if self.core.all_live else est[live], res.status, res.intervened,
-                       res.delta, res.clipped)
+        live_est = est_l if self.core.all_live else est[live].tolist()
+        self.stats.add(b, violated, live_est, status_l, intervened_l, delta_l, res.clipped.tolist())
         self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated)
         if self.core.hold_steps is not None:
             self.stats.holds += int(np.count_nonzero(self.core.held))
@@ -301,7 +312,7 @@ class CCBFShield(BaseParallelWrapper):
             warnings.warn(f"CCBFShield step {self._t}: the requirement is broken under the shield "
                           f"(B(x) = {b:.3g}); {cause} (README, Reliability; the log and the episode summary "
                           "count every step).", GuaranteeWarning, stacklevel=2)
-        if not self._warned and self.mode != "off" and fallback.any():
+        if not self._warned and self.mode != "off" and fallback is not None and fallback.any():
             self._warned = True  # once per episode; every event is counted in the summary and the log
             names = [self._agents[i] for i in np.flatnonzero(fallback)[:10]]
             warnings.warn(f"CCBFShield step {self._t}: no admissible action for {names} "
@@ -311,10 +322,8 @@ class CCBFShield(BaseParallelWrapper):
         if not self.env.agents:           # the episode ended: its summary, kept and logged
             self.last_episode = self.stats.summary()
             self.log.episodes.append({"episode": self.episode, **self.last_episode})
-        # flat per-agent entries from Python lists (one conversion per array, not one per robot and field);
-        # the action rows are views of arrays made fresh this step, so nothing aliases later state
-        columns = (est.tolist(), res.intervened.tolist(), list(u_nom), list(res.u), res.delta.tolist(),
-                   res.status.tolist(), fallback.tolist(), lost.tolist())
+        columns = (est_l, intervened_l, list(u_nom), list(res.u), delta_l, status_l, fallback_l,
+                   self._zero_n if lost is None else lost.tolist())
         if list(infos) == self._agents:   # every agent, in row order: walk the columns side by side
             per_agent = zip(infos.values(), *columns, strict=True)
         else:
@@ -354,8 +363,7 @@ class CCBFShield(BaseParallelWrapper):
         n = len(self._agents)
         edges = base.communication_edges()
         delivery = base.deliver(self.core.y.reshape(n, -1)) if self._channel else None
-        lost = np.zeros(n, dtype=np.int64)
-        age = 0
+        lost, age = None, 0              # (None: no link could be lost)
         if delivery is not None:  # graph links an end did not use this step (lost, or one-sided)
             ok, age = delivery[1], int(delivery[2])
             if self.core.exchange == "handshake":

@@ -58,6 +58,9 @@ def launched() -> None:
 def run(serial, threaded, rows: int, args: tuple) -> None:
     """``serial(*args)`` over ``rows`` rows, or ``threaded(blocks, *args)`` (the same loop in blocks of rows
     under ``numba.prange``) where :func:`blocks` gives more than one."""
+    if rows < MIN_ROWS:                   # (the usual small call: no second Python frame)
+        serial(*args)
+        return
     count = blocks(rows)
     if count == 1:
         serial(*args)

@@ -305,6 +305,7 @@ class SwarmCommEnv(ParallelEnv):
         self.clip_count = 0
         self.num_moves = 0
         self._poses: States | None = None
+        self._poses_view: States | None = None
         # counts the times the poses were set from outside the dynamics (reset, the poses setter): a
         # shield that sees it change re-synchronises its consensus (protocol: optional pose_epoch)
         self.pose_epoch = 0
@@ -316,7 +317,7 @@ class SwarmCommEnv(ParallelEnv):
     def __getstate__(self) -> dict:
         """Pickle without the render window (a matplotlib figure; it is made again on the next render)."""
         state = self.__dict__.copy()
-        state["_renderer"] = None
+        state["_renderer"], state["_poses_view"] = None, None
         return state
 
     # -- spaces ------------------------------------------------------------------------------------
@@ -333,8 +334,10 @@ class SwarmCommEnv(ParallelEnv):
         the graph, the links, B and a shield's consensus stale); assigning it recomputes them all."""
         if self._poses is None:
             raise RuntimeError(f"{ENV_NAME}: no poses before reset(); call reset() first")
-        view = self._poses.view()
-        view.flags.writeable = False
+        view = self._poses_view            # (one view per pose array: the shield reads it twice a step)
+        if view is None or view.base is not self._poses:
+            view = self._poses_view = self._poses.view()
+            view.flags.writeable = False
         return view
 
     @poses.setter
@@ -544,7 +547,7 @@ class SwarmCommEnv(ParallelEnv):
         return self._step(u)
 
     def _require_finite(self, u: np.ndarray) -> None:
-        if not np.isfinite(u).all():
+        if np.count_nonzero(np.isfinite(u)) != u.size:   # (count_nonzero: a third of .all()'s cost here)
             i = int(np.flatnonzero(~np.isfinite(u).all(axis=1))[0])
             raise ValueError(f"{ENV_NAME}: action of {self.agents[i]} is not finite: {u[i].tolist()}")
 

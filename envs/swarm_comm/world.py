@@ -74,7 +74,7 @@ def requirement_met(in_range: BoolArray, link: FloatArray, cfg: SwarmCommConfig)
     with the product as ``exp(Σ log1p(−p_i))`` so that many small ``p_i`` lose no precision.
     """
     if cfg.comm_model == "disk":
-        return bool(in_range.any())
+        return np.count_nonzero(in_range) > 0
     return bool(-np.expm1(np.sum(np.log1p(-link))) >= cfg.min_success)
 
 
