@@ -225,7 +225,7 @@ class CCBFShield(BaseParallelWrapper):
             stacked = as_action_array([actions[a] for a in live], "CCBFShield: actions", (len(live), c))
         except ValueError:
             stacked = None
-        if stacked is not None and live == self._agents:   # every agent acts, in agent order: rows as they are
+        if stacked is not None and live == self._agents:   # every agent acts, in agent order: as they are
             return stacked
         u = np.zeros((len(self._agents), c))
         if stacked is not None:
