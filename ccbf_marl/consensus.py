@@ -264,11 +264,12 @@ class ConsensusFilter:
             self.flows[j, :] = 0.0
             flat[j] = self._phi[j].reshape(-1)
 
-    def update(self, x_next: States) -> Locals:
-        """``y ← w + φ(x⁺) − φ(x)`` after the robots moved; returns the new ``y``."""
+    def update(self, x_next: States, phi_next: Locals | None = None) -> Locals:
+        """``y ← w + φ(x⁺) − φ(x)`` after the robots moved; returns the new ``y``. ``phi_next``: ``φ(x⁺)``
+        if the caller has it (the shield: as its filter computes it, :meth:`SafetyFilter.phi`)."""
         if self.w is None:
             raise RuntimeError("ConsensusFilter.update before mix(edges)")
-        phi_next = self.barrier.phi(x_next)
+        phi_next = self.barrier.phi(x_next) if phi_next is None else phi_next
         self.y = self.w + (phi_next - self._phi)
         self._phi = phi_next
         self.w = None

@@ -21,6 +21,7 @@ import numpy as np
 from ccbf_marl import dynamics, threads
 from ccbf_marl.barriers import builtin
 from ccbf_marl.barriers.builtin import DISC
+from ccbf_marl.kernel_io import writable
 from ccbf_marl.solvers import CLIPPED, INFEASIBLE, INVALID_NOMINAL, OK, SHRINK
 
 # Units of rounding the verification of the condition allows, relative to the quantities involved
@@ -174,6 +175,13 @@ def _holds(x, y, v, dx, dy, w, phi, n, rhs, P):
     return lhs >= rhs - ROUNDING * scale
 
 
+def _phi_rows(x, P, out):
+    """:func:`_phi_k` of every row of ``x`` into ``out`` ``(N, 1, 1)``, returned (:func:`radial_phi`)."""
+    for i in range(x.shape[0]):
+        out[i, 0, 0] = _phi_k(x[i, 0], x[i, 1], P)
+    return out
+
+
 def _run(x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status, out_est, out_delta,
          out_flags):
     """Every row through :func:`_robot`."""
@@ -212,24 +220,20 @@ if numba is not None:
     disc_phi, gaussian_log_failure = inline(builtin.disc_phi), inline(builtin.gaussian_log_failure)
     _phi_k, _outer_k, _holds, _continuous, _robot = map(inline, (_phi_k, _outer_k, _holds, _continuous,
                                                                  _robot))
-    _run = numba.njit(cache=True)(_run)
+    _run, _phi_rows = numba.njit(cache=True)(_run), numba.njit(cache=True)(_phi_rows)
     _run_blocks = numba.njit(cache=True, parallel=True)(_run_blocks)
 
 
 def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, mode=SAMPLED, gamma=0.0):
     """The compiled filter for all rows (the numba backend's mirror of :class:`~ccbf_marl.safety_filter.
-    SafetyFilter` for the unicycle under the built-in radial barriers).
+    SafetyFilter` for the unicycle under the built-in radial barriers). Returns ``u (N, 2)``, ``status (N,)
+    int8``, ``estimate (N,)``, ``delta (N,)`` (``|v − v_nom|``: ω is never changed beyond its clip),
+    ``clipped (N,) bool``, ``intervened (N,) bool`` (``delta > 0`` on a valid nominal).
 
-    Returns ``u (N, 2)``, ``status (N,) int8``, ``estimate (N,)``, ``delta (N,)`` (``|v − v_nom|``: ω is
-    never changed beyond its clip), ``clipped (N,) bool`` and ``intervened (N,) bool`` (``delta > 0`` on
-    a valid nominal).
-
-    Args:
-        x: ``(N, 3)`` poses; w: ``(N,)`` mixed consensus values; phi: ``(N,)`` φ at x; u: ``(N, 2)`` nominals.
-        n: swarm size; rho: ``exp(−nγdt)``; params: the barrier's ``radial_params``.
-        mode: ``SAMPLED`` (``w`` the mixed values), ``CONTINUOUS`` (eq. 16 with ``gamma``; ``w`` the
-            robots' y) or ``OFF`` (the same sanitising, clipping and telemetry, no filtering).
-    """
+    Args: ``x`` ``(N, 3)`` poses; ``w`` ``(N,)`` mixed values; ``phi`` ``(N,)`` φ at x; ``u`` ``(N, 2)``
+    nominals; ``n`` swarm size; ``rho`` ``exp(−nγdt)``; ``params`` the barrier's ``radial_params``; ``mode``
+    ``SAMPLED`` (``w`` mixed), ``CONTINUOUS`` (eq. 16 with ``gamma``; ``w`` the robots' y) or ``OFF`` (the
+    same sanitising, clipping and telemetry, no filtering)."""
     if numba is None:
         raise ImportError("the compiled filter needs numba: pip install 'ccbf-marl[fast]'")
     N = x.shape[0]
@@ -238,15 +242,19 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, mode=S
     out_est = np.empty(N)
     out_delta = np.empty(N)
     out_flags = np.empty((N, 2), dtype=np.bool_)
-    # (writable: an env's poses may come as a read-only view, a type of its own to numba, compiled again;
-    # a copy of it costs a tenth of np.require)
-    args = (np.ascontiguousarray(x if x.flags.writeable else x.copy(), dtype=np.float64),
+    args = (writable(x),
             np.ascontiguousarray(w, dtype=np.float64),
             np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
             float(n), float(rho), float(gamma), float(dt), float(vmax), float(wmax), params, int(mode), out_u,
             out_status, out_est, out_delta, out_flags)
     threads.run(_run, _run_blocks, N, args)
     return out_u, out_status, out_est, out_delta, out_flags[:, 0], out_flags[:, 1]
+
+
+def radial_phi(x, params):
+    """``(N, 1, 1)`` φ of a built-in radial barrier (the mirror of ``OrBarrier.phi`` and
+    ``RadialProbabilityBarrier.phi``) from its ``radial_params``, at the rows of ``x`` ``(N, ≥ 2)``."""
+    return _phi_rows(writable(x), params, np.empty((x.shape[0], 1, 1)))
 
 
 HAVE_NUMBA = numba is not None   # whether the compiled mirror can run here (ccbf_marl.backend decides)

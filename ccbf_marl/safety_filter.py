@@ -169,6 +169,15 @@ class SafetyFilter:
         """Whether calls run the compiled mirror :mod:`ccbf_marl.kernels` (see ``backend`` above)."""
         return self._fused
 
+    def phi(self, x: States) -> Locals:
+        """``φ(x)`` ``(n, M, l)`` as this filter computes it: the compiled kernel's
+        (:func:`ccbf_marl.kernels.radial_phi`, the same formula compiled) where it runs, else the barrier's
+        own ``phi``. The shield innovates with it, so that the consensus adds exactly the φ⁺ the compiled
+        filter predicted for the move the env made."""
+        if self._fused:
+            return kernels.radial_phi(x, self.barrier.radial_params)
+        return self.barrier.phi(x)
+
     def set_swarm_size(self, n: int) -> None:
         """Change n (e.g. to the live robots after a failure): the scaling ``n·y`` and ``ρ = e^{−nγdt}``."""
         if int(n) != n or n < 1:

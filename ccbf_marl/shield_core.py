@@ -323,8 +323,10 @@ class ShieldCore:
         return res, newly, payload
 
     def observe(self, x_next: States) -> Locals:
-        """The innovation step after the env moved."""
-        return self.consensus.update(np.asarray(x_next, dtype=float))
+        """The innovation step after the env moved, with φ(x⁺) as the filter computes it
+        (:meth:`SafetyFilter.phi`)."""
+        x_next = np.asarray(x_next, dtype=float)
+        return self.consensus.update(x_next, self.filter.phi(x_next))
 
     def field_bounds(self, k: int) -> tuple[FloatArray, FloatArray]:
         """``(low, high)``, float64 ``(Y·(1 + k) + 1,)``: the bounds :meth:`features` clips to, in its column

@@ -8,6 +8,7 @@ the filter projects onto it in closed form.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -219,8 +220,11 @@ class OrBarrier(_Frozen, ConsensusBarrier):
         return self.value_from_sq(dx * dx + dy * dy)
 
     def value_from_sq(self, q2: FloatArray) -> float:
-        """B from the robots' squared distances ``q2`` ``(n,)`` to the centre (for an env that has them)."""
-        return float(np.maximum(self.radius**2 - q2, 0.0).sum()) - self.margin
+        """B from the robots' squared distances ``q2`` ``(n,)`` to the centre (for an env that has them).
+
+        (The sum is Python's over a list: once per env step, where numpy's reduction machinery cost
+        several µs at the dict API's sizes, more than the rest of the step's barrier work.)"""
+        return sum(np.maximum(self.radius**2 - q2, 0.0).tolist()) - self.margin
 
     def sampled_sq_radius(self, x: States, w: Locals, rho, n: int):
         wi = w[:, 0, 0]
@@ -283,12 +287,13 @@ class RadialProbabilityBarrier(ProbabilityBarrier):
         return gaussian_log_failure(dx, dy, self.link.radius**2, self.link.p_max)[:, None, None]
 
     def value(self, x: States) -> float:
-        return float(-np.expm1(self.phi(x).sum())) - self.q - self.margin
+        dx, dy = x[:, 0] - self.center[0], x[:, 1] - self.center[1]
+        return self.value_from_sq(dx * dx + dy * dy)
 
     def value_from_sq(self, q2: FloatArray) -> float:
         """B from the robots' squared distances ``q2`` ``(n,)`` to the centre (for an env that has them)."""
         p = self.link.p_max * np.exp(-q2 / self.link.radius**2)
-        return float(-np.expm1(np.log1p(-p).sum())) - self.q - self.margin
+        return -math.expm1(sum(np.log1p(-p).tolist())) - self.q - self.margin   # (sum: OrBarrier's note)
 
     def sampled_sq_radius(self, x: States, w: Locals, rho, n: int):
         wi = w[:, 0, 0]

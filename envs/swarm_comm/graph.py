@@ -137,6 +137,8 @@ def edges_from_slots(slots: IntArray, mask: BoolArray, compiled: bool = False) -
     """``(E, 2)`` intp undirected edges ``(i, j)``, ``i < j``, unique, sorted lexicographically;
     ``compiled``: the compiled mirror (:mod:`envs.swarm_comm.graph_kernels`) for small swarms."""
     n = slots.shape[0]
+    if n <= BRUTE_MAX and compiled:   # (edges_from_slots_batched's compiled call, one swarm)
+        return graph_kernels.edges_small(slots[None], mask[None])
     if n <= BRUTE_MAX:  # small swarms: a symmetric adjacency matrix beats sorting the pair codes
         return edges_from_slots_batched(slots, mask, n, compiled=compiled)
     keep = np.asarray(mask, dtype=bool).ravel()

@@ -6,6 +6,8 @@ predicts with, and owns the safety specification as a :mod:`ccbf_marl.barriers` 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ccbf_marl.barriers import ConsensusBarrier, GaussianLink, or_constraint, probability_constraint
@@ -75,7 +77,8 @@ def requirement_met(in_range: BoolArray, link: FloatArray, cfg: SwarmCommConfig)
     """
     if cfg.comm_model == "disk":
         return np.count_nonzero(in_range) > 0
-    return bool(-np.expm1(np.sum(np.log1p(-link))) >= cfg.min_success)
+    # (Python's sum over a list: numpy's reduction machinery costs more than this, once per env step)
+    return -math.expm1(sum(np.log1p(-link).tolist())) >= cfg.min_success
 
 
 def to_robot_frame(dx: FloatArray, dy: FloatArray, c: FloatArray, s: FloatArray, clip: float):
