@@ -4,14 +4,14 @@ Written by ``python -m ccbf_marl.refresh_mirrors``; do not edit by hand.
 """
 
 FINGERPRINTS = {
-    "ccbf_marl.consensus": "bff1feb4817b9bca",
-    "ccbf_marl.safety_filter": "e8037c9bbaf25baa",
+    "ccbf_marl.consensus": "a63d552f9f833e44",
+    "ccbf_marl.safety_filter": "ce7bf5a2ba8a1708",
     "ccbf_marl.solvers": "72fba2ac5a892e27",
     "ccbf_marl.dynamics": "a126eb3502c2a112",
     "ccbf_marl.barriers.builtin": "f89782d5cbe095c4",
-    "ccbf_marl.shield_core": "cbc6fcb1600dcd1c",
+    "ccbf_marl.shield_core": "6c4beae2af07a076",
     "envs.swarm_comm.rewards": "a5995c4678a3983f",
     "envs.swarm_comm.observations": "8d976d30170174de",
     "envs.swarm_comm.world": "1d7c050e6af28f57",
-    "envs.swarm_comm.graph": "d2a0fc3b26da88b6",
+    "envs.swarm_comm.graph": "34d9ff8671ba9722",
 }

@@ -30,6 +30,8 @@ from ccbf_marl.barriers import ConsensusBarrier
 from ccbf_marl.errors import ConfigError, check_positive
 from ccbf_marl.types import BoolArray, Edges, FloatArray, Locals, States
 
+_INTP = np.dtype(np.intp)   # the edge lists' dtype (ConsensusFilter.mix's compiled call takes it as it is)
+
 
 def check_edges(edges: Edges, n: int) -> Edges:
     """Validate an ``(E, 2)`` integer edge array with ``0 ≤ i < j < n``."""
@@ -105,6 +107,7 @@ class ConsensusFilter:
     def __init__(self, barrier: ConsensusBarrier, k_L: float, dt: float, track_flows: bool = False,
                  backend: str | Backend | None = None) -> None:
         self.backend = resolve_backend(backend)
+        self._compiled = self.backend.compiled   # (read per step)
         self.barrier = barrier
         self.k_L = check_positive("k_L", k_L)
         self.dt = check_positive("dt", dt)
@@ -169,9 +172,8 @@ class ConsensusFilter:
         if self.y is None:
             raise RuntimeError("ConsensusFilter.mix before reset(x)")
         n = self.y.shape[0]
-        if (edge_mask is None and self.flows is None and self.backend.compiled
-                and isinstance(edges, np.ndarray) and edges.ndim == 2 and edges.shape[1] == 2
-                and edges.dtype == np.intp):
+        if (self._compiled and edge_mask is None and self.flows is None and type(edges) is np.ndarray
+                and edges.dtype is _INTP and edges.ndim == 2 and edges.shape[1] == 2):
             # the compiled mirror of mixing_weights + mix (numba backend; it imports this module, hence
             # the import here; this form skips importlib's Python-level from-list step)
             import ccbf_marl.consensus_kernels as consensus_kernels

@@ -85,7 +85,7 @@ if HAVE_NUMBA:
 def mix(flat: np.ndarray, edges: np.ndarray, kdt: float) -> tuple[np.ndarray, int]:
     """``(w (n, K), bad)``: the mixed values, and −1 or the index of the first edge not ``0 ≤ i < j < n``
     (then ``w`` is undefined and the caller raises). ``edges`` must be an ``(E, 2)`` integer array."""
-    out = np.empty_like(flat)
+    out = np.empty(flat.shape)   # (flat is float64; np.empty_like dispatches through Python)
     bad = _mix(flat, edges, float(kdt), out)
     return out, int(bad)
 

@@ -21,7 +21,6 @@ import numpy as np
 from ccbf_marl import dynamics, threads
 from ccbf_marl.barriers import builtin
 from ccbf_marl.barriers.builtin import DISC
-from ccbf_marl.kernel_io import writable
 from ccbf_marl.solvers import CLIPPED, INFEASIBLE, INVALID_NOMINAL, OK, SHRINK
 
 # Units of rounding the verification of the condition allows, relative to the quantities involved
@@ -176,10 +175,10 @@ def _holds(x, y, v, dx, dy, w, phi, n, rhs, P):
 
 
 def _phi_rows(x, P, out):
-    """:func:`_phi_k` of every row of ``x`` into ``out`` ``(N, 1, 1)``, returned (:func:`radial_phi`)."""
+    """:func:`_phi_k` of every row of ``x`` into ``out`` ``(N, 1, 1)`` (:func:`radial_phi`; returning it would
+    cost numba an unpickle per call)."""
     for i in range(x.shape[0]):
         out[i, 0, 0] = _phi_k(x[i, 0], x[i, 1], P)
-    return out
 
 
 def _run(x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status, out_est, out_delta,
@@ -213,8 +212,7 @@ arc, wrap_angle = dynamics.arc, dynamics.wrap_angle
 disc_phi, gaussian_log_failure = builtin.disc_phi, builtin.gaussian_log_failure   # the barriers' φ
 
 if numba is not None:
-    # (inlined: numba does not inline calls between compiled functions by default, and a call per robot and
-    # helper dominated the loop)
+    # (inlined: numba does not inline calls between compiled functions, and a call per robot dominated)
     inline = numba.njit(cache=True, inline="always")
     arc, wrap_angle = inline(dynamics.arc), inline(dynamics.wrap_angle)
     disc_phi, gaussian_log_failure = inline(builtin.disc_phi), inline(builtin.gaussian_log_failure)
@@ -242,7 +240,7 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, mode=S
     out_est = np.empty(N)
     out_delta = np.empty(N)
     out_flags = np.empty((N, 2), dtype=np.bool_)
-    args = (writable(x),
+    args = (np.ascontiguousarray(x, dtype=np.float64),   # (read-only poses: a type of its own, compiled once)
             np.ascontiguousarray(w, dtype=np.float64),
             np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
             float(n), float(rho), float(gamma), float(dt), float(vmax), float(wmax), params, int(mode), out_u,
@@ -254,7 +252,9 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, mode=S
 def radial_phi(x, params):
     """``(N, 1, 1)`` φ of a built-in radial barrier (the mirror of ``OrBarrier.phi`` and
     ``RadialProbabilityBarrier.phi``) from its ``radial_params``, at the rows of ``x`` ``(N, ≥ 2)``."""
-    return _phi_rows(writable(x), params, np.empty((x.shape[0], 1, 1)))
+    out = np.empty((x.shape[0], 1, 1))
+    _phi_rows(np.ascontiguousarray(x, dtype=np.float64), params, out)
+    return out
 
 
 HAVE_NUMBA = numba is not None   # whether the compiled mirror can run here (ccbf_marl.backend decides)

@@ -121,11 +121,16 @@ class ViolationLog:
             self._cols[name] = col
 
     def record(self, episode: int, step: int, barrier_true: float, estimate: np.ndarray, status: np.ndarray,
-               intervened: np.ndarray, delta: np.ndarray, violated: bool) -> None:
-        if not (self.log_all or violated or np.count_nonzero(intervened) or np.count_nonzero(status)):
+               intervened: np.ndarray, delta: np.ndarray, violated: bool,
+               notable: bool | None = None) -> None:
+        """One step's rows (the class docstring says which are kept). ``notable``: whether some robot
+        intervened or has a status other than ``ok``, if the caller knows it already (the shield does)."""
+        if notable is None:
+            notable = bool(np.count_nonzero(intervened) or np.count_nonzero(status))
+        if not (self.log_all or violated or notable):
             return                          # nothing happened on this step (the usual case: one cheap test)
         keep = np.ones(status.size, bool) if (self.log_all or violated) else (intervened | (status != 0))
-        idx = np.flatnonzero(keep)
+        idx = keep.nonzero()[0]
         if not idx.size:
             return
         if self.max_rows is not None and self.rows + idx.size > self.max_rows:

@@ -41,7 +41,7 @@ actions that leave the safe set. The next consensus value is formed as the conse
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -81,9 +81,9 @@ BISECTION_STEPS = 60          # 2⁻⁶⁰ of the segment: below float resolutio
 ROUNDING = kernels.ROUNDING   # units of rounding the verification allows, relative to the quantities involved
 
 
-@dataclass(frozen=True)
-class FilterResult:
-    """What the filter decided, row per robot.
+class FilterResult(NamedTuple):
+    """What the filter decided, row per robot (immutable; a named tuple: a fifth of a frozen dataclass's
+    construction cost, once per step).
 
     Attributes:
         u: ``(n, c)`` the filtered actions: finite and within the model's bounds, always.
@@ -201,8 +201,6 @@ class SafetyFilter:
         """
         x, z, u_nom = self._check(x, z, u_nominal)
         held = hold is not None and bool(np.any(hold))
-        rho = np.where(hold, 1.0, self.rho) if held else self.rho
-        gamma = np.where(hold, 0.0, self.gamma) if held else self.gamma
         if self._fused and not held and not self._kernel_stale():   # (a hold is rare: after a fault)
             phi = self.barrier.phi(x) if phi is None else phi
             u, status, est, delta, clipped, intervened = kernels.sampled_unicycle_radial(
@@ -210,6 +208,8 @@ class SafetyFilter:
                 self.dynamics.w_max, self.barrier.radial_params, mode=kernels.MODE_CODES[self.mode],
                 gamma=self.gamma)
             return FilterResult(u, status, intervened, clipped, delta, est)
+        rho = np.where(hold, 1.0, self.rho) if held else self.rho
+        gamma = np.where(hold, 0.0, self.gamma) if held else self.gamma
         rows = x.shape[0]
         valid = np.all(np.isfinite(u_nom), axis=1)
         fallback = self.dynamics.fallback(u_nom)
@@ -290,10 +290,11 @@ class SafetyFilter:
             raise ValueError(f"x must have shape (rows, {self.dynamics.state_dim}) with rows >= 1 robots "
                              f"(one swarm, or several stacked), got {x.shape}")
         d, c = self.dynamics.state_dim, self.dynamics.control_dim
-        shape_z = (rows, self.barrier.n_terms, self.barrier.width)
-        for name, arr, shape in (("x", x, (rows, d)), ("z", z, shape_z), ("u_nominal", u, (rows, c))):
-            if arr.shape != shape:
-                raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+        shapes = ((rows, d), (rows, self.barrier.n_terms, self.barrier.width), (rows, c))
+        if (x.shape, z.shape, u.shape) != shapes:   # (one comparison in the usual case; then name it)
+            for name, arr, shape in zip(("x", "z", "u_nominal"), (x, z, u), shapes, strict=True):
+                if arr.shape != shape:
+                    raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
         return x, z, u
 
     def _continuous(self, x, y, u_c, gamma):

@@ -117,7 +117,7 @@ class CCBFShield(BaseParallelWrapper):
                  log_all: bool = False, exchange: str = "handshake",
                  backend: str | Backend | None = None) -> None:
         super().__init__(env)
-        base = env.unwrapped
+        base = self._base = env.unwrapped   # (the env the protocol is read from, every step)
         missing = missing_members(base)
         if missing:
             raise TypeError(f"CCBFShield: {type(base).__name__} lacks the protocol member(s) {missing} "
@@ -153,6 +153,10 @@ class CCBFShield(BaseParallelWrapper):
         self._k = int(base.neighbours)
         extra = self._K * (1 + self._k) + 1
         self._extra = extra
+        # what the env offers (protocol: optional members), read once: its own B when it is the same barrier,
+        # and its own verdict on the requirement (step)
+        self._env_barrier_value = self.barrier is base.barrier and hasattr(base, "barrier_value")
+        self._env_judges = callable(getattr(base, "requirement_met", None))
         # step the env through its array twin when this wrapper sits right on it (_move)
         self._array_step = env is base and callable(getattr(base, "step_array", None))
         self._obs_spaces = {}
@@ -182,7 +186,7 @@ class CCBFShield(BaseParallelWrapper):
     def _observe(self, obs: dict[str, np.ndarray] | np.ndarray, est=None) -> dict[str, np.ndarray]:
         """The policies' observations: ``obs`` (the env's dict, or its ``(n, D)`` array from
         ``step_array``) with the shield's fields appended."""
-        base = self.env.unwrapped
+        base = self._base
         mask = base.neighbour_mask
         if not self.core.all_live:  # a failed neighbour sends no message
             mask = mask & self.core.live[base.neighbour_slots]
@@ -259,14 +263,13 @@ class CCBFShield(BaseParallelWrapper):
 
     def step(self, actions: dict[str, Any]):
         u_nom = self._parse(actions)
-        base = self.env.unwrapped
+        base = self._base
         if getattr(base, "pose_epoch", None) != self._pose_epoch:
             self._resync(base)
         res, obs, rewards, terms, truncs, infos, lost, age = self._step_composed(u_nom, base)
         est = self.core.estimates
         # B after the step, computed centrally for logging; the env's own value when it is the same barrier
-        b = float(base.barrier_value() if self.barrier is base.barrier and hasattr(base, "barrier_value")
-                  else self.barrier.value(base.poses))
+        b = float(base.barrier_value() if self._env_barrier_value else self.barrier.value(base.poses))
         live = self.core.live
         if (self._last_failure is not None and self._recovered_at is None and live.any()
                 and est[live].min() >= 0.0):
@@ -274,7 +277,7 @@ class CCBFShield(BaseParallelWrapper):
             self.stats.recovery_steps = self._t - self._last_failure
         # the env's cost judges the requirement itself (its requirement_met() is the same verdict, in
         # O(1)); an env without either is judged by B < 0
-        if callable(getattr(base, "requirement_met", None)):
+        if self._env_judges:
             violated = not base.requirement_met()
         else:
             costs = [info["cost"] for info in infos.values() if "cost" in info]
@@ -301,7 +304,8 @@ class CCBFShield(BaseParallelWrapper):
                           "exactly.", GainWarning, stacklevel=2)
         live_est = est_l if self.core.all_live else est[live].tolist()
         self.stats.add(b, violated, live_est, status_l, intervened_l, delta_l, res.clipped.tolist())
-        self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated)
+        self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated,
+                        notable=any(status_l) or any(intervened_l))
         if self.core.hold_steps is not None:
             self.stats.holds += int(np.count_nonzero(self.core.held))
         if self.mode != "off" and violated and not self._warned_violation:
@@ -382,7 +386,7 @@ class CCBFShield(BaseParallelWrapper):
         """The env's step on the filtered actions (``ShieldCore.step``'s ``move``): the env's array twin
         when this wrapper sits right on it and every agent acts (protocol: optional ``step_array``; no
         per-agent dicts of actions in, one observation array out), else its dict ``step``."""
-        base, live = self.env.unwrapped, self.env.agents
+        base, live = self._base, self.env.agents
         if self._array_step and live == self._agents:
             out = base.step_array(u)
         elif live == self._agents:

@@ -60,6 +60,8 @@ Moved = tuple[States, BoolArray | None, Any]
 
 OBS_CLIP = 1e3  # bound of the appended observation fields where the barrier gives none (field_bounds)
 NOISE_SIGMAS = 6.0  # noise_margin covers this many standard deviations of the values' spread
+_NO_ROBOTS = np.empty(0, dtype=np.intp)   # ShieldCore.step's newly failed robots without failures
+_NO_ROBOTS.flags.writeable = False
 ALL_CLEAR_MAX = 256  # largest swarm whose robots keep the (n, n) all-clear reports (their cost grows as E·n)
 
 
@@ -102,6 +104,7 @@ class ShieldCore:
                  exchange: str = "handshake", track_flows: bool = False, hold_steps: int | None = None,
                  noise_margin: float = 0.0, backend: str | Backend | None = None) -> None:
         self.backend = resolve_backend(backend)
+        self._compiled = self.backend.compiled   # (read per step)
         if not (noise_margin >= 0.0 and np.isfinite(noise_margin)):
             raise ConfigError(f"noise_margin (the margin for the message noise, shield_core.noise_margin) "
                               f"must be a finite number >= 0, got {noise_margin!r}: lower message_noise")
@@ -317,7 +320,7 @@ class ShieldCore:
             res.intervened[dead] = False
         x_next, failed, payload = move(res.u)
         self.observe(x_next)
-        newly = np.flatnonzero(failed & self.live) if failed is not None else np.empty(0, dtype=np.intp)
+        newly = np.flatnonzero(failed & self.live) if failed is not None else _NO_ROBOTS
         if newly.size:
             self.fail(newly)
         return res, newly, payload
@@ -360,7 +363,7 @@ class ShieldCore:
         """
         y = self.consensus.y.reshape(len(slots), -1)
         est = self.estimates if estimates is None else estimates
-        if self.backend.compiled:  # the compiled mirror of the numpy lines below
+        if self._compiled:  # the compiled mirror of the numpy lines below
             if out is None:
                 out, col0 = np.empty((len(slots), y.shape[1] * (1 + slots.shape[1]) + 1), np.float32), 0
             (ylo, yhi), (elo, ehi) = self._y_box, self._est_box

@@ -237,7 +237,7 @@ class ConsensusBarrier:
 
     def estimates(self, y: Locals, n: int | None = None) -> FloatArray:
         """``(n,)`` each robot's estimate ``Σ_m Φ_m(n·y_im)`` of B (eq. 16); ``n`` defaults to ``len(y)``."""
-        n = y.shape[0] if n is None else n
+        n = float(y.shape[0] if n is None else n)   # (a float: numpy promotes an int scalar slowly)
         if self.n_terms == 1 and type(self).outer is ConsensusBarrier.outer:   # (one term: its Φ, as outer)
             t = self.terms[0]
             return t.outer(n * y[..., 0, :t.dim])

@@ -242,6 +242,8 @@ from envs.swarm_comm.faults import Faults
 from envs.swarm_comm.graph import Neighbours, connect_components, edges_from_slots, k_nearest
 from envs.swarm_comm.world import make_barrier, make_dynamics, pose_terms, requirement_met, sample_start
 
+_STEP_ARRAY_ACTIONS = f"{ENV_NAME}: step_array's actions"   # (the name in step_array's errors, made once)
+
 
 def _float32_inside(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The float32 bounds nearest to ``[low, high]`` that lie inside it (float32(0.1) > 0.1, so rounding
@@ -539,7 +541,7 @@ class SwarmCommEnv(ParallelEnv):
         (:func:`ccbf_marl.validation.as_action_array`), finite, shape ``(n, 2)``, else ValueError.
         """
         self._check_running()
-        u = as_action_array(actions, f"{ENV_NAME}: step_array's actions")
+        u = as_action_array(actions, _STEP_ARRAY_ACTIONS)
         if u.shape != (self.n_robots, 2):
             raise ValueError(f"{ENV_NAME}: step_array needs actions of shape ({self.n_robots}, 2), got "
                              f"{u.shape}")
@@ -575,8 +577,9 @@ class SwarmCommEnv(ParallelEnv):
             self._poses = self.dynamics.step(self._poses, u, self.dt)
             self._update()
             r, self._reached = rew_mod.total(d_prev, self._d_goal, self._reached, u, self._effort_scale, cfg)
-        self.clip_count += int(np.count_nonzero(clipped))
-        return (self._observation_array(), *self._finish(r, clipped.tolist()))
+        clipped = clipped.tolist()
+        self.clip_count += sum(clipped)
+        return (self._observation_array(), *self._finish(r, clipped))
 
     def _finish(self, r: np.ndarray, clipped: list[bool]):
         """Count the move and build the rest of the PettingZoo tuple: rewards, terminations, truncations,

@@ -113,7 +113,10 @@ def k_nearest(positions: Positions, k: int, neighbour_range: float | None = None
         method = "kdtree"                         # a swarm too clumped for a grid
     if method == "kdtree" and k_eff > 0:
         return Neighbours(*_slots(*_tree(p, k_eff), k, neighbour_range))
-    slots, mask, rel = _small(p[None], k, neighbour_range, compiled)     # brute force, one swarm
+    if compiled:   # (_small's compiled call, one swarm: its stacked rows are its own, int64 is intp)
+        slots, mask, rel = graph_kernels.knn_small(p[None], k, neighbour_range)
+    else:
+        slots, mask, rel = _small(p[None], k, neighbour_range, compiled)     # brute force, one swarm
     return Neighbours(slots[0], mask[0], rel[0])
 
 
