@@ -190,12 +190,13 @@ class CCBFShield(BaseParallelWrapper):
         mask = base.neighbour_mask
         if not self.core.all_live:  # a failed neighbour sends no message
             mask = mask & self.core.live[base.neighbour_slots]
-        if isinstance(obs, np.ndarray):
-            names, arr = self._agents, obs
+        if isinstance(obs, np.ndarray):   # (step_array's rows: every agent, in agent order)
+            names, arr, ours = self._agents, obs, True
         else:
             names = list(obs)
             arr = getattr(base, "observation_array", None) if self.env is base else None
-        if arr is not None and names == self._agents and arr.shape[0] == len(names):
+            ours = arr is not None and names == self._agents and arr.shape[0] == len(names)
+        if ours:
             # the env's own (n, D) array of these rows (protocol attribute): one copy into the wide
             # buffer, the shield's fields written next to it, then row views (no per-agent call)
             d = arr.shape[1]
