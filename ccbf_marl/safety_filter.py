@@ -78,6 +78,7 @@ from ccbf_marl.validation import as_action_array
 MODES = ("sampled", "continuous", "off")
 SOLVERS = ("auto", "closed_form", "osqp")
 BISECTION_STEPS = 60          # 2⁻⁶⁰ of the segment: below float resolution
+_F64 = np.dtype(np.float64)   # (_check: arrays of it pass as they are, as as_action_array lets them)
 ROUNDING = kernels.ROUNDING   # units of rounding the verification allows, relative to the quantities involved
 
 
@@ -282,9 +283,8 @@ class SafetyFilter:
     # -- modes -------------------------------------------------------------------------------------
     def _check(self, x, z, u):
         """Rows are robots: ``n`` of one swarm, or ``E·n`` of E swarms of the same size stacked."""
-        x = as_action_array(x, "x")
-        z = as_action_array(z, "z")
-        u = as_action_array(u, "u_nominal")
+        if not (type(x) is type(z) is type(u) is np.ndarray and x.dtype is z.dtype is u.dtype is _F64):
+            x, z, u = as_action_array(x, "x"), as_action_array(z, "z"), as_action_array(u, "u_nominal")
         rows = x.shape[0] if x.ndim == 2 else -1
         if rows < 1:
             raise ValueError(f"x must have shape (rows, {self.dynamics.state_dim}) with rows >= 1 robots "
