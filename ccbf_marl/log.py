@@ -44,8 +44,8 @@ class EpisodeStats:
     def add(self, barrier_true: float, violated: bool, estimate: list[float], status: list[int],
             intervened: list[bool], delta: list[float], clipped: list[bool]) -> None:
         """One step's decisions, one entry per robot, as the Python lists the shield builds for its infos
-        anyway (on lists of ten robots the builtins ``min``/``sum``/``any`` cost a fifth of numpy's
-        reductions, and the step is as long as the lists it already converts)."""
+        anyway (on lists of ten robots the builtins ``min``/``sum``/``any`` cost less than numpy's
+        reductions, and the step already converts the lists)."""
         self.steps += 1
         self.robot_steps += len(status)
         self.violation_steps += int(violated)

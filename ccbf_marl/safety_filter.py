@@ -83,8 +83,8 @@ ROUNDING = kernels.ROUNDING   # units of rounding the verification allows, relat
 
 
 class FilterResult(NamedTuple):
-    """What the filter decided, row per robot (immutable; a named tuple: a fifth of a frozen dataclass's
-    construction cost, once per step).
+    """What the filter decided, row per robot (immutable; a named tuple, which costs less to build than a
+    frozen dataclass, once per step).
 
     Attributes:
         u: ``(n, c)`` the filtered actions: finite and within the model's bounds, always.

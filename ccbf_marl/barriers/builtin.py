@@ -222,8 +222,8 @@ class OrBarrier(_Frozen, ConsensusBarrier):
     def value_from_sq(self, q2: FloatArray) -> float:
         """B from the robots' squared distances ``q2`` ``(n,)`` to the centre (for an env that has them).
 
-        (The sum is Python's over a list: once per env step, where numpy's reduction machinery cost
-        several µs at the dict API's sizes, more than the rest of the step's barrier work.)"""
+        (The sum is Python's over a list: once per env step, where numpy's reduction machinery costs
+        more than the rest of this at the dict API's sizes.)"""
         return sum(np.maximum(self.radius**2 - q2, 0.0).tolist()) - self.margin
 
     def sampled_sq_radius(self, x: States, w: Locals, rho, n: int):

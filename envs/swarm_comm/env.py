@@ -549,7 +549,7 @@ class SwarmCommEnv(ParallelEnv):
         return self._step(u)
 
     def _require_finite(self, u: np.ndarray) -> None:
-        if np.count_nonzero(np.isfinite(u)) != u.size:   # (count_nonzero: a third of .all()'s cost here)
+        if np.count_nonzero(np.isfinite(u)) != u.size:   # (count_nonzero: cheaper than .all() here)
             i = int(np.flatnonzero(~np.isfinite(u).all(axis=1))[0])
             raise ValueError(f"{ENV_NAME}: action of {self.agents[i]} is not finite: {u[i].tolist()}")
 
