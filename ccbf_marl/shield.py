@@ -288,7 +288,8 @@ class CCBFShield(BaseParallelWrapper):
         # views of arrays made fresh this step, so nothing aliases later state
         est_l, status_l, delta_l = est.tolist(), res.status.tolist(), res.delta.tolist()
         intervened_l = res.intervened.tolist()
-        if any(status_l):           # (the usual step is all ``ok``: nobody got the fallback)
+        not_ok = any(status_l)      # (the usual step is all ``ok``: nobody got the fallback)
+        if not_ok:
             fallback = is_fallback(res.status)
             fallback_l = fallback.tolist()
         else:
@@ -306,7 +307,7 @@ class CCBFShield(BaseParallelWrapper):
         live_est = est_l if self.core.all_live else est[live].tolist()
         self.stats.add(b, violated, live_est, status_l, intervened_l, delta_l, res.clipped.tolist())
         self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated,
-                        notable=any(status_l) or any(intervened_l))
+                        notable=not_ok or any(intervened_l))
         if self.core.hold_steps is not None:
             self.stats.holds += int(np.count_nonzero(self.core.held))
         if self.mode != "off" and violated and not self._warned_violation:
@@ -317,7 +318,7 @@ class CCBFShield(BaseParallelWrapper):
             warnings.warn(f"CCBFShield step {self._t}: the requirement is broken under the shield "
                           f"(B(x) = {b:.3g}); {cause} (README, Reliability; the log and the episode summary "
                           "count every step).", GuaranteeWarning, stacklevel=2)
-        if not self._warned and self.mode != "off" and fallback is not None and fallback.any():
+        if not self._warned and self.mode != "off" and not_ok and fallback.any():
             self._warned = True  # once per episode; every event is counted in the summary and the log
             names = [self._agents[i] for i in np.flatnonzero(fallback)[:10]]
             warnings.warn(f"CCBFShield step {self._t}: no admissible action for {names} "

@@ -238,10 +238,8 @@ class ConsensusBarrier:
     def estimates(self, y: Locals, n: int | None = None) -> FloatArray:
         """``(n,)`` each robot's estimate ``Σ_m Φ_m(n·y_im)`` of B (eq. 16); ``n`` defaults to ``len(y)``."""
         n = float(y.shape[0] if n is None else n)   # (a float: numpy promotes an int scalar slowly)
-        if self.n_terms == 1 and type(self).outer is ConsensusBarrier.outer:   # (one term: its Φ, as outer)
-            t = self.terms[0]
-            return t.outer(n * y[..., 0, :t.dim])
-        return self.outer(n * y).sum(axis=-1)
+        terms = self.outer(n * y)
+        return terms[..., 0] if terms.shape[-1] == 1 else terms.sum(axis=-1)   # (one term: no reduction)
 
     def consensus_box(self) -> tuple[FloatArray, FloatArray] | None:
         """``(lo, hi)``, each ``(M, l)``: the bounds the shield gives each robot's ``y_i`` (and the messages)

@@ -113,10 +113,7 @@ def k_nearest(positions: Positions, k: int, neighbour_range: float | None = None
         method = "kdtree"                         # a swarm too clumped for a grid
     if method == "kdtree" and k_eff > 0:
         return Neighbours(*_slots(*_tree(p, k_eff), k, neighbour_range))
-    if compiled:   # (_small's compiled call, one swarm: its stacked rows are its own, int64 is intp)
-        slots, mask, rel = graph_kernels.knn_small(p[None], k, neighbour_range)
-    else:
-        slots, mask, rel = _small(p[None], k, neighbour_range, compiled)     # brute force, one swarm
+    slots, mask, rel = _small(p[None], k, neighbour_range, compiled)     # brute force, one swarm
     return Neighbours(slots[0], mask[0], rel[0])
 
 
@@ -140,8 +137,6 @@ def edges_from_slots(slots: IntArray, mask: BoolArray, compiled: bool = False) -
     """``(E, 2)`` intp undirected edges ``(i, j)``, ``i < j``, unique, sorted lexicographically;
     ``compiled``: the compiled mirror (:mod:`envs.swarm_comm.graph_kernels`) for small swarms."""
     n = slots.shape[0]
-    if n <= BRUTE_MAX and compiled:   # (edges_from_slots_batched's compiled call, one swarm)
-        return graph_kernels.edges_small(slots[None], mask[None])
     if n <= BRUTE_MAX:  # small swarms: a symmetric adjacency matrix beats sorting the pair codes
         return edges_from_slots_batched(slots, mask, n, compiled=compiled)
     keep = np.asarray(mask, dtype=bool).ravel()
