@@ -157,6 +157,7 @@ class SafetyFilter:
                            and isinstance(dynamics, Unicycle)
                            and barrier.has_closed_form and hasattr(barrier, "radial_params"))
         self._checked_params: bytes | None = None
+        self._checked_array: np.ndarray | None = None   # (the array checked, while read-only: _kernel_stale)
         # with or without numba: a declared closed form must be this barrier's (the numpy path uses its
         # sampled_sq_radius too)
         if barrier.has_closed_form and hasattr(barrier, "radial_params") and not self._kernel_matches():
@@ -259,12 +260,20 @@ class SafetyFilter:
         own ``phi`` and ``outer`` (:func:`ccbf_marl.backend.formulas_match`); remembers the parameters."""
         params = self.barrier.radial_params
         self._checked_params = np.asarray(params).tobytes()
+        fixed = isinstance(params, np.ndarray) and not params.flags.writeable
+        self._checked_array = params if fixed else None
         return backend_mod.formulas_match(params, self.barrier.phi, self.barrier.outer)
 
     def _kernel_stale(self) -> bool:
         """True (and the general path from now on, with a warning) if the barrier's parameters changed
-        since they were checked and the kernel's formulas no longer match the barrier object's."""
-        if np.asarray(self.barrier.radial_params).tobytes() == self._checked_params:
+        since they were checked and the kernel's formulas no longer match the barrier object's.
+
+        The usual case is one identity test: the same read-only array as checked (the built-ins' ``_Frozen``
+        refuses to rebind it); another array, or a writable one, is compared by its bytes."""
+        params = self.barrier.radial_params
+        if params is self._checked_array and not params.flags.writeable:
+            return False
+        if np.asarray(params).tobytes() == self._checked_params:
             return False
         if self._kernel_matches():
             return False

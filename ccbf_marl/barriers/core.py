@@ -212,10 +212,13 @@ class ConsensusBarrier:
     # -- outer functions ---------------------------------------------------------------------------
     def outer(self, c: Locals) -> FloatArray:
         """``(..., M)`` the values ``Φ_m(c_m)`` for ``c`` of shape ``(..., M, l)``."""
-        if self.n_terms == 1:  # the common case, without np.stack's overhead
-            t = self.terms[0]
-            return t.outer(c[..., 0, : t.dim])[..., None]
-        return np.stack([t.outer(c[..., m, : t.dim]) for m, t in enumerate(self.terms)], axis=-1)
+        terms = self._outer_terms(c)
+        return terms[0][..., None] if len(terms) == 1 else np.stack(terms, axis=-1)   # (one: no np.stack)
+
+    def _outer_terms(self, c: Locals) -> list[FloatArray]:
+        """The terms' ``Φ_m(c_m)``, each ``(...)``, for ``c`` ``(..., M, l)`` (:meth:`outer`,
+        :meth:`estimates`)."""
+        return [t.outer(c[..., m, : t.dim]) for m, t in enumerate(self.terms)]
 
     def outer_grad(self, c: Locals) -> FloatArray:
         """``(..., M, l)`` the gradients ``∇Φ_m(c_m)`` (zero in the padding)."""
@@ -238,8 +241,8 @@ class ConsensusBarrier:
     def estimates(self, y: Locals, n: int | None = None) -> FloatArray:
         """``(n,)`` each robot's estimate ``Σ_m Φ_m(n·y_im)`` of B (eq. 16); ``n`` defaults to ``len(y)``."""
         n = float(y.shape[0] if n is None else n)   # (a float: numpy promotes an int scalar slowly)
-        terms = self.outer(n * y)
-        return terms[..., 0] if terms.shape[-1] == 1 else terms.sum(axis=-1)   # (one term: no reduction)
+        terms = self._outer_terms(n * y)
+        return terms[0] if len(terms) == 1 else np.stack(terms, axis=-1).sum(axis=-1)   # (one: no reduction)
 
     def consensus_box(self) -> tuple[FloatArray, FloatArray] | None:
         """``(lo, hi)``, each ``(M, l)``: the bounds the shield gives each robot's ``y_i`` (and the messages)

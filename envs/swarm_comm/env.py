@@ -468,13 +468,14 @@ class SwarmCommEnv(ParallelEnv):
         return dict(zip(self.agents, self._observation_array(), strict=True))
 
     def _infos(self, clipped: list[bool]) -> dict[str, dict[str, Any]]:
-        cost = self._cost
-        at_goal = (self._d_goal <= self.config.goal_radius).tolist()
+        cost, goal = self._cost, self.config.goal_radius
         failed = self.faults.failed.tolist()
+        # (at_goal compared per agent as the dicts are built: cheaper than a numpy comparison at these sizes)
         return {a: {"cost": cost, "failed": f, "in_range": r, "link_probability": lp,
-                    "at_goal": g, "action_clipped": c}
-                for a, f, r, lp, g, c in zip(self.agents, failed, self._in_range.tolist(),
-                                             self._link.tolist(), at_goal, clipped, strict=True)}
+                    "at_goal": d <= goal, "action_clipped": c}
+                for a, f, r, lp, d, c in zip(self.agents, failed, self._in_range.tolist(),
+                                             self._link.tolist(), self._d_goal.tolist(), clipped,
+                                             strict=True)}
 
     def _parse_actions(self, actions: dict[str, Any]) -> np.ndarray:
         if actions.keys() != self._live:
