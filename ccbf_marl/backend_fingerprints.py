@@ -5,7 +5,7 @@ Written by ``python -m ccbf_marl.refresh_mirrors``; do not edit by hand.
 
 FINGERPRINTS = {
     "ccbf_marl.consensus": "a63d552f9f833e44",
-    "ccbf_marl.safety_filter": "784bc1cfd5e7eb02",
+    "ccbf_marl.safety_filter": "e2b7f8e1cde136de",
     "ccbf_marl.solvers": "72fba2ac5a892e27",
     "ccbf_marl.dynamics": "a126eb3502c2a112",
     "ccbf_marl.barriers.builtin": "f89782d5cbe095c4",

@@ -182,28 +182,28 @@ def _phi_rows(x, P, out):
 
 
 def _run(x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status, out_est, out_delta,
-         out_flags):
-    """Every row through :func:`_robot`."""
+         out_clipped, out_intervened):
+    """Every row through :func:`_robot` (``w``, ``phi`` ``(N, 1, 1)``)."""
     for i in range(x.shape[0]):
-        v, om, st, est, dv, cl, _, _ = _robot(x[i, 0], x[i, 1], x[i, 2], w[i], phi[i], u[i, 0], u[i, 1], n,
-                                              rho, gamma, dt, vmax, wmax, P, mode)
+        v, om, st, est, dv, cl, _, _ = _robot(x[i, 0], x[i, 1], x[i, 2], w[i, 0, 0], phi[i, 0, 0], u[i, 0],
+                                              u[i, 1], n, rho, gamma, dt, vmax, wmax, P, mode)
         out_u[i, 0] = v
         out_u[i, 1] = om
         out_status[i] = st
         out_est[i] = est
         out_delta[i] = dv
-        out_flags[i, 0] = cl                                   # clipped
-        out_flags[i, 1] = dv > 0.0 and st != INVALID_NOMINAL   # intervened
+        out_clipped[i] = cl
+        out_intervened[i] = dv > 0.0 and st != INVALID_NOMINAL
 
 
 def _run_blocks(blocks, x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status, out_est,
-                out_delta, out_flags):
+                out_delta, out_clipped, out_intervened):
     """:func:`_run` on ``blocks`` contiguous blocks of rows, one per thread (:mod:`ccbf_marl.threads`)."""
     size = -(-x.shape[0] // blocks)
     for b in numba.prange(blocks):
         r = slice(b * size, (b + 1) * size)
         _run(x[r], w[r], phi[r], u[r], n, rho, gamma, dt, vmax, wmax, P, mode, out_u[r], out_status[r],
-             out_est[r], out_delta[r], out_flags[r])
+             out_est[r], out_delta[r], out_clipped[r], out_intervened[r])
 
 
 # the unicycle's formulas, the reference's own functions (compiled below): the filter predicts with
@@ -228,7 +228,7 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, mode=S
     int8``, ``estimate (N,)``, ``delta (N,)`` (``|v − v_nom|``: ω is never changed beyond its clip),
     ``clipped (N,) bool``, ``intervened (N,) bool`` (``delta > 0`` on a valid nominal).
 
-    Args: ``x`` ``(N, 3)`` poses; ``w`` ``(N,)`` mixed values; ``phi`` ``(N,)`` φ at x; ``u`` ``(N, 2)``
+    Args: ``x`` ``(N, 3)`` poses; ``w`` and ``phi`` ``(N, 1, 1)``: mixed values, φ at x; ``u`` ``(N, 2)``
     nominals; ``n`` swarm size; ``rho`` ``exp(−nγdt)``; ``params`` the barrier's ``radial_params``; ``mode``
     ``SAMPLED`` (``w`` mixed), ``CONTINUOUS`` (eq. 16 with ``gamma``; ``w`` the robots' y) or ``OFF`` (the
     same sanitising, clipping and telemetry, no filtering)."""
@@ -239,14 +239,14 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, mode=S
     out_status = np.empty(N, dtype=np.int8)
     out_est = np.empty(N)
     out_delta = np.empty(N)
-    out_flags = np.empty((N, 2), dtype=np.bool_)
+    out_clipped, out_intervened = np.empty(N, dtype=np.bool_), np.empty(N, dtype=np.bool_)
     args = (np.ascontiguousarray(x, dtype=np.float64),   # (read-only poses: a type of its own, compiled once)
             np.ascontiguousarray(w, dtype=np.float64),
             np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
             float(n), float(rho), float(gamma), float(dt), float(vmax), float(wmax), params, int(mode), out_u,
-            out_status, out_est, out_delta, out_flags)
+            out_status, out_est, out_delta, out_clipped, out_intervened)
     threads.run(_run, _run_blocks, N, args)
-    return out_u, out_status, out_est, out_delta, out_flags[:, 0], out_flags[:, 1]
+    return out_u, out_status, out_est, out_delta, out_clipped, out_intervened
 
 
 def radial_phi(x, params):

@@ -206,7 +206,7 @@ class SafetyFilter:
         if self._fused and not held and not self._kernel_stale():   # (a hold is rare: after a fault)
             phi = self.barrier.phi(x) if phi is None else phi
             u, status, est, delta, clipped, intervened = kernels.sampled_unicycle_radial(
-                x, z[:, 0, 0], phi[:, 0, 0], u_nom, self.n, self.rho, self.dt, self.dynamics.v_max,
+                x, z, phi, u_nom, self.n, self.rho, self.dt, self.dynamics.v_max,
                 self.dynamics.w_max, self.barrier.radial_params, mode=kernels.MODE_CODES[self.mode],
                 gamma=self.gamma)
             return FilterResult(u, status, intervened, clipped, delta, est)

@@ -41,7 +41,7 @@ def test_kernel_matches_the_general_filter(name, dt):
     x, w, u = boundary_case(rng, barrier, n)
     general = SafetyFilter(barrier, Unicycle(), n, gamma=5.0, dt=dt, backend="numpy")(x, w, u)
     uk, status, est, delta, clipped, intervened = sampled_unicycle_radial(
-        x, w[:, 0, 0], barrier.phi(x)[:, 0, 0], u, n, general_rho(n, dt), dt, 0.1, 1.0,
+        x, w, barrier.phi(x), u, n, general_rho(n, dt), dt, 0.1, 1.0,
         barrier.radial_params)
     assert general.intervened.sum() > 20
     np.testing.assert_allclose(uk, general.u, atol=1e-12, rtol=0)

@@ -155,7 +155,8 @@ def test_the_log_keeps_every_row_it_should_across_its_flushes(log_all, max_rows)
             if log_all or violated or status[i] or intervened[i]:
                 expected.append({"episode": 1, "step": step, "robot": i, "barrier_true": b,
                                  "barrier_estimate": est[i], "status": STATUS_NAMES[status[i]],
-                                 "intervened": bool(intervened[i]), "delta_u": delta[i], "violation": violated})
+                                 "intervened": bool(intervened[i]), "delta_u": delta[i],
+                                 "violation": violated})
         from_arrays.record(1, step, b, est, status, intervened, delta, violated)
         from_lists.record(1, step, b, est.tolist(), status.tolist(), intervened.tolist(), delta.tolist(),
                           violated, notable=bool(status.any() or intervened.any()))
