@@ -142,7 +142,8 @@ def test_a_class_that_declares_the_closed_form_with_other_formulas_is_refused():
 
 @pytest.mark.skipif(not HAVE_NUMBA, reason="the compiled kernel needs numba")
 @pytest.mark.parametrize("mode", ["sampled", "continuous"])
-def test_the_kernel_is_dropped_when_the_barrier_no_longer_matches_it(mode):
+@pytest.mark.parametrize("in_place", [False, True])
+def test_the_kernel_is_dropped_when_the_barrier_no_longer_matches_it(mode, in_place):
     """Parameters changed behind the kernel's back (the disc's centre moved 0.2 m in the kernel's copy;
     the built-ins refuse that, a user's own class may not): the next call notices, warns and runs the
     general filter on the barrier's own formulas."""
@@ -156,9 +157,13 @@ def test_the_kernel_is_dropped_when_the_barrier_no_longer_matches_it(mode):
     f = SafetyFilter(barrier, Unicycle(), n, mode=mode, dt=dt, backend="numba")
     assert f.fused
     right = f(x, w, u)
-    moved = barrier.radial_params.copy()
-    moved["ox"] += 0.2
-    object.__setattr__(barrier, "radial_params", moved)
+    if in_place:   # the same array, made writable and changed (the check's usual case is an identity test)
+        barrier.radial_params.flags.writeable = True
+        barrier.radial_params["ox"] += 0.2
+    else:          # another array bound in its place
+        moved = barrier.radial_params.copy()
+        moved["ox"] += 0.2
+        object.__setattr__(barrier, "radial_params", moved)
     with pytest.warns(CCBFWarning, match="no longer match its phi and outer"):
         res = f(x, w, u)
     assert not f.fused
