@@ -96,8 +96,9 @@ class ViolationLog:
     Rows live in typed column arrays that grow by doubling (~40 bytes a row), not in Python objects: a
     step's kept rows are appended as tuples to a short list (at most :data:`FLUSH_ROWS`), which moves into
     the columns in one write per column when it is full or the log is read. Why: the shield calls
-    :meth:`record` from its dict step, which spends per-robot Python on the infos anyway, and at the
-    dict API's sizes a few tuple appends cost a fraction of the nine indexed column writes they replace.
+    :meth:`record` from its dict step, where the usual notable step keeps a few rows, and a few tuple
+    appends cost a fraction of the nine indexed column writes they replace. A step that keeps every row
+    (``log_all``, or a violation) is written to the columns at once, with no per-robot Python.
 
     Args:
         log_all: keep every robot's row on every step, not only the notable ones.
@@ -152,12 +153,12 @@ class ViolationLog:
             notable = bool(np.count_nonzero(intervened) or np.count_nonzero(status))
         if not (self.log_all or violated or notable):
             return                          # nothing happened on this step (the usual case: one cheap test)
+        if self.log_all or violated:        # every robot's row: one write per column, no per-robot Python
+            self._write_all(episode, step, barrier_true, estimate, status, intervened, delta, bool(violated))
+            return
         estimate, status, intervened, delta = (v.tolist() if isinstance(v, np.ndarray) else v
                                                for v in (estimate, status, intervened, delta))
-        if self.log_all or violated:
-            idx = range(len(status))
-        else:
-            idx = [i for i, (s, itv) in enumerate(zip(status, intervened, strict=True)) if s or itv]
+        idx = [i for i, (s, itv) in enumerate(zip(status, intervened, strict=True)) if s or itv]
         if self.max_rows is not None and self.rows + len(idx) > self.max_rows:
             room = max(self.max_rows - self.rows, 0)
             self.dropped += len(idx) - room
@@ -168,6 +169,22 @@ class ViolationLog:
         self.rows += len(idx)
         if len(self._pending) >= FLUSH_ROWS:
             self._flush()
+
+    def _write_all(self, episode, step, barrier_true, estimate, status, intervened, delta, violated) -> None:
+        """Every robot's row of one step, straight into the columns (after the pending rows, in order)."""
+        self._flush()
+        n = len(status)
+        room = n if self.max_rows is None else min(n, max(self.max_rows - self.rows, 0))
+        self.dropped += n - room
+        if not room:
+            return
+        self._reserve(room)
+        sl, c = slice(self.rows, self.rows + room), self._cols
+        c["episode"][sl], c["step"][sl], c["robot"][sl] = episode, step, np.arange(room)
+        c["barrier_true"][sl], c["barrier_estimate"][sl] = barrier_true, np.asarray(estimate)[:room]
+        c["status"][sl], c["intervened"][sl] = np.asarray(status)[:room], np.asarray(intervened)[:room]
+        c["delta_u"][sl], c["violation"][sl] = np.asarray(delta)[:room], violated
+        self.rows += room
 
     def records(self) -> list[dict]:
         """All kept rows as dicts with the keys :data:`FIELDS`."""
