@@ -1,8 +1,9 @@
 """Violation logging: structured per-step records and the episode summary.
 
-Records are kept as typed column arrays and turned into dicts only when written. By default a robot's
-row is kept on a step where something happened: the swarm barrier is violated, the filter intervened, or
-its status is not ``ok``; ``log_all=True`` keeps every row.
+Records are kept as column arrays per step (vectorised over robots) and turned into dicts only when
+written, so logging a 1000-robot swarm costs no per-robot Python. By default a robot's row is kept on
+a step where something happened: the swarm barrier is violated, the filter intervened, or its status
+is not ``ok``; ``log_all=True`` keeps every row.
 """
 
 from __future__ import annotations
@@ -85,20 +86,11 @@ _COLUMNS = (("episode", np.int32), ("step", np.int64), ("robot", np.int32), ("ba
             ("delta_u", np.float64), ("violation", np.bool_))
 
 
-# kept rows wait in a Python list until this many, then move into the column arrays in one write per column
-FLUSH_ROWS = 4096
-
-
 @dataclass
 class ViolationLog:
     """Per-step records ``(episode, step, robot, B, estimate, status, intervened, ‖Δu‖, violation)``.
 
-    Rows live in typed column arrays that grow by doubling (~40 bytes a row), not in Python objects: a
-    step's kept rows are appended as tuples to a short list (at most :data:`FLUSH_ROWS`), which moves into
-    the columns in one write per column when it is full or the log is read. Why: the shield calls
-    :meth:`record` from its dict step, where the usual notable step keeps a few rows, and a few tuple
-    appends cost a fraction of the nine indexed column writes they replace. A step that keeps every row
-    (``log_all``, or a violation) is written to the columns at once, with no per-robot Python.
+    Rows live in typed column arrays that grow by doubling (~40 bytes a row), not in Python objects.
 
     Args:
         log_all: keep every robot's row on every step, not only the notable ones.
@@ -113,10 +105,9 @@ class ViolationLog:
     episodes: list = field(default_factory=list)
     """the summary of every episode that ended (``{"episode": k, **EpisodeStats.summary()}``)"""
     _cols: dict = field(default_factory=dict)
-    _pending: list = field(default_factory=list)   # kept rows not yet in the columns (tuples in FIELDS order)
 
     def _reserve(self, extra: int) -> None:
-        need = self._written + extra
+        need = self.rows + extra
         cap = len(self._cols["step"]) if self._cols else 0
         if need <= cap:
             return
@@ -126,71 +117,41 @@ class ViolationLog:
         for name, dtype in _COLUMNS:
             col = np.empty(new_cap, dtype=dtype)
             if cap:
-                col[: self._written] = self._cols[name][: self._written]
+                col[: self.rows] = self._cols[name][: self.rows]
             self._cols[name] = col
 
-    @property
-    def _written(self) -> int:
-        return self.rows - len(self._pending)
-
-    def _flush(self) -> None:
-        """Move the pending rows into the columns."""
-        if not self._pending:
-            return
-        start, count = self._written, len(self._pending)
-        self._reserve(count)
-        for (name, dtype), values in zip(_COLUMNS, zip(*self._pending, strict=True), strict=True):
-            self._cols[name][start:start + count] = np.array(values, dtype=dtype)
-        self._pending.clear()
-
-    def record(self, episode: int, step: int, barrier_true: float, estimate, status, intervened, delta,
-               violated: bool, notable: bool | None = None) -> None:
-        """One step's rows (the class docstring says which are kept): ``estimate``, ``status``,
-        ``intervened`` and ``delta`` per robot, as arrays or Python lists (the shield passes the lists its
-        infos take). ``notable``: whether some robot intervened or has a status other than ``ok``, if the
-        caller knows it already (the shield does)."""
+    def record(self, episode: int, step: int, barrier_true: float, estimate: np.ndarray, status: np.ndarray,
+               intervened: np.ndarray, delta: np.ndarray, violated: bool,
+               notable: bool | None = None) -> None:
+        """One step's rows (the class docstring says which are kept). ``notable``: whether some robot
+        intervened or has a status other than ``ok``, if the caller knows it already (the shield does)."""
         if notable is None:
             notable = bool(np.count_nonzero(intervened) or np.count_nonzero(status))
         if not (self.log_all or violated or notable):
             return                          # nothing happened on this step (the usual case: one cheap test)
-        if self.log_all or violated:        # every robot's row: one write per column, no per-robot Python
-            self._write_all(episode, step, barrier_true, estimate, status, intervened, delta, bool(violated))
+        keep = np.ones(status.size, bool) if (self.log_all or violated) else (intervened | (status != 0))
+        idx = keep.nonzero()[0]
+        if not idx.size:
             return
-        estimate, status, intervened, delta = (v.tolist() if isinstance(v, np.ndarray) else v
-                                               for v in (estimate, status, intervened, delta))
-        idx = [i for i, (s, itv) in enumerate(zip(status, intervened, strict=True)) if s or itv]
-        if self.max_rows is not None and self.rows + len(idx) > self.max_rows:
+        if self.max_rows is not None and self.rows + idx.size > self.max_rows:
             room = max(self.max_rows - self.rows, 0)
-            self.dropped += len(idx) - room
+            self.dropped += idx.size - room
             idx = idx[:room]
-        violated = bool(violated)
-        self._pending.extend((episode, step, i, barrier_true, estimate[i], status[i], intervened[i], delta[i],
-                              violated) for i in idx)
-        self.rows += len(idx)
-        if len(self._pending) >= FLUSH_ROWS:
-            self._flush()
-
-    def _write_all(self, episode, step, barrier_true, estimate, status, intervened, delta, violated) -> None:
-        """Every robot's row of one step, straight into the columns (after the pending rows, in order)."""
-        self._flush()
-        n = len(status)
-        room = n if self.max_rows is None else min(n, max(self.max_rows - self.rows, 0))
-        self.dropped += n - room
-        if not room:
-            return
-        self._reserve(room)
-        sl, c = slice(self.rows, self.rows + room), self._cols
-        c["episode"][sl], c["step"][sl], c["robot"][sl] = episode, step, np.arange(room)
-        c["barrier_true"][sl], c["barrier_estimate"][sl] = barrier_true, np.asarray(estimate)[:room]
-        c["status"][sl], c["intervened"][sl] = np.asarray(status)[:room], np.asarray(intervened)[:room]
-        c["delta_u"][sl], c["violation"][sl] = np.asarray(delta)[:room], violated
-        self.rows += room
+            if not idx.size:
+                return
+        self._reserve(idx.size)
+        sl = slice(self.rows, self.rows + idx.size)
+        c = self._cols
+        c["episode"][sl], c["step"][sl], c["robot"][sl] = episode, step, idx
+        c["barrier_true"][sl], c["barrier_estimate"][sl] = barrier_true, estimate[idx]
+        c["status"][sl], c["intervened"][sl], c["delta_u"][sl] = status[idx], intervened[idx], delta[idx]
+        c["violation"][sl] = violated
+        self.rows += idx.size
 
     def records(self) -> list[dict]:
         """All kept rows as dicts with the keys :data:`FIELDS`."""
         if not self.rows:
             return []
-        self._flush()
         cols = {name: self._cols[name][: self.rows].tolist() for name, _ in _COLUMNS}
         cols["status"] = [STATUS_NAMES[s] for s in cols["status"]]
         return [dict(zip(FIELDS, row, strict=True)) for row in zip(*(cols[f] for f in FIELDS), strict=True)]
@@ -213,6 +174,5 @@ class ViolationLog:
 
     def clear(self) -> None:
         self._cols.clear()
-        self._pending.clear()
         self.episodes.clear()
         self.rows = self.dropped = 0

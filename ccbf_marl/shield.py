@@ -306,7 +306,7 @@ class CCBFShield(BaseParallelWrapper):
                           "exactly.", GainWarning, stacklevel=2)
         live_est = est_l if self.core.all_live else est[live].tolist()
         self.stats.add(b, violated, live_est, status_l, intervened_l, delta_l, res.clipped.tolist())
-        self.log.record(self.episode, self._t, b, est_l, status_l, intervened_l, delta_l, violated,
+        self.log.record(self.episode, self._t, b, est, res.status, res.intervened, res.delta, violated,
                         notable=not_ok or any(intervened_l))
         if self.core.hold_steps is not None:
             self.stats.holds += int(np.count_nonzero(self.core.held))

@@ -135,17 +135,14 @@ def test_the_poses_view_follows_every_step_and_never_changes_under_a_caller():
 
 
 @pytest.mark.parametrize("log_all, max_rows", [(False, None), (True, None), (True, 7000), (False, 3)])
-def test_the_log_keeps_every_row_it_should_across_its_flushes(log_all, max_rows):
-    """Rows wait in a short list and move into the columns in bulk (ViolationLog): whatever the number of
-    flushes, the records are the rows the class docstring says, in order, up to ``max_rows``, with the
-    rest counted in ``dropped``; the arrays and the shield's Python lists give the same log."""
-    from ccbf_marl import log as log_mod
-
+def test_the_log_keeps_every_row_it_should(log_all, max_rows):
+    """The records are the rows the class docstring says, in order, up to ``max_rows``, with the rest
+    counted in ``dropped``, across the columns' growth (10,000 rows with ``log_all``) and a read between
+    steps; the same whether or not the caller says what happened."""
     rng = np.random.default_rng(3)
-    from_arrays, from_lists = (ViolationLog(log_all=log_all, max_rows=max_rows) for _ in range(2))
+    told, untold = (ViolationLog(log_all=log_all, max_rows=max_rows) for _ in range(2))
     expected = []
-    n, steps = 40, 250          # log_all: 10,000 rows, more than two flushes of FLUSH_ROWS
-    assert n * steps > 2 * log_mod.FLUSH_ROWS
+    n, steps = 40, 250
     for step in range(steps):
         status = np.where(rng.random(n) < 0.05, rng.integers(1, 5, n), 0).astype(np.int8)
         intervened = rng.random(n) < 0.1
@@ -157,13 +154,13 @@ def test_the_log_keeps_every_row_it_should_across_its_flushes(log_all, max_rows)
                                  "barrier_estimate": est[i], "status": STATUS_NAMES[status[i]],
                                  "intervened": bool(intervened[i]), "delta_u": delta[i],
                                  "violation": violated})
-        from_arrays.record(1, step, b, est, status, intervened, delta, violated)
-        from_lists.record(1, step, b, est.tolist(), status.tolist(), intervened.tolist(), delta.tolist(),
-                          violated, notable=bool(status.any() or intervened.any()))
-        if step == 100:         # a read between flushes, then more rows
-            assert from_arrays.records() == expected[:max_rows]
+        untold.record(1, step, b, est, status, intervened, delta, violated)
+        told.record(1, step, b, est, status, intervened, delta, violated,
+                    notable=bool(status.any() or intervened.any()))
+        if step == 100:
+            assert untold.records() == expected[:max_rows]
     kept = expected[:max_rows]
-    for log in (from_arrays, from_lists):
+    for log in (told, untold):
         assert log.records() == kept
         assert log.rows == len(kept) and log.dropped == len(expected) - len(kept)
     assert len(expected) > len(kept) or max_rows is None
