@@ -50,6 +50,7 @@ from ccbf_marl import kernels
 from ccbf_marl.backend import Backend
 from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.barriers import ConsensusBarrier
+from ccbf_marl.barriers.builtin import is_immutable
 from ccbf_marl.dynamics import Dynamics, SingleIntegrator, Unicycle
 from ccbf_marl.errors import (
     BarrierError,
@@ -260,20 +261,21 @@ class SafetyFilter:
         own ``phi`` and ``outer`` (:func:`ccbf_marl.backend.formulas_match`); remembers the parameters."""
         params = self.barrier.radial_params
         self._checked_params = np.asarray(params).tobytes()
-        fixed = isinstance(params, np.ndarray) and not params.flags.writeable
-        self._checked_array = params if fixed else None
+        self._checked_array = params if is_immutable(params) else None
         return backend_mod.formulas_match(params, self.barrier.phi, self.barrier.outer)
 
     def _kernel_stale(self) -> bool:
         """True (and the general path from now on, with a warning) if the barrier's parameters changed
         since they were checked and the kernel's formulas no longer match the barrier object's.
 
-        The usual case is one identity test: the same read-only array as checked (the built-ins' ``_Frozen``
-        refuses to rebind it); another array, or a writable one, is compared by its bytes."""
+        The usual case is one identity test: the same immutable array as checked (the built-ins' parameters,
+        :func:`~ccbf_marl.barriers.builtin.immutable`, which ``_Frozen`` refuses to rebind); any other array
+        is compared by its bytes (an immutable one with the checked bytes is then trusted by identity)."""
         params = self.barrier.radial_params
-        if params is self._checked_array and not params.flags.writeable:
+        if params is self._checked_array:
             return False
         if np.asarray(params).tobytes() == self._checked_params:
+            self._checked_array = params if is_immutable(params) else None
             return False
         if self._kernel_matches():
             return False

@@ -137,7 +137,8 @@ def _rounding_floor(n: int, scale: float) -> float:
 
 class _Frozen:
     """Refuses to rebind the parameters once built (φ, Φ, the closed forms and the compiled kernel's
-    ``radial_params`` are all derived from them: build a new barrier, or use ``with_margin``)."""
+    ``radial_params`` are all derived from them: build a new barrier, or use ``with_margin``). Its array
+    parameters are :func:`immutable`, also after unpickling or copying (numpy unpickles arrays writable)."""
 
     _PARAMETERS = ("center", "radius", "margin", "link", "q", "radial_params")
 
@@ -147,13 +148,31 @@ class _Frozen:
                                  "build a new barrier (or with_margin for another margin)")
         object.__setattr__(self, name, value)
 
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update({k: immutable(v) if k in self._PARAMETERS and isinstance(v, np.ndarray) else v
+                              for k, v in state.items()})
 
-def _read_only(a: np.ndarray) -> np.ndarray:
-    a.setflags(write=False)
-    return a
+
+def immutable(a: np.ndarray) -> np.ndarray:
+    """A copy of ``a`` that nobody can write to: its memory is a ``bytes`` object, so numpy refuses even
+    ``a.flags.writeable = True`` (a flag that a plain read-only array lets anyone flip back). The built-in
+    barriers keep their parameters so, since the compiled kernel and the numpy formulas read them from
+    different arrays (``center`` and ``radial_params``): an edit in place would split the two silently."""
+    a = np.ascontiguousarray(a)
+    return np.frombuffer(a.tobytes(), dtype=a.dtype).reshape(a.shape)
 
 
-# A radial barrier's constants for the compiled filter (ccbf_marl.kernels): one read-only record, read by
+def is_immutable(a) -> bool:
+    """Whether ``a`` is an array made by :func:`immutable` (or a view of one): read-only all the way down to
+    memory owned by ``bytes``."""
+    while isinstance(a, np.ndarray):
+        if a.flags.writeable:
+            return False
+        a = a.base
+    return isinstance(a, bytes)
+
+
+# A radial barrier's constants for the compiled filter (ccbf_marl.kernels): one immutable record, read by
 # field name there. ``kind``: DISC (the OR barrier: φ = max(r2 − ‖p − o‖², 0), Φ(c) = c − eps) or GAUSSIAN
 # (φ = log(1 − p_max·e^{−‖p − o‖²/r2}), Φ(c) = 1 − q − eps − e^c); ``o = (ox, oy)`` the centre.
 DISC, GAUSSIAN = 0, 1
@@ -162,10 +181,10 @@ RADIAL_PARAMS = np.dtype([("kind", np.int64), ("ox", np.float64), ("oy", np.floa
 
 
 def radial_params(kind: int, center, r2: float, eps: float, p_max: float = 0.0, q: float = 0.0) -> np.ndarray:
-    """``(1,)`` read-only array of :data:`RADIAL_PARAMS`: a built-in barrier's ``radial_params``."""
+    """``(1,)`` :func:`immutable` array of :data:`RADIAL_PARAMS`: a built-in barrier's ``radial_params``."""
     rec = np.zeros(1, dtype=RADIAL_PARAMS)
     rec[0] = (kind, center[0], center[1], r2, eps, p_max, q)
-    return _read_only(rec)
+    return immutable(rec)
 
 
 class OrBarrier(_Frozen, ConsensusBarrier):
@@ -181,7 +200,7 @@ class OrBarrier(_Frozen, ConsensusBarrier):
     CLOSED_FORM = True   # sampled_sq_radius and radial_params are this class's φ and Φ (not inherited)
 
     def __init__(self, center, radius: float, margin: float = 1e-6, max_margin: float = MAX_MARGIN) -> None:
-        self.center = _read_only(_center(center))
+        self.center = immutable(_center(center))
         self.radius = check_positive("radius", radius)
         self.margin = _margin(margin, max_margin)
         o, r2, eps = self.center, self.radius * self.radius, self.margin
@@ -277,7 +296,7 @@ class RadialProbabilityBarrier(ProbabilityBarrier):
 
     def __init__(self, link: GaussianLink, q: float, margin: float, max_margin: float = MAX_MARGIN) -> None:
         super().__init__(link, q, margin, max_margin)
-        self.center = _read_only(np.array(link.center, dtype=float))
+        self.center = immutable(np.array(link.center, dtype=float))
         self.radial_params = radial_params(GAUSSIAN, self.center, link.radius**2, self.margin, link.p_max,
                                            self.q)
         self._built = True

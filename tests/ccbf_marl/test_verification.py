@@ -8,6 +8,9 @@ built-in's compiled kernel and closed form and had the parent's constraint enfor
 
 from __future__ import annotations
 
+import copy
+import pickle
+
 import numpy as np
 import pytest
 
@@ -157,8 +160,10 @@ def test_the_kernel_is_dropped_when_the_barrier_no_longer_matches_it(mode, in_pl
     f = SafetyFilter(barrier, Unicycle(), n, mode=mode, dt=dt, backend="numba")
     assert f.fused
     right = f(x, w, u)
-    if in_place:   # the same array, made writable and changed (the check's usual case is an identity test)
-        barrier.radial_params.flags.writeable = True
+    if in_place:   # a writable array (a class of the user's may keep one), checked, then changed in place
+        object.__setattr__(barrier, "radial_params", barrier.radial_params.copy())
+        np.testing.assert_array_equal(f(x, w, u).u, right.u)      # the same bytes: still the kernel
+        assert f.fused
         barrier.radial_params["ox"] += 0.2
     else:          # another array bound in its place
         moved = barrier.radial_params.copy()
@@ -193,3 +198,34 @@ def test_the_built_in_barriers_parameters_cannot_change_after_construction():
     p = probability_constraint(GaussianLink((0.0, 0.0), 0.5, 0.9), 0.1)
     with pytest.raises(AttributeError, match="cannot be changed"):
         p.q = 0.5
+
+
+@pytest.mark.parametrize("make", [lambda: or_constraint((0.3, -0.2), 0.5),
+                                  lambda: probability_constraint(GaussianLink((0.3, -0.2), 0.5, 0.9), 0.1)])
+@pytest.mark.parametrize("copy_by", ["none", "pickle", "deepcopy"])
+def test_the_built_in_barriers_arrays_cannot_be_made_writable(make, copy_by):
+    """The kernel reads ``radial_params`` and the numpy formulas ``center``: an edit of either in place would
+    split the compiled and the numpy filter silently (an unpickled barrier, e.g. in a SubprocVecEnv worker,
+    had writable arrays, and a read-only flag can be flipped back). Neither the flag nor the values move,
+    and a copy filters exactly as the original."""
+    original = make()
+    b = {"none": lambda: original, "pickle": lambda: pickle.loads(pickle.dumps(original)),
+         "deepcopy": lambda: copy.deepcopy(original)}[copy_by]()
+    for arr in (b.center, b.radial_params):
+        with pytest.raises(ValueError, match="WRITEABLE"):
+            arr.flags.writeable = True
+        with pytest.raises(ValueError, match="read-only"):
+            arr[0] = arr[0]
+    np.testing.assert_array_equal(b.center, original.center)
+    assert b.radial_params.tobytes() == original.radial_params.tobytes()
+    n = 40
+    rng = np.random.default_rng(3)
+    x = swarm_near(rng, n, (0.3, -0.2), radius=0.5)
+    w = (original.phi(x) + rng.uniform(-1e-3, 1e-3, (n, 1, 1))).mean(axis=0, keepdims=True).repeat(n, axis=0)
+    u = rng.uniform([0.0, -1.0], [0.1, 1.0], (n, 2))
+    backends = ("numpy", "numba") if HAVE_NUMBA else ("numpy",)
+    results = [SafetyFilter(bb, Unicycle(), n, backend=be)(x, w, u)
+               for bb in (original, b) for be in backends]
+    for r in results[1:]:
+        np.testing.assert_allclose(r.u, results[0].u, atol=1e-10)
+        np.testing.assert_array_equal(r.status, results[0].status)
