@@ -1,8 +1,8 @@
 """Compiled loops of the consensus state (numba, optional): the mixing step and the observation fields.
 
 :meth:`ccbf_marl.consensus.ConsensusFilter.mix` is a dozen numpy calls (validation, degrees, weights, the
-flows, one ``bincount`` pair per component); at n = 8 their overhead is ~40 µs of a ~100 µs shielded
-step, and at E·n = 8192 stacked rows each pass re-reads the arrays. These loops do the same arithmetic: the
+flows, one ``bincount`` pair per component): at n = 8 each pays numpy's fixed cost per call, and at
+E·n = 8192 stacked rows each pass re-reads the arrays. These loops do the same arithmetic: the
 numba backend's mirror (docs/design.md §4) of :func:`ccbf_marl.consensus.mixing_weights` and
 :func:`ccbf_marl.consensus.mix` and of :meth:`ccbf_marl.shield_core.ShieldCore.features`
 (``tests/ccbf_marl/test_consensus_kernels.py``, ``tests/test_backends.py``).

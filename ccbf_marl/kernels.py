@@ -8,8 +8,8 @@ robot by robot in one pass (sampled mode):
 The numba backend's mirror (docs/design.md §4) of :class:`ccbf_marl.safety_filter.SafetyFilter`
 (``_sampled``, ``_continuous``, ``condition_holds``), :func:`ccbf_marl.solvers.line_disc_interval` and the
 built-in barriers' ``phi`` and ``sampled_sq_radius``, held to them by ``tests/ccbf_marl/test_kernels.py``
-and ``tests/test_backends.py``. Why compiled: at n = 8 numpy's per-call overhead alone exceeds a budget
-of 10 µs for the whole call.
+and ``tests/test_backends.py``. Why compiled: at n = 8 the numpy filter is dozens of small array calls,
+each paying numpy's fixed cost per call; here one loop visits each robot once.
 """
 
 from __future__ import annotations

@@ -27,8 +27,8 @@ only for a barrier whose class declares its closed form
 (:attr:`~ccbf_marl.barriers.ConsensusBarrier.has_closed_form`, not inherited by subclasses) and whose
 ``phi`` and ``outer`` the kernel's formulas are shown to equal (:func:`ccbf_marl.backend.formulas_match`,
 at construction and again whenever the barrier's parameters change); it verifies every answer inside
-the loop with those formulas. (Verifying each call in numpy instead, as commit ef01c42 did, cost 88–90 µs
-per n = 8 call against 9–11 µs: ``scripts/bench_filter.py --sizes 8 1000``.)
+the loop with those formulas (verifying in numpy again would add the numpy filter's own fixed costs to
+every call: ``scripts/bench_filter.py`` times the filter).
 
 Verification slack. The condition is accepted when ``lhs ≥ rhs − tol`` with ``tol`` the rounding of the
 quantities involved, ``ROUNDING·(|lhs| + |rhs| + n·Σ|∇Φ(c)|·(|w| + |φ(x⁺)| + |φ(x)|))``, never an absolute
@@ -50,7 +50,6 @@ from ccbf_marl import kernels
 from ccbf_marl.backend import Backend
 from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.barriers import ConsensusBarrier
-from ccbf_marl.barriers.builtin import is_immutable
 from ccbf_marl.dynamics import Dynamics, SingleIntegrator, Unicycle
 from ccbf_marl.errors import (
     BarrierError,
@@ -74,7 +73,7 @@ from ccbf_marl.solvers import (
     project_two_discs,
 )
 from ccbf_marl.types import BoolArray, Controls, FloatArray, IntArray, Locals, States
-from ccbf_marl.validation import as_action_array
+from ccbf_marl.validation import as_action_array, is_immutable
 
 MODES = ("sampled", "continuous", "off")
 SOLVERS = ("auto", "closed_form", "osqp")
@@ -269,7 +268,7 @@ class SafetyFilter:
         since they were checked and the kernel's formulas no longer match the barrier object's.
 
         The usual case is one identity test: the same immutable array as checked (the built-ins' parameters,
-        :func:`~ccbf_marl.barriers.builtin.immutable`, which ``_Frozen`` refuses to rebind); any other array
+        :func:`~ccbf_marl.validation.immutable`, which ``_Frozen`` refuses to rebind); any other array
         is compared by its bytes (an immutable one with the checked bytes is then trusted by identity)."""
         params = self.barrier.radial_params
         if params is self._checked_array:

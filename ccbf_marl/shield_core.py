@@ -263,8 +263,8 @@ class ShieldCore:
         self.hold_until = heard
         self.held = self.live & (heard >= self.t)
         if clear and len(into):
-            # each receiver's row-wise maximum over its senders, by one sort and reduceat (ufunc.at over
-            # (2E, n) rows cost 90 ms a step at n = 1024)
+            # each receiver's row-wise maximum over its senders, by one sort and reduceat (np.maximum.at
+            # over (2E, n) rows goes element by element, far slower at n in the thousands)
             order = np.argsort(into, kind="stable")
             rec, snd = into[order], src[order]
             starts = np.flatnonzero(np.r_[True, rec[1:] != rec[:-1]])

@@ -5,7 +5,8 @@ Every routine solves *one small problem per row* and returns ``(u, ok)``: the mi
 against the original constraint (:mod:`ccbf_marl.safety_filter` does).
 
 Why hand-written: the per-robot QPs of eq. (16) have 2 variables and one constraint; a general QP
-solver costs ~30 µs per robot where these closed forms cost well under 100 ns (README, performance).
+solver's fixed cost per problem is orders of magnitude above these closed forms (``scripts/bench_filter.py``
+times a per-robot OSQP loop against them).
 OSQP stays available (``solver="osqp"``) for the general case and as a cross-check in the tests.
 """
 
@@ -212,7 +213,7 @@ def quiet_c_stdout():
 
     OSQP 1.x prints "Polishing not needed - no active set detected at optimal point" on every solve
     with an empty active set, ignoring ``verbose=False`` (osqp/osqp issue #785, open). A controller
-    that solves every 50 ms must not spam the user's terminal, so the adapter solves inside this.
+    that solves at every control step must not spam the user's terminal, so the adapter solves inside this.
     """
     if _LIBC is None:  # pragma: no cover - no fd juggling on Windows
         yield

@@ -168,3 +168,24 @@ def _from_objects(a: np.ndarray, name: str, shown: Any) -> np.ndarray:
                              f"{_show(shown)}")
         out[i] = v
     return out
+
+
+# -- arrays nobody can change ---------------------------------------------------------------------------
+def immutable(a: np.ndarray) -> np.ndarray:
+    """A copy of ``a`` that nobody can write to: its memory is a ``bytes`` object, so numpy refuses even
+    ``a.flags.writeable = True`` (a flag that a plain read-only array lets anyone flip back). The built-in
+    barriers and the envs keep their array parameters so (``center``, ``goal``, ``base_station``): the
+    compiled backend reads copies of them made once (a barrier's ``radial_params``, an env's
+    ``advance_params``), so an edit in place would split it from the numpy formulas silently."""
+    a = np.ascontiguousarray(a)
+    return np.frombuffer(a.tobytes(), dtype=a.dtype).reshape(a.shape)
+
+
+def is_immutable(a) -> bool:
+    """Whether ``a`` is an array made by :func:`immutable` (or a view of one): read-only all the way down to
+    memory owned by ``bytes``."""
+    while isinstance(a, np.ndarray):
+        if a.flags.writeable:
+            return False
+        a = a.base
+    return isinstance(a, bytes)

@@ -81,3 +81,28 @@ def test_the_built_in_barriers_pickle(barrier):
     x = np.random.default_rng(0).uniform(-0.6, 0.6, (7, 3))
     np.testing.assert_array_equal(twin.phi(x), barrier.phi(x))
     assert twin.value(x) == barrier.value(x)
+
+
+@pytest.mark.parametrize("copy_by", ["none", "pickle", "deepcopy"])
+def test_the_parameters_the_compiled_step_copies_stay_immutable(copy_by):
+    """The compiled step reads its own copy of the goal and the base station (``advance_params``) and the
+    compiled filter its barrier's ``radial_params``, while the numpy formulas read the arrays: an edit in
+    place would split the backends silently. Those arrays refuse writes and a flipped flag, on a copy too
+    (numpy unpickles arrays writable)."""
+    from envs.swarm_comm.batched import BatchedSwarmComm
+
+    shield = CCBFShield(swarm_comm_v0.parallel_env(n_robots=4, comm_model="probability"))
+    shield.reset(seed=0)
+    batch = BatchedSwarmComm(n_envs=2)
+    made = {"none": lambda o: o, "pickle": lambda o: pickle.loads(pickle.dumps(o)), "deepcopy": copy.deepcopy}
+    for obj in (shield, batch):
+        twin = made[copy_by](obj)
+        env = twin.unwrapped if hasattr(twin, "unwrapped") else twin
+        arrays = [env.goal, env.base_station, env.barrier.center, env.barrier.radial_params]
+        if obj is shield:
+            arrays += [twin.core.barrier.center, twin.core.barrier.radial_params]
+        for arr in arrays:
+            with pytest.raises(ValueError, match="WRITEABLE"):
+                arr.flags.writeable = True
+            with pytest.raises(ValueError, match="read-only"):
+                arr[0] = arr[0]

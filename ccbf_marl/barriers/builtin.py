@@ -17,6 +17,7 @@ from ccbf_marl.barriers.core import ConsensusBarrier, Term
 from ccbf_marl.barriers.links import GaussianLink, ProbabilityModel
 from ccbf_marl.errors import ConfigError, check_open_unit, check_positive
 from ccbf_marl.types import FloatArray, Locals, States
+from ccbf_marl.validation import immutable
 
 # Rounding units the smallest margin allows for (MARGIN_ULPS·n·ε_mach·scale², see min_margin): the sum
 # invariant Σy = Σφ drifts by about n·ε_mach·scale² over a long episode at the boundary (README, the soak
@@ -138,7 +139,8 @@ def _rounding_floor(n: int, scale: float) -> float:
 class _Frozen:
     """Refuses to rebind the parameters once built (φ, Φ, the closed forms and the compiled kernel's
     ``radial_params`` are all derived from them: build a new barrier, or use ``with_margin``). Its array
-    parameters are :func:`immutable`, also after unpickling or copying (numpy unpickles arrays writable)."""
+    parameters are :func:`~ccbf_marl.validation.immutable`, also after unpickling or copying (numpy
+    unpickles arrays writable)."""
 
     _PARAMETERS = ("center", "radius", "margin", "link", "q", "radial_params")
 
@@ -151,25 +153,6 @@ class _Frozen:
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update({k: immutable(v) if k in self._PARAMETERS and isinstance(v, np.ndarray) else v
                               for k, v in state.items()})
-
-
-def immutable(a: np.ndarray) -> np.ndarray:
-    """A copy of ``a`` that nobody can write to: its memory is a ``bytes`` object, so numpy refuses even
-    ``a.flags.writeable = True`` (a flag that a plain read-only array lets anyone flip back). The built-in
-    barriers keep their parameters so, since the compiled kernel and the numpy formulas read them from
-    different arrays (``center`` and ``radial_params``): an edit in place would split the two silently."""
-    a = np.ascontiguousarray(a)
-    return np.frombuffer(a.tobytes(), dtype=a.dtype).reshape(a.shape)
-
-
-def is_immutable(a) -> bool:
-    """Whether ``a`` is an array made by :func:`immutable` (or a view of one): read-only all the way down to
-    memory owned by ``bytes``."""
-    while isinstance(a, np.ndarray):
-        if a.flags.writeable:
-            return False
-        a = a.base
-    return isinstance(a, bytes)
 
 
 # A radial barrier's constants for the compiled filter (ccbf_marl.kernels): one immutable record, read by

@@ -18,7 +18,7 @@ from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.dynamics import Unicycle
 from ccbf_marl.errors import check_int
 from ccbf_marl.types import Edges, FloatArray, States
-from ccbf_marl.validation import as_action_array
+from ccbf_marl.validation import as_action_array, immutable
 from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm import world_kernels
@@ -52,8 +52,9 @@ class BatchedSwarmComm:
         self.rows = self.n_envs * self.n_robots
         self.dt, self.neighbours, self.max_cycles = cfg.dt, cfg.neighbours, cfg.max_cycles
         self.dynamics, self.barrier = make_dynamics(cfg), make_barrier(cfg)
-        self.base_station = np.array(cfg.base_station, dtype=np.float64)
-        self.goal = np.array(cfg.goal, dtype=np.float64)
+        # immutable (ccbf_marl.validation.immutable): the compiled step reads its own copy (advance_params)
+        self.base_station = immutable(np.array(cfg.base_station, dtype=np.float64))
+        self.goal = immutable(np.array(cfg.goal, dtype=np.float64))
         low, high = _float32_inside(self.dynamics.control_low, self.dynamics.control_high)
         self.action_space = spaces.Box(low, high, dtype=np.float32)
         self.observation_space = obs_mod.observation_space(cfg.neighbours, cfg.obs_clip)
@@ -70,6 +71,11 @@ class BatchedSwarmComm:
         self._advance_params = world_kernels.advance_params(cfg, self.goal, self.base_station)
         self.render_mode = None  # SB3 asks; the batch does not render (use the dict env for that)
         self.started = False     # whether the copies have a state: reset() or set_poses() was called
+
+    def __setstate__(self, state: dict) -> None:
+        """Unpickle; the goal and the base station immutable again (numpy unpickles arrays writable)."""
+        self.__dict__.update(state)
+        self.goal, self.base_station = immutable(self.goal), immutable(self.base_station)
 
     def _require_started(self, method: str) -> None:
         if not self.started:

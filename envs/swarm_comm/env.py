@@ -233,7 +233,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.dynamics import Unicycle
 from ccbf_marl.types import Edges, States
-from ccbf_marl.validation import as_action_array
+from ccbf_marl.validation import as_action_array, immutable
 from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm import world_kernels
@@ -276,10 +276,9 @@ class SwarmCommEnv(ParallelEnv):
         self.comm_radius, self.min_success, self.dt = cfg.comm_radius, cfg.min_success, cfg.dt
         self.max_cycles = cfg.max_cycles
         self.render_mode = cfg.render_mode
-        self.base_station = np.array(cfg.base_station, dtype=np.float64)
-        self.goal = np.array(cfg.goal, dtype=np.float64)
-        self.base_station.setflags(write=False)
-        self.goal.setflags(write=False)
+        # immutable (ccbf_marl.validation.immutable): the compiled step reads its own copy (advance_params)
+        self.base_station = immutable(np.array(cfg.base_station, dtype=np.float64))
+        self.goal = immutable(np.array(cfg.goal, dtype=np.float64))
         self.dynamics = make_dynamics(cfg)
         self.barrier = make_barrier(cfg)
         self.layout = obs_mod.ObsLayout(cfg.neighbours)
@@ -322,6 +321,14 @@ class SwarmCommEnv(ParallelEnv):
         state["_renderer"], state["_poses_view"] = None, None
         return state
 
+    def __setstate__(self, state: dict) -> None:
+        """Unpickle; the goal and the base station immutable, the poses read-only again (numpy unpickles
+        arrays writable)."""
+        self.__dict__.update(state)
+        self.goal, self.base_station = immutable(self.goal), immutable(self.base_station)
+        if self._poses is not None:
+            self._poses.setflags(write=False)
+
     # -- spaces ------------------------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:
         return self.observation_spaces[agent]
@@ -332,8 +339,9 @@ class SwarmCommEnv(ParallelEnv):
     # -- the protocol the shield reads --------------------------------------------------------------
     @property
     def poses(self) -> States:
-        """``(n, 3)`` float64 ``[x, y, θ]`` in agent order, a read-only view (writing into it would leave
-        the graph, the links, B and a shield's consensus stale); assigning it recomputes them all."""
+        """``(n, 3)`` float64 ``[x, y, θ]`` in agent order, a read-only view of a read-only array, so its flag
+        cannot be set back either (writing into it would leave the graph, the links, B and a shield's
+        consensus stale); assigning it recomputes them all."""
         if self._poses is None:
             raise RuntimeError(f"{ENV_NAME}: no poses before reset(); call reset() first")
         view = self._poses_view            # (one view per pose array: the shield reads it twice a step)
@@ -438,6 +446,7 @@ class SwarmCommEnv(ParallelEnv):
         """Recompute everything that depends on the poses (once per reset/step); ``terms`` (in the order
         of :func:`~envs.swarm_comm.world.pose_terms`) when the compiled step already computed them."""
         p, cfg = self._poses, self.config
+        p.setflags(write=False)   # (nothing writes poses in place; then the view `poses` cannot be flipped)
         t = pose_terms(p, self.goal, self.base_station, cfg) if terms is None else terms
         self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = t
         self._nb: Neighbours = k_nearest(p[:, :2], cfg.neighbours, cfg.neighbour_range,

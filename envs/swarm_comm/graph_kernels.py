@@ -10,9 +10,9 @@ reference's stable argsort, with the reference's distance formula (each loop wri
   :func:`edges_small` reads the undirected union off an adjacency matrix.
 * :func:`knn_grid` (one large swarm): a cell grid over the bounding box (uniform lines, or the
   coordinates' quantiles for a clumped swarm), searched in square rings of cells around the robot's own
-  until the k-th distance is inside the searched block. Why hand-written: at n = 1000, k = 3 scipy's
-  cKDTree takes several times as long (``scripts/bench_speed.py`` prints both), and the shielded
-  n = 1000 step has ~1 ms in all. A swarm so clumped that a cell of both grids holds more than
+  until the k-th distance is inside the searched block. Why hand-written: at n = 1000 it is faster than
+  SciPy's cKDTree (``scripts/bench_speed.py`` prints both), and the shielded n = 1000 step has a
+  millisecond in all. A swarm so clumped that a cell of both grids holds more than
   ``GRID_GIVE_UP`` times the mean gets ``None``, and the caller takes the KD-tree.
 
 ``tests/envs/test_graph_kernels.py`` holds both to the numpy brute force, ties and range cuts included.

@@ -221,6 +221,26 @@ def test_writing_into_the_poses_array_is_refused():
         env.unwrapped.poses[0, 0] = 5.0
 
 
+@pytest.mark.parametrize("when", ["reset", "step", "assigned", "unpickled"])
+def test_the_poses_view_cannot_be_made_writable(when):
+    """Nor can its read-only flag be set back (numpy allows that on a view of a writable array), after a
+    reset, a step, an assignment or unpickling (which makes arrays writable)."""
+    import pickle
+
+    env = swarm_comm_v0.parallel_env()
+    env.reset(seed=0)
+    if when == "step":
+        env.step({a: np.array([0.05, 0.1]) for a in env.agents})
+    elif when == "assigned":
+        env.poses = np.asarray(env.poses) + 0.01
+    elif when == "unpickled":
+        env = pickle.loads(pickle.dumps(env))
+    with pytest.raises(ValueError, match="WRITEABLE"):
+        env.poses.flags.writeable = True
+    with pytest.raises(ValueError, match="read-only"):
+        env.poses[0, 0] = 5.0
+
+
 @pytest.mark.parametrize("bad", [[["0.1", "0", "0"]] * 8, np.ones((8, 3), dtype=bool), np.full((8, 3), 1j)])
 def test_poses_must_be_real_numbers(bad):
     env = swarm_comm_v0.parallel_env()
