@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
-from ccbf_marl.errors import ConfigError, check_int, real_number
+from ccbf_marl.errors import ConfigError, check_int, fixed, real_number
 from ccbf_marl.shield_core import ShieldCore
 from ccbf_marl.solvers import is_fallback
 from ccbf_marl.validation import as_action_array
@@ -67,6 +67,10 @@ class SwarmVecEnv(VecEnv):
         **env_config: keywords of ``swarm_comm_v0`` (``n_robots``, ``comm_model``, …).
     """
 
+    # fixed when the vec env is built: its copies and its ShieldCore take them then
+    n_robots, n_copies, shield_mode = (fixed(f, "build another SwarmVecEnv for another value")
+                                       for f in ("n_robots", "n_copies", "shield_mode"))
+
     def __init__(self, n_envs: int = 8, shield: str = "sampled", gamma: float = 5.0, k_L: float = 5.0,
                  intervention_penalty: float = 0.0, seed: int | None = None, backend: str | None = None,
                  **env_config: Any) -> None:
@@ -80,8 +84,8 @@ class SwarmVecEnv(VecEnv):
         self.world = BatchedSwarmComm(n_envs, backend=backend, **env_config)
         w = self.world
         self.backend = w.backend
-        self.n_robots, self.n_copies = w.n_robots, w.n_envs
-        self.shield_mode, self.penalty = shield, penalty
+        self._n_robots, self._n_copies = w.n_robots, w.n_envs
+        self._shield_mode, self.penalty = shield, penalty
         self.core = ShieldCore(w.barrier, w.dynamics, w.n_robots, w.dt, gamma=gamma, k_L=k_L, mode=shield,
                                backend=self.backend)
         extra = w.barrier.n_terms * w.barrier.width * (1 + w.neighbours) + 1

@@ -27,7 +27,7 @@ import numpy as np
 from ccbf_marl.backend import Backend
 from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.barriers import ConsensusBarrier
-from ccbf_marl.errors import ConfigError, check_positive
+from ccbf_marl.errors import ConfigError, check_positive, fixed
 from ccbf_marl.types import BoolArray, Edges, FloatArray, Locals, States
 
 _INTP = np.dtype(np.intp)   # the edge lists' dtype (ConsensusFilter.mix's compiled call takes it as it is)
@@ -104,13 +104,17 @@ class ConsensusFilter:
             on a perfect channel with the compiled mirror :func:`ccbf_marl.consensus_kernels.mix`.
     """
 
+    # fixed when the filter is built (the shield's gain check and its filter take them then)
+    barrier, k_L, dt = (fixed(f, "build another ConsensusFilter for another value")
+                        for f in ("barrier", "k_L", "dt"))
+
     def __init__(self, barrier: ConsensusBarrier, k_L: float, dt: float, track_flows: bool = False,
                  backend: str | Backend | None = None) -> None:
         self.backend = resolve_backend(backend)
         self._compiled = self.backend.compiled   # (read per step)
-        self.barrier = barrier
-        self.k_L = check_positive("k_L", k_L)
-        self.dt = check_positive("dt", dt)
+        self._barrier = barrier
+        self._k_L = check_positive("k_L", k_L)
+        self._dt = check_positive("dt", dt)
         self.track_flows = bool(track_flows)
         self.y: Locals | None = None
         self.w: Locals | None = None

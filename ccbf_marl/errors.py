@@ -7,6 +7,7 @@ Users catch :class:`CCBFError` for anything the library raises on purpose, and f
 from __future__ import annotations
 
 import math
+import operator
 from typing import Any
 
 import numpy as np
@@ -119,3 +120,18 @@ def check_choice(name: str, value: str, choices: tuple[str, ...]) -> str:
     if not isinstance(value, str) or value not in choices:
         raise ConfigError(f"{name} must be one of {choices}, got {value!r}")
     return value
+
+
+def fixed(name: str, hint: str) -> property:
+    """A read-only attribute ``name``, stored in ``_name`` when the object is built.
+
+    For the parameters that other parts copy at construction (a compiled step, a shield's filter, a
+    consensus): assigning one later would split them from the object, or be ignored, and either
+    silently. Assigning raises ``AttributeError`` naming the value and ``hint`` (what to do instead)."""
+    private = "_" + name
+
+    def refuse(self, value: Any) -> None:
+        raise AttributeError(f"{type(self).__name__}.{name} is fixed when it is built (it is "
+                             f"{getattr(self, private)!r}; got {value!r}): {hint}")
+
+    return property(operator.attrgetter(private), refuse, doc=f"Read-only (set when built): {hint}")

@@ -58,6 +58,7 @@ from ccbf_marl.errors import (
     GuaranteeWarning,
     check_choice,
     check_positive,
+    fixed,
 )
 from ccbf_marl.solvers import (
     CLIPPED,
@@ -120,6 +121,10 @@ class SafetyFilter:
             applies (unicycle, a barrier whose own class declares the closed form, not OSQP).
     """
 
+    # fixed when the filter is built: its mode's set-up, ρ and the compiled kernel's checks are made then
+    barrier, dynamics, gamma, dt, mode = (fixed(f, "build another SafetyFilter for another value")
+                                          for f in ("barrier", "dynamics", "gamma", "dt", "mode"))
+
     def __init__(self, barrier: ConsensusBarrier, dynamics: Dynamics, n_robots: int, gamma: float = 5.0,
                  dt: float = 0.05, mode: str = "sampled", solver: str = "auto",
                  backend: str | Backend | None = None) -> None:
@@ -129,10 +134,10 @@ class SafetyFilter:
             raise ConfigError(f"dynamics must be Unicycle or SingleIntegrator, got {type(dynamics).__name__}")
         if int(n_robots) != n_robots or n_robots < 1:
             raise ConfigError(f"n_robots must be an integer >= 1, got {n_robots!r}")
-        self.barrier, self.dynamics, self.n = barrier, dynamics, int(n_robots)
-        self.gamma = check_positive("gamma", gamma)
-        self.dt = check_positive("dt", dt)
-        self.mode = check_choice("mode", mode, MODES)
+        self._barrier, self._dynamics, self.n = barrier, dynamics, int(n_robots)
+        self._gamma = check_positive("gamma", gamma)
+        self._dt = check_positive("dt", dt)
+        self._mode = check_choice("mode", mode, MODES)
         self.solver = check_choice("solver", solver, SOLVERS)
         if solver == "osqp" and mode != "continuous":
             raise ConfigError(f"solver='osqp' solves the QP of mode='continuous'; mode={mode!r} has no QP "

@@ -61,7 +61,7 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 from ccbf_marl.backend import Backend
 from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.barriers import ConsensusBarrier
-from ccbf_marl.errors import GainWarning, GuaranteeWarning
+from ccbf_marl.errors import GainWarning, GuaranteeWarning, fixed
 from ccbf_marl.log import EpisodeStats, ViolationLog
 from ccbf_marl.protocol import missing_members
 from ccbf_marl.shield_core import ShieldCore, noise_margin
@@ -112,6 +112,10 @@ class CCBFShield(BaseParallelWrapper):
     is in the summary, the log and ``infos[a]["cost"]``.
     """
 
+    # fixed when the shield is built: its ShieldCore (the filter, the consensus) takes them then
+    mode, gamma, k_L, barrier = (fixed(f, "build another CCBFShield around the env for another value")
+                                 for f in ("mode", "gamma", "k_L", "barrier"))
+
     def __init__(self, env: ParallelEnv, barrier: ConsensusBarrier | None = None, gamma: float = 5.0,
                  k_L: float = 5.0, mode: str = "sampled", solver: str = "auto",
                  log_all: bool = False, exchange: str = "handshake",
@@ -122,7 +126,7 @@ class CCBFShield(BaseParallelWrapper):
         if missing:
             raise TypeError(f"CCBFShield: {type(base).__name__} lacks the protocol member(s) {missing} "
                             "(see ccbf_marl.protocol)")
-        self.barrier = base.barrier if barrier is None else barrier
+        self._barrier = base.barrier if barrier is None else barrier
         self._agents = list(env.possible_agents)
         self._row = {a: i for i, a in enumerate(self._agents)}
         self._agent_set = frozenset(self._agents)
@@ -141,7 +145,7 @@ class CCBFShield(BaseParallelWrapper):
                                solver=solver, exchange=exchange, track_flows=self._can_fail, hold_steps=hold,
                                noise_margin=mu, backend=self.backend)
         self.noise_margin = self.core.noise_margin   # 0 where the barrier has no margin to raise (warned)
-        self.mode, self.gamma, self.k_L = mode, gamma, k_L
+        self._mode, self._gamma, self._k_L = mode, gamma, k_L
         self.log = ViolationLog(log_all=log_all)
         self._warned_gain = False   # GainWarning: once per shield
         self.last_episode: dict | None = None   # the summary of the last episode that ended (EpisodeStats)

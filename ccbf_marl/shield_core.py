@@ -50,7 +50,7 @@ from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.barriers import ConsensusBarrier
 from ccbf_marl.consensus import EXCHANGES, MAX_AGE, ConsensusFilter, grow, mixing_weights
 from ccbf_marl.dynamics import Dynamics
-from ccbf_marl.errors import BarrierError, ConfigError, GuaranteeWarning, check_choice
+from ccbf_marl.errors import BarrierError, ConfigError, GuaranteeWarning, check_choice, fixed
 from ccbf_marl.safety_filter import FilterResult, SafetyFilter
 from ccbf_marl.solvers import ROBOT_FAILED
 from ccbf_marl.types import BoolArray, Controls, Edges, FloatArray, IntArray, Locals, States
@@ -99,6 +99,9 @@ class ShieldCore:
             filter, the mixing and the observation fields.
     """
 
+    # fixed when the core is built: its filter and consensus take them then
+    barrier, mode = (fixed(f, "build another ShieldCore for another value") for f in ("barrier", "mode"))
+
     def __init__(self, barrier: ConsensusBarrier, dynamics: Dynamics, n_robots: int, dt: float,
                  gamma: float = 5.0, k_L: float = 5.0, mode: str = "sampled", solver: str = "auto",
                  exchange: str = "handshake", track_flows: bool = False, hold_steps: int | None = None,
@@ -125,7 +128,7 @@ class ShieldCore:
                 barrier = robust
         if hold_steps is not None and (int(hold_steps) != hold_steps or hold_steps < 1):
             raise ConfigError(f"hold_steps must be an integer >= 1 or None, got {hold_steps!r}")
-        self.barrier = barrier
+        self._barrier = barrier
         self.noise_margin = float(noise_margin)
         self.hold_steps = None if hold_steps is None else int(hold_steps)
         self.filter = SafetyFilter(barrier, dynamics, n_robots, gamma=gamma, dt=dt, mode=mode, solver=solver,
@@ -133,7 +136,7 @@ class ShieldCore:
         self.consensus = ConsensusFilter(barrier, k_L=k_L, dt=dt, track_flows=track_flows,
                                          backend=self.backend)
         self.n = self._n0 = n_robots
-        self.mode = mode
+        self._mode = mode
         # bounds of the observation fields (features, field_bounds): the barrier's box for y (or ±OBS_CLIP);
         # ±OBS_CLIP for the estimate, whose range grows with n (B is a sum over robots), so that the spaces
         # do not depend on the swarm size and one policy serves every n

@@ -16,7 +16,7 @@ from gymnasium.utils import seeding
 
 from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.dynamics import Unicycle
-from ccbf_marl.errors import check_int
+from ccbf_marl.errors import check_int, fixed
 from ccbf_marl.types import Edges, FloatArray, States
 from ccbf_marl.validation import as_action_array, immutable
 from envs.swarm_comm import observations as obs_mod
@@ -36,6 +36,11 @@ class BatchedSwarmComm:
         config: a ready :class:`SwarmCommConfig`; keywords, if any, build one (same keywords as the env).
     """
 
+    # fixed when the copies are built: the compiled step and a ShieldCore take them then
+    n_envs, n_robots, neighbours, dt, dynamics, barrier = (
+        fixed(f, "build another BatchedSwarmComm for another value")
+        for f in ("n_envs", "n_robots", "neighbours", "dt", "dynamics", "barrier"))
+
     def __init__(self, n_envs: int, config: SwarmCommConfig | None = None, **kwargs: Any) -> None:
         n_envs = check_int("n_envs", n_envs, 1)   # Python or numpy integer (ConfigError, a ValueError)
         if config is not None and not isinstance(config, SwarmCommConfig):
@@ -48,10 +53,10 @@ class BatchedSwarmComm:
         if cfg.faults:
             raise ValueError("BatchedSwarmComm simulates fault-free copies only; link drops, delays, noise "
                              "and failures are modelled by the dict env (swarm_comm_v0.parallel_env)")
-        self.n_envs, self.n_robots = n_envs, cfg.n_robots
+        self._n_envs, self._n_robots = n_envs, cfg.n_robots
         self.rows = self.n_envs * self.n_robots
-        self.dt, self.neighbours, self.max_cycles = cfg.dt, cfg.neighbours, cfg.max_cycles
-        self.dynamics, self.barrier = make_dynamics(cfg), make_barrier(cfg)
+        self._dt, self._neighbours, self.max_cycles = cfg.dt, cfg.neighbours, cfg.max_cycles
+        self._dynamics, self._barrier = make_dynamics(cfg), make_barrier(cfg)
         # immutable (ccbf_marl.validation.immutable): the compiled step reads its own copy (advance_params)
         self.base_station = immutable(np.array(cfg.base_station, dtype=np.float64))
         self.goal = immutable(np.array(cfg.goal, dtype=np.float64))

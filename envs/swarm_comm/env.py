@@ -80,8 +80,10 @@ this step; False at reset).
 ``pose_epoch``, a counter of the times poses were set from outside the dynamics: ``CCBFShield`` then
 re-synchronises its consensus before its next step; the array handed out is a read-only view: assign a
 whole array);
-``base_station``, ``goal`` ``(2,)`` float64; ``comm_radius``, ``min_success``, ``dt``, ``n_robots``,
-``neighbours``; ``dynamics``; ``barrier``; ``config``; ``communication_edges()`` → ``(E, 2)`` intp edges
+``base_station``, ``goal`` ``(2,)`` float64 (immutable: no write, no flipping the flag back);
+``comm_radius``, ``min_success``, ``dt``, ``n_robots``, ``neighbours``; ``dynamics``; ``barrier``
+(read-only: fixed when the env is built, an assignment raises ``AttributeError``); ``config``;
+``communication_edges()`` → ``(E, 2)`` intp edges
 ``i < j``, unique, sorted, for the current poses; ``neighbour_slots`` ``(n, k)`` intp (the observation's
 neighbours, nearest first, padding = own index) and ``neighbour_mask`` ``(n, k)`` bool. With faults:
 ``failed`` ``(n,)`` bool, ``link_status()`` ``(E, 2)`` bool (which direction of each edge gets through
@@ -232,6 +234,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.dynamics import Unicycle
+from ccbf_marl.errors import fixed
 from ccbf_marl.types import Edges, States
 from ccbf_marl.validation import as_action_array, immutable
 from envs.swarm_comm import observations as obs_mod
@@ -243,6 +246,7 @@ from envs.swarm_comm.graph import Neighbours, connect_components, edges_from_slo
 from envs.swarm_comm.world import make_barrier, make_dynamics, pose_terms, requirement_met, sample_start
 
 _STEP_ARRAY_ACTIONS = f"{ENV_NAME}: step_array's actions"   # (the name in step_array's errors, made once)
+_REBUILD = f"build another env for another value ({ENV_NAME}.parallel_env(**config_fields))"
 
 
 def _float32_inside(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -265,6 +269,12 @@ class SwarmCommEnv(ParallelEnv):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "name": ENV_NAME,
                                           "is_parallelizable": True, "render_fps": 20}
 
+    # fixed when the env is built: its compiled step, the observation spaces and a shield take them then
+    n_robots, neighbours, dt = (fixed(f, _REBUILD) for f in ("n_robots", "neighbours", "dt"))
+    comm_radius, min_success = (fixed(f, _REBUILD) for f in ("comm_radius", "min_success"))
+    dynamics = fixed("dynamics", _REBUILD)
+    barrier = fixed("barrier", _REBUILD + "; or give the shield its own (CCBFShield(env, barrier=...))")
+
     def __init__(self, config: SwarmCommConfig | None = None, **kwargs: Any) -> None:
         if config is None:
             config = make_config(**kwargs)
@@ -272,15 +282,15 @@ class SwarmCommEnv(ParallelEnv):
             config = make_config(**{**{f: getattr(config, f) for f in config.__dataclass_fields__},
                                     **kwargs})
         cfg = self.config = config
-        self.n_robots, self.neighbours = cfg.n_robots, cfg.neighbours
-        self.comm_radius, self.min_success, self.dt = cfg.comm_radius, cfg.min_success, cfg.dt
+        self._n_robots, self._neighbours = cfg.n_robots, cfg.neighbours
+        self._comm_radius, self._min_success, self._dt = cfg.comm_radius, cfg.min_success, cfg.dt
         self.max_cycles = cfg.max_cycles
         self.render_mode = cfg.render_mode
         # immutable (ccbf_marl.validation.immutable): the compiled step reads its own copy (advance_params)
         self.base_station = immutable(np.array(cfg.base_station, dtype=np.float64))
         self.goal = immutable(np.array(cfg.goal, dtype=np.float64))
-        self.dynamics = make_dynamics(cfg)
-        self.barrier = make_barrier(cfg)
+        self._dynamics = make_dynamics(cfg)
+        self._barrier = make_barrier(cfg)
         self.layout = obs_mod.ObsLayout(cfg.neighbours)
         self.possible_agents = [f"robot_{i}" for i in range(cfg.n_robots)]
         self.agents: list[str] = []
