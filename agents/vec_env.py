@@ -68,8 +68,8 @@ class SwarmVecEnv(VecEnv):
     """
 
     # fixed when the vec env is built: its copies and its ShieldCore take them then
-    n_robots, n_copies, shield_mode = (fixed(f, "build another SwarmVecEnv for another value")
-                                       for f in ("n_robots", "n_copies", "shield_mode"))
+    n_robots, n_copies, shield_mode, backend = (fixed(f, "build another SwarmVecEnv for another value")
+                                                for f in ("n_robots", "n_copies", "shield_mode", "backend"))
 
     def __init__(self, n_envs: int = 8, shield: str = "sampled", gamma: float = 5.0, k_L: float = 5.0,
                  intervention_penalty: float = 0.0, seed: int | None = None, backend: str | None = None,
@@ -83,7 +83,7 @@ class SwarmVecEnv(VecEnv):
         seed = None if seed is None else check_int("seed", seed, 0)   # numpy integers too
         self.world = BatchedSwarmComm(n_envs, backend=backend, **env_config)
         w = self.world
-        self.backend = w.backend
+        self._backend = w.backend
         self._n_robots, self._n_copies = w.n_robots, w.n_envs
         self._shield_mode, self.penalty = shield, penalty
         self.core = ShieldCore(w.barrier, w.dynamics, w.n_robots, w.dt, gamma=gamma, k_L=k_L, mode=shield,

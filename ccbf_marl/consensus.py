@@ -105,12 +105,12 @@ class ConsensusFilter:
     """
 
     # fixed when the filter is built (the shield's gain check and its filter take them then)
-    barrier, k_L, dt = (fixed(f, "build another ConsensusFilter for another value")
-                        for f in ("barrier", "k_L", "dt"))
+    barrier, k_L, dt, backend = (fixed(f, "build another ConsensusFilter for another value")
+                                 for f in ("barrier", "k_L", "dt", "backend"))
 
     def __init__(self, barrier: ConsensusBarrier, k_L: float, dt: float, track_flows: bool = False,
                  backend: str | Backend | None = None) -> None:
-        self.backend = resolve_backend(backend)
+        self._backend = resolve_backend(backend)
         self._compiled = self.backend.compiled   # (read per step)
         self._barrier = barrier
         self._k_L = check_positive("k_L", k_L)

@@ -122,8 +122,9 @@ class SafetyFilter:
     """
 
     # fixed when the filter is built: its mode's set-up, ρ and the compiled kernel's checks are made then
-    barrier, dynamics, gamma, dt, mode = (fixed(f, "build another SafetyFilter for another value")
-                                          for f in ("barrier", "dynamics", "gamma", "dt", "mode"))
+    barrier, dynamics, gamma, dt, mode, backend = (fixed(f, "build another SafetyFilter for another value")
+                                                   for f in ("barrier", "dynamics", "gamma", "dt", "mode",
+                                                             "backend"))
 
     def __init__(self, barrier: ConsensusBarrier, dynamics: Dynamics, n_robots: int, gamma: float = 5.0,
                  dt: float = 0.05, mode: str = "sampled", solver: str = "auto",
@@ -157,7 +158,7 @@ class SafetyFilter:
         self._osqp: OSQPBoxHalfspace | None = None
         # the compiled fused path (ccbf_marl.kernels) where it applies: a barrier whose own class declares
         # the closed form (a subclass may have changed φ or Φ); backend="numpy" forces the general one
-        self.backend = resolve_backend(backend)
+        self._backend = resolve_backend(backend)
         self._fused = bool(self.backend.compiled and solver != "osqp"
                            and isinstance(dynamics, Unicycle)
                            and barrier.has_closed_form and hasattr(barrier, "radial_params"))

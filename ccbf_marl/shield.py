@@ -113,8 +113,9 @@ class CCBFShield(BaseParallelWrapper):
     """
 
     # fixed when the shield is built: its ShieldCore (the filter, the consensus) takes them then
-    mode, gamma, k_L, barrier = (fixed(f, "build another CCBFShield around the env for another value")
-                                 for f in ("mode", "gamma", "k_L", "barrier"))
+    mode, gamma, k_L, barrier, noise_margin, backend = (
+        fixed(f, "build another CCBFShield around the env for another value")
+        for f in ("mode", "gamma", "k_L", "barrier", "noise_margin", "backend"))
 
     def __init__(self, env: ParallelEnv, barrier: ConsensusBarrier | None = None, gamma: float = 5.0,
                  k_L: float = 5.0, mode: str = "sampled", solver: str = "auto",
@@ -140,11 +141,11 @@ class CCBFShield(BaseParallelWrapper):
         sigma = float(getattr(base, "message_noise", 0.0)) if self._channel else 0.0
         mu = noise_margin(n, sigma) if sigma > 0.0 and mode != "off" else 0.0
         hold = 2 * n if (self._channel or self._can_fail) and mode != "off" else None
-        self.backend = resolve_backend(getattr(base, "backend", None) if backend is None else backend)
+        self._backend = resolve_backend(getattr(base, "backend", None) if backend is None else backend)
         self.core = ShieldCore(self.barrier, base.dynamics, n, base.dt, gamma=gamma, k_L=k_L, mode=mode,
                                solver=solver, exchange=exchange, track_flows=self._can_fail, hold_steps=hold,
                                noise_margin=mu, backend=self.backend)
-        self.noise_margin = self.core.noise_margin   # 0 where the barrier has no margin to raise (warned)
+        self._noise_margin = self.core.noise_margin   # 0 where the barrier has no margin to raise (warned)
         self._mode, self._gamma, self._k_L = mode, gamma, k_L
         self.log = ViolationLog(log_all=log_all)
         self._warned_gain = False   # GainWarning: once per shield

@@ -100,13 +100,14 @@ class ShieldCore:
     """
 
     # fixed when the core is built: its filter and consensus take them then
-    barrier, mode = (fixed(f, "build another ShieldCore for another value") for f in ("barrier", "mode"))
+    barrier, mode, noise_margin, backend = (fixed(f, "build another ShieldCore for another value")
+                                            for f in ("barrier", "mode", "noise_margin", "backend"))
 
     def __init__(self, barrier: ConsensusBarrier, dynamics: Dynamics, n_robots: int, dt: float,
                  gamma: float = 5.0, k_L: float = 5.0, mode: str = "sampled", solver: str = "auto",
                  exchange: str = "handshake", track_flows: bool = False, hold_steps: int | None = None,
                  noise_margin: float = 0.0, backend: str | Backend | None = None) -> None:
-        self.backend = resolve_backend(backend)
+        self._backend = resolve_backend(backend)
         self._compiled = self.backend.compiled   # (read per step)
         if not (noise_margin >= 0.0 and np.isfinite(noise_margin)):
             raise ConfigError(f"noise_margin (the margin for the message noise, shield_core.noise_margin) "
@@ -129,7 +130,7 @@ class ShieldCore:
         if hold_steps is not None and (int(hold_steps) != hold_steps or hold_steps < 1):
             raise ConfigError(f"hold_steps must be an integer >= 1 or None, got {hold_steps!r}")
         self._barrier = barrier
-        self.noise_margin = float(noise_margin)
+        self._noise_margin = float(noise_margin)
         self.hold_steps = None if hold_steps is None else int(hold_steps)
         self.filter = SafetyFilter(barrier, dynamics, n_robots, gamma=gamma, dt=dt, mode=mode, solver=solver,
                                    backend=self.backend)

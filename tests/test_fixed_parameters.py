@@ -21,14 +21,14 @@ def _objects():
     shield = CCBFShield(swarm_comm_v0.parallel_env(n_robots=4))
     venv = SwarmVecEnv(n_envs=2, n_robots=4)
     return {"env": (env, ("n_robots", "neighbours", "dt", "comm_radius", "min_success", "dynamics",
-                          "barrier")),
+                          "barrier", "config", "backend")),
             "batch": (BatchedSwarmComm(2, n_robots=4),
-                      ("n_envs", "n_robots", "neighbours", "dt", "dynamics", "barrier")),
-            "shield": (shield, ("mode", "gamma", "k_L", "barrier")),
-            "core": (shield.core, ("mode", "barrier")),
-            "filter": (shield.core.filter, ("barrier", "dynamics", "gamma", "dt", "mode")),
-            "consensus": (shield.core.consensus, ("barrier", "k_L", "dt")),
-            "vec_env": (venv, ("n_robots", "n_copies", "shield_mode"))}
+                      ("n_envs", "n_robots", "neighbours", "dt", "dynamics", "barrier", "config", "backend")),
+            "shield": (shield, ("mode", "gamma", "k_L", "barrier", "noise_margin", "backend")),
+            "core": (shield.core, ("mode", "barrier", "noise_margin", "backend")),
+            "filter": (shield.core.filter, ("barrier", "dynamics", "gamma", "dt", "mode", "backend")),
+            "consensus": (shield.core.consensus, ("barrier", "k_L", "dt", "backend")),
+            "vec_env": (venv, ("n_robots", "n_copies", "shield_mode", "backend"))}
 
 
 @pytest.mark.parametrize("which", ["env", "batch", "shield", "core", "filter", "consensus", "vec_env"])

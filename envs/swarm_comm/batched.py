@@ -37,9 +37,9 @@ class BatchedSwarmComm:
     """
 
     # fixed when the copies are built: the compiled step and a ShieldCore take them then
-    n_envs, n_robots, neighbours, dt, dynamics, barrier = (
+    n_envs, n_robots, neighbours, dt, dynamics, barrier, config, backend = (
         fixed(f, "build another BatchedSwarmComm for another value")
-        for f in ("n_envs", "n_robots", "neighbours", "dt", "dynamics", "barrier"))
+        for f in ("n_envs", "n_robots", "neighbours", "dt", "dynamics", "barrier", "config", "backend"))
 
     def __init__(self, n_envs: int, config: SwarmCommConfig | None = None, **kwargs: Any) -> None:
         n_envs = check_int("n_envs", n_envs, 1)   # Python or numpy integer (ConfigError, a ValueError)
@@ -49,7 +49,7 @@ class BatchedSwarmComm:
             config = make_config(**kwargs)
         elif kwargs:  # keywords override the config's fields, as in the env (not silently dropped)
             config = make_config(**{**{f: getattr(config, f) for f in FIELDS}, **kwargs})
-        cfg = self.config = config
+        cfg = self._config = config
         if cfg.faults:
             raise ValueError("BatchedSwarmComm simulates fault-free copies only; link drops, delays, noise "
                              "and failures are modelled by the dict env (swarm_comm_v0.parallel_env)")
@@ -69,7 +69,7 @@ class BatchedSwarmComm:
         self.np_random, _ = seeding.np_random(None)
         self.poses: States = np.zeros((self.rows, 3))
         self.t = np.zeros(self.n_envs, dtype=np.int64)
-        self.backend = resolve_backend(cfg.backend)     # (ccbf_marl.backend)
+        self._backend = resolve_backend(cfg.backend)     # (ccbf_marl.backend)
         # the compiled mirror for the graph, the observations and (for the Unicycle itself) the move
         self._compiled = self.backend.compiled
         self._frozen = np.zeros(self.rows, dtype=bool)   # no failures in the batch: nobody is frozen

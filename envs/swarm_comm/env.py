@@ -272,7 +272,7 @@ class SwarmCommEnv(ParallelEnv):
     # fixed when the env is built: its compiled step, the observation spaces and a shield take them then
     n_robots, neighbours, dt = (fixed(f, _REBUILD) for f in ("n_robots", "neighbours", "dt"))
     comm_radius, min_success = (fixed(f, _REBUILD) for f in ("comm_radius", "min_success"))
-    dynamics = fixed("dynamics", _REBUILD)
+    dynamics, config, backend = (fixed(f, _REBUILD) for f in ("dynamics", "config", "backend"))
     barrier = fixed("barrier", _REBUILD + "; or give the shield its own (CCBFShield(env, barrier=...))")
 
     def __init__(self, config: SwarmCommConfig | None = None, **kwargs: Any) -> None:
@@ -281,7 +281,7 @@ class SwarmCommEnv(ParallelEnv):
         elif kwargs:
             config = make_config(**{**{f: getattr(config, f) for f in config.__dataclass_fields__},
                                     **kwargs})
-        cfg = self.config = config
+        cfg = self._config = config
         self._n_robots, self._neighbours = cfg.n_robots, cfg.neighbours
         self._comm_radius, self._min_success, self._dt = cfg.comm_radius, cfg.min_success, cfg.dt
         self.max_cycles = cfg.max_cycles
@@ -305,7 +305,7 @@ class SwarmCommEnv(ParallelEnv):
         self._box = cfg.dynamics == "unicycle"
         self._low, self._high = self.dynamics.control_low, self.dynamics.control_high
         self._no_clip = np.zeros(cfg.n_robots, dtype=bool)
-        self.backend = resolve_backend(cfg.backend)     # (ccbf_marl.backend)
+        self._backend = resolve_backend(cfg.backend)     # (ccbf_marl.backend)
         # the compiled mirror for the graph, the observations and (for the Unicycle itself) the move
         self._compiled = self.backend.compiled
         self._any_faults, self._can_fail = cfg.faults, cfg.failure_model   # config is frozen: read once
