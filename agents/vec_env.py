@@ -87,7 +87,7 @@ class SwarmVecEnv(VecEnv):
         self._n_robots, self._n_copies = w.n_robots, w.n_envs
         self._shield_mode, self.penalty = shield, penalty
         self.core = ShieldCore(w.barrier, w.dynamics, w.n_robots, w.dt, gamma=gamma, k_L=k_L, mode=shield,
-                               backend=self.backend)
+                               backend=self._backend)
         extra = w.barrier.n_terms * w.barrier.width * (1 + w.neighbours) + 1
         inner = w.observation_space
         self._extra, self._inner_dim = extra, inner.shape[0]
@@ -104,8 +104,8 @@ class SwarmVecEnv(VecEnv):
         self.shield_totals = dict.fromkeys(("slot_steps", "intervened", "cost", "fallback", "delta_u"), 0.0)
 
     def __str__(self) -> str:
-        return (f"SwarmVecEnv<{self.n_copies} × {self.n_robots} robots, shield={self.shield_mode}, "
-                f"backend={self.backend}>")
+        return (f"SwarmVecEnv<{self._n_copies} × {self._n_robots} robots, shield={self._shield_mode}, "
+                f"backend={self._backend}>")
 
     # -- SB3 API -----------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
@@ -135,7 +135,7 @@ class SwarmVecEnv(VecEnv):
             raise RuntimeError("SwarmVecEnv.step_wait() called without step_async(actions) first; call "
                                "step(actions)")
         full, reward, cost, truncated, _ = self._advance(self._actions)
-        n = self.n_robots
+        n = self._n_robots
         dones = np.repeat(truncated, n)
         cost_rows = np.repeat(cost, n)
         # One dict per slot is SB3's contract. Building E·n fresh dicts cost more than the whole physics
@@ -178,7 +178,7 @@ class SwarmVecEnv(VecEnv):
         t = self.shield_totals
         t["slot_steps"] += self.num_envs
         t["intervened"] += int(np.count_nonzero(res.intervened))
-        t["cost"] += float(cost.sum()) * self.n_robots
+        t["cost"] += float(cost.sum()) * self._n_robots
         t["fallback"] += int(np.count_nonzero(is_fallback(res.status)))
         t["delta_u"] += float(res.delta.sum())
         return self._full(), reward, cost, truncated, res
@@ -188,7 +188,7 @@ class SwarmVecEnv(VecEnv):
         generator; the others keep their state. Returns every slot's observation."""
         self._require_started("reset_copies()")
         self.world.reset_envs(which)     # checks the mask
-        self.core.reset_rows(self.world.poses, np.flatnonzero(np.repeat(which, self.n_robots)))
+        self.core.reset_rows(self.world.poses, np.flatnonzero(np.repeat(which, self._n_robots)))
         return self._full()
 
     def _move(self, u: np.ndarray):

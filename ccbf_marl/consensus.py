@@ -111,7 +111,7 @@ class ConsensusFilter:
     def __init__(self, barrier: ConsensusBarrier, k_L: float, dt: float, track_flows: bool = False,
                  backend: str | Backend | None = None) -> None:
         self._backend = resolve_backend(backend)
-        self._compiled = self.backend.compiled   # (read per step)
+        self._compiled = self._backend.compiled   # (read per step)
         self._barrier = barrier
         self._k_L = check_positive("k_L", k_L)
         self._dt = check_positive("dt", dt)
@@ -124,7 +124,7 @@ class ConsensusFilter:
 
     def reset(self, x: States) -> Locals:
         """``y_i(0) = φ_i(x_i(0))``."""
-        self._phi = self.barrier.phi(x)
+        self._phi = self._barrier.phi(x)
         self.y = self._phi.copy()
         self.w = None
         self._history.clear()
@@ -134,14 +134,14 @@ class ConsensusFilter:
                 raise ConfigError(f"failure recovery keeps each robot's net flow per neighbour as a dense "
                                   f"(n, n) array; n={n} exceeds {MAX_TRACKED} (about "
                                   f"{n * n * 8 / 1e9:.1f} GB). Use fewer robots or an env without failures.")
-            self.flows = np.zeros((n, n, self.barrier.n_terms * self.barrier.width))
+            self.flows = np.zeros((n, n, self._barrier.n_terms * self._barrier.width))
         return self.y
 
     def reset_rows(self, x: States, rows) -> None:
         """Restart the robots ``rows`` (e.g. one finished env of a batch) at ``y_i = φ_i(x_i)``."""
         if self.y is None:
             raise RuntimeError("ConsensusFilter.reset_rows before reset(x)")
-        phi = self.barrier.phi(x[rows])
+        phi = self._barrier.phi(x[rows])
         self._phi[rows] = phi
         self.y[rows] = phi
 
@@ -156,7 +156,7 @@ class ConsensusFilter:
         """
         if self.y is None:
             raise RuntimeError("ConsensusFilter.resync before reset(x)")
-        phi = self.barrier.phi(x)
+        phi = self._barrier.phi(x)
         n = phi.shape[0]
         live = np.ones(n, dtype=bool) if live is None else np.asarray(live, dtype=bool)
         flat = phi.reshape(n, -1)
@@ -183,7 +183,7 @@ class ConsensusFilter:
             import ccbf_marl.consensus_kernels as consensus_kernels
 
             w, bad = consensus_kernels.mix(np.ascontiguousarray(self.y.reshape(n, -1)), edges,
-                                           self.k_L * self.dt)
+                                           self._k_L * self._dt)
             if bad < 0:
                 self.w = w.reshape(self.y.shape)
                 return self.w
@@ -193,7 +193,7 @@ class ConsensusFilter:
             if mask.shape != (e.shape[0],):
                 raise ConfigError(f"edge_mask must have shape ({e.shape[0]},), got {mask.shape}")
             e = e[mask]
-        eps = mixing_weights(e, n, self.k_L, self.dt)
+        eps = mixing_weights(e, n, self._k_L, self._dt)
         flat = self.y.reshape(n, -1)
         flow = eps[:, None] * (flat[e[:, 1]] - flat[e[:, 0]])
         self._record(e, flow, -flow)
@@ -233,11 +233,11 @@ class ConsensusFilter:
             a = min(int(age), len(self._history) - 1)
             own = self._history[-1 - a]                                # y(t − a), this robot's own past
             scale = float(np.sin(np.pi / (2 * (2 * a + 1))))
-            eps = scale * mixing_weights(e, n, self.k_L, self.dt)
+            eps = scale * mixing_weights(e, n, self._k_L, self._dt)
             into_i = eps[:, None] * (values[:, 0] - own[e[:, 0]])
             into_j = -into_i
         elif exchange == "naive":
-            eps = mixing_weights(e, n, self.k_L, self.dt)
+            eps = mixing_weights(e, n, self._k_L, self._dt)
             into_i = (eps * ok[:, 0])[:, None] * (values[:, 0] - flat[e[:, 0]])
             into_j = (eps * ok[:, 1])[:, None] * (values[:, 1] - flat[e[:, 1]])
         else:
@@ -275,7 +275,7 @@ class ConsensusFilter:
         if the caller has it (the shield: as its filter computes it, :meth:`SafetyFilter.phi`)."""
         if self.w is None:
             raise RuntimeError("ConsensusFilter.update before mix(edges)")
-        phi_next = self.barrier.phi(x_next) if phi_next is None else phi_next
+        phi_next = self._barrier.phi(x_next) if phi_next is None else phi_next
         self.y = self.w + (phi_next - self._phi)
         self._phi = phi_next
         self.w = None

@@ -146,11 +146,11 @@ class SafetyFilter:
         if solver == "osqp" and not isinstance(dynamics, Unicycle):
             raise ConfigError("solver='osqp' needs box-bounded controls (Unicycle); the single integrator's "
                               "speed disc is handled by solver='auto'.")
-        self.rho = float(np.exp(-self.n * self.gamma * self.dt))
-        if mode == "continuous" and self.n * self.gamma * self.dt >= 1.0:
+        self.rho = float(np.exp(-self.n * self._gamma * self._dt))
+        if mode == "continuous" and self.n * self._gamma * self._dt >= 1.0:
             warnings.warn(
-                f"mode='continuous' with n·γ·dt = {self.n}·{self.gamma}·{self.dt} = "
-                f"{self.n * self.gamma * self.dt:.3g} >= 1: the once-per-step enforcement of eq. (16) does "
+                f"mode='continuous' with n·γ·dt = {self.n}·{self._gamma}·{self._dt} = "
+                f"{self.n * self._gamma * self._dt:.3g} >= 1: the once-per-step enforcement of eq. (16) does "
                 "not keep B(x) >= 0 (docs/design.md §3). Use mode='sampled' or a smaller dt or γ.",
                 GuaranteeWarning, stacklevel=2)
         if mode != "off":
@@ -159,7 +159,7 @@ class SafetyFilter:
         # the compiled fused path (ccbf_marl.kernels) where it applies: a barrier whose own class declares
         # the closed form (a subclass may have changed φ or Φ); backend="numpy" forces the general one
         self._backend = resolve_backend(backend)
-        self._fused = bool(self.backend.compiled and solver != "osqp"
+        self._fused = bool(self._backend.compiled and solver != "osqp"
                            and isinstance(dynamics, Unicycle)
                            and barrier.has_closed_form and hasattr(barrier, "radial_params"))
         self._checked_params: bytes | None = None
@@ -183,15 +183,15 @@ class SafetyFilter:
         own ``phi``. The shield innovates with it, so that the consensus adds exactly the φ⁺ the compiled
         filter predicted for the move the env made."""
         if self._fused:
-            return kernels.radial_phi(x, self.barrier.radial_params)
-        return self.barrier.phi(x)
+            return kernels.radial_phi(x, self._barrier.radial_params)
+        return self._barrier.phi(x)
 
     def set_swarm_size(self, n: int) -> None:
         """Change n (e.g. to the live robots after a failure): the scaling ``n·y`` and ``ρ = e^{−nγdt}``."""
         if int(n) != n or n < 1:
             raise ConfigError(f"swarm size must be an integer >= 1, got {n!r}")
         self.n = int(n)
-        self.rho = float(np.exp(-self.n * self.gamma * self.dt))
+        self.rho = float(np.exp(-self.n * self._gamma * self._dt))
 
     # -- the public call ---------------------------------------------------------------------------
     def __call__(self, x: States, z: Locals, u_nominal: Controls, phi: Locals | None = None,
@@ -210,30 +210,30 @@ class SafetyFilter:
         x, z, u_nom = self._check(x, z, u_nominal)
         held = hold is not None and bool(np.any(hold))
         if self._fused and not held and not self._kernel_stale():   # (a hold is rare: after a fault)
-            phi = self.barrier.phi(x) if phi is None else phi
+            phi = self._barrier.phi(x) if phi is None else phi
             u, status, est, delta, clipped, intervened = kernels.sampled_unicycle_radial(
-                x, z, phi, u_nom, self.n, self.rho, self.dt, self.dynamics.v_max,
-                self.dynamics.w_max, self.barrier.radial_params, mode=kernels.MODE_CODES[self.mode],
-                gamma=self.gamma)
+                x, z, phi, u_nom, self.n, self.rho, self._dt, self._dynamics.v_max,
+                self._dynamics.w_max, self._barrier.radial_params, mode=kernels.MODE_CODES[self._mode],
+                gamma=self._gamma)
             return FilterResult(u, status, intervened, clipped, delta, est)
         rho = np.where(hold, 1.0, self.rho) if held else self.rho
-        gamma = np.where(hold, 0.0, self.gamma) if held else self.gamma
+        gamma = np.where(hold, 0.0, self._gamma) if held else self._gamma
         rows = x.shape[0]
         valid = np.all(np.isfinite(u_nom), axis=1)
-        fallback = self.dynamics.fallback(u_nom)
-        u_c, clipped = self.dynamics.clip(np.where(valid[:, None], u_nom, fallback))
+        fallback = self._dynamics.fallback(u_nom)
+        u_c, clipped = self._dynamics.clip(np.where(valid[:, None], u_nom, fallback))
         clipped &= valid
         failed = np.zeros(rows, dtype=bool)
-        if self.mode == "off":
+        if self._mode == "off":
             u, ok = u_c, np.ones(rows, dtype=bool)
-        elif self.mode == "continuous":
+        elif self._mode == "continuous":
             u, ok, failed = self._continuous(x, z, u_c, gamma)
         else:
-            phi = self.barrier.phi(x) if phi is None else phi
+            phi = self._barrier.phi(x) if phi is None else phi
             u, ok = self._sampled(x, z, u_c, phi, rho)
         bad = ~ok | ~valid
         u = np.where(bad[:, None], fallback, u)
-        if not (np.all(np.isfinite(u)) and not self.dynamics.clip(u)[1].any()):
+        if not (np.all(np.isfinite(u)) and not self._dynamics.clip(u)[1].any()):
             # cannot happen by construction; a bug must not reach the env silently
             raise RuntimeError(f"safety filter produced an invalid action: {u}")
         status = np.full(rows, OK, dtype=np.int8)
@@ -243,7 +243,7 @@ class SafetyFilter:
         status[~valid] = INVALID_NOMINAL
         delta = np.where(valid, np.linalg.norm(u - u_c, axis=1), 0.0)
         intervened = valid & (delta > 0.0)
-        estimate = self.barrier.estimates(z, self.n)
+        estimate = self._barrier.estimates(z, self.n)
         return FilterResult(u, status, intervened, clipped, delta, estimate)
 
     def condition_holds(self, x: States, w: Locals, u: Controls, phi: Locals | None = None,
@@ -251,23 +251,24 @@ class SafetyFilter:
         """The sampled condition of docs/design.md §3, evaluated with the model's one-step map, to the
         rounding of the quantities involved (module docstring); ``rho`` (scalar or ``(n,)``) defaults to
         ``e^{−nγdt}``."""
-        phi = self.barrier.phi(x) if phi is None else phi
+        phi = self._barrier.phi(x) if phi is None else phi
         rho = self.rho if rho is None else rho
-        phi_next = self.barrier.phi(self.dynamics.step(x, u, self.dt))
+        phi_next = self._barrier.phi(self._dynamics.step(x, u, self._dt))
         c = self.n * (w + (phi_next - phi))                 # n·y⁺, as ConsensusFilter.update forms y⁺
-        lhs = self.barrier.outer(c).sum(axis=-1)
-        rhs = rho * self.barrier.outer(self.n * w).sum(axis=-1)
+        lhs = self._barrier.outer(c).sum(axis=-1)
+        rhs = rho * self._barrier.outer(self.n * w).sum(axis=-1)
         spread = self.n * (np.abs(w) + np.abs(phi_next) + np.abs(phi))
-        scale = np.abs(lhs) + np.abs(rhs) + np.sum(np.abs(self.barrier.outer_grad(c)) * spread, axis=(-2, -1))
+        grad = self._barrier.outer_grad(c)
+        scale = np.abs(lhs) + np.abs(rhs) + np.sum(np.abs(grad) * spread, axis=(-2, -1))
         return lhs >= rhs - ROUNDING * scale
 
     def _kernel_matches(self) -> bool:
         """Whether the compiled kernel's φ and Φ for the barrier's ``radial_params`` are the barrier object's
         own ``phi`` and ``outer`` (:func:`ccbf_marl.backend.formulas_match`); remembers the parameters."""
-        params = self.barrier.radial_params
+        params = self._barrier.radial_params
         self._checked_params = np.asarray(params).tobytes()
         self._checked_array = params if is_immutable(params) else None
-        return backend_mod.formulas_match(params, self.barrier.phi, self.barrier.outer)
+        return backend_mod.formulas_match(params, self._barrier.phi, self._barrier.outer)
 
     def _kernel_stale(self) -> bool:
         """True (and the general path from now on, with a warning) if the barrier's parameters changed
@@ -276,7 +277,7 @@ class SafetyFilter:
         The usual case is one identity test: the same immutable array as checked (the built-ins' parameters,
         :func:`~ccbf_marl.validation.immutable`, which ``_Frozen`` refuses to rebind); any other array
         is compared by its bytes (an immutable one with the checked bytes is then trusted by identity)."""
-        params = self.barrier.radial_params
+        params = self._barrier.radial_params
         if params is self._checked_array:
             return False
         if np.asarray(params).tobytes() == self._checked_params:
@@ -285,7 +286,7 @@ class SafetyFilter:
         if self._kernel_matches():
             return False
         self._fused = False
-        warnings.warn(f"{self.barrier!r}: its radial_params changed and the compiled kernel's formulas no "
+        warnings.warn(f"{self._barrier!r}: its radial_params changed and the compiled kernel's formulas no "
                       "longer match its phi and outer; the general filter runs from now on.", CCBFWarning,
                       stacklevel=3)
         return True
@@ -303,10 +304,10 @@ class SafetyFilter:
             x, z, u = as_action_array(x, "x"), as_action_array(z, "z"), as_action_array(u, "u_nominal")
         rows = x.shape[0] if x.ndim == 2 else -1
         if rows < 1:
-            raise ValueError(f"x must have shape (rows, {self.dynamics.state_dim}) with rows >= 1 robots "
+            raise ValueError(f"x must have shape (rows, {self._dynamics.state_dim}) with rows >= 1 robots "
                              f"(one swarm, or several stacked), got {x.shape}")
-        d, c = self.dynamics.state_dim, self.dynamics.control_dim
-        shapes = ((rows, d), (rows, self.barrier.n_terms, self.barrier.width), (rows, c))
+        d, c = self._dynamics.state_dim, self._dynamics.control_dim
+        shapes = ((rows, d), (rows, self._barrier.n_terms, self._barrier.width), (rows, c))
         if (x.shape, z.shape, u.shape) != shapes:   # (one comparison in the usual case; then name it)
             for name, arr, shape in zip(("x", "z", "u_nominal"), (x, z, u), shapes, strict=True):
                 if arr.shape != shape:
@@ -314,20 +315,20 @@ class SafetyFilter:
         return x, z, u
 
     def _continuous(self, x, y, u_c, gamma):
-        a, b = self.barrier.continuous_rows(x, y, gamma, self.n)
-        A = np.einsum("id,idc->ic", a, self.dynamics.g(x))
+        a, b = self._barrier.continuous_rows(x, y, gamma, self.n)
+        A = np.einsum("id,idc->ic", a, self._dynamics.g(x))
         failed = np.zeros(len(x), dtype=bool)
-        if isinstance(self.dynamics, SingleIntegrator):
-            u, ok = project_disc_halfspace(u_c, np.zeros(2), self.dynamics.speed, A, b)
+        if isinstance(self._dynamics, SingleIntegrator):
+            u, ok = project_disc_halfspace(u_c, np.zeros(2), self._dynamics.speed, A, b)
         else:
             # the projections aim a little inside the half-space (relative to the quantities involved), so
             # that their rounding, or OSQP's tolerance, leaves the answer verifiable; the check below is exact
             # to the rounding
-            lo, hi = self.dynamics.control_low, self.dynamics.control_high
+            lo, hi = self._dynamics.control_low, self._dynamics.control_high
             size = np.abs(b) + np.abs(A) @ np.maximum(np.abs(lo), np.abs(hi))
             if self.solver == "osqp":
                 if self._osqp is None or self._osqp.n != len(x):
-                    self._osqp = OSQPBoxHalfspace(len(x), self.dynamics.control_dim, lo, hi)
+                    self._osqp = OSQPBoxHalfspace(len(x), self._dynamics.control_dim, lo, hi)
                 aim = b + 10.0 * self._osqp.eps * (1.0 + size)   # OSQP's accuracy is absolute
                 feasible = np.einsum("ic,ic->i", A, np.where(A > 0, hi, lo)) >= aim
                 u, verified, _ = self._osqp.solve(u_c, A, np.where(feasible, aim, -np.inf))
@@ -339,33 +340,33 @@ class SafetyFilter:
         return u, ok, failed
 
     def _sampled(self, x, w, u_c, phi, rho):
-        radial = self.barrier.sampled_sq_radius(x, w, rho, self.n) if self.barrier.has_closed_form else None
+        radial = self._barrier.sampled_sq_radius(x, w, rho, self.n) if self._barrier.has_closed_form else None
         # The fallback (v = 0 / u = 0) keeps φ exactly, so the condition at it reads Φ(n·w) ≥ ρ·Φ(n·w): it
         # is admissible exactly when the robot's estimate is ≥ 0. The closed forms go through D², whose
         # rounding near B = 0 must not exclude it.
-        zero_ok = self.condition_holds(x, w, self.dynamics.fallback(u_c), phi, rho)
+        zero_ok = self.condition_holds(x, w, self._dynamics.fallback(u_c), phi, rho)
         if radial is None:
             u, ok = self._bisect(x, w, u_c, phi, rho)
-        elif isinstance(self.dynamics, Unicycle):
+        elif isinstance(self._dynamics, Unicycle):
             center, d2 = radial
-            d = self.dynamics.displacement(x, u_c[:, 1], self.dt)
+            d = self._dynamics.displacement(x, u_c[:, 1], self._dt)
             vlo, vhi, ok = line_disc_interval(x[:, :2] - center, d, d2)
-            lo, hi = np.maximum(vlo, 0.0), np.minimum(vhi, self.dynamics.v_max)
+            lo, hi = np.maximum(vlo, 0.0), np.minimum(vhi, self._dynamics.v_max)
             ok &= lo <= hi
             v = np.clip(u_c[:, 0], lo, np.where(ok, hi, lo))
             u = np.stack([np.where(ok, v, 0.0), u_c[:, 1]], axis=1)
         else:
             center, d2 = radial
             with np.errstate(invalid="ignore"):
-                r1 = np.where(d2 >= 0.0, np.sqrt(np.maximum(d2, 0.0)), np.nan) / self.dt
-            c1 = (center - x[:, :2]) / self.dt
-            u, ok = project_two_discs(u_c, np.zeros(2), self.dynamics.speed, c1, r1)
+                r1 = np.where(d2 >= 0.0, np.sqrt(np.maximum(d2, 0.0)), np.nan) / self._dt
+            c1 = (center - x[:, :2]) / self._dt
+            u, ok = project_two_discs(u_c, np.zeros(2), self._dynamics.speed, c1, r1)
             ok &= d2 >= 0.0
             u = np.where(ok[:, None], u, 0.0)
         ok &= np.all(np.isfinite(u), axis=1)
         ok &= self.condition_holds(x, w, np.where(ok[:, None], u, u_c), phi, rho)
         # a candidate that fails verification gets the fallback, admissible exactly when zero_ok
-        u = np.where(ok[:, None], u, self.dynamics.fallback(u_c))
+        u = np.where(ok[:, None], u, self._dynamics.fallback(u_c))
         # a nominal that meets the condition is returned as it is (the closed forms may round a
         # boundary case a few ulps away from it)
         nominal_ok = self.condition_holds(x, w, u_c, phi, rho)
@@ -374,8 +375,8 @@ class SafetyFilter:
 
     def _bisect(self, x, w, u_c, phi, rho):
         """Admissible point nearest the nominal on the segment fallback → nominal (any barrier)."""
-        u0 = self.dynamics.fallback(u_c)
-        if self.dynamics.clip(u0)[1].any():
+        u0 = self._dynamics.fallback(u_c)
+        if self._dynamics.clip(u0)[1].any():
             raise RuntimeError("fallback out of bounds")  # pragma: no cover - by construction
 
         def at(s):

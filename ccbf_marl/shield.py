@@ -142,9 +142,9 @@ class CCBFShield(BaseParallelWrapper):
         mu = noise_margin(n, sigma) if sigma > 0.0 and mode != "off" else 0.0
         hold = 2 * n if (self._channel or self._can_fail) and mode != "off" else None
         self._backend = resolve_backend(getattr(base, "backend", None) if backend is None else backend)
-        self.core = ShieldCore(self.barrier, base.dynamics, n, base.dt, gamma=gamma, k_L=k_L, mode=mode,
+        self.core = ShieldCore(self._barrier, base.dynamics, n, base.dt, gamma=gamma, k_L=k_L, mode=mode,
                                solver=solver, exchange=exchange, track_flows=self._can_fail, hold_steps=hold,
-                               noise_margin=mu, backend=self.backend)
+                               noise_margin=mu, backend=self._backend)
         self._noise_margin = self.core.noise_margin   # 0 where the barrier has no margin to raise (warned)
         self._mode, self._gamma, self._k_L = mode, gamma, k_L
         self.log = ViolationLog(log_all=log_all)
@@ -154,13 +154,13 @@ class CCBFShield(BaseParallelWrapper):
         self.episode = -1
         self._t = 0
         self._pose_epoch = None
-        self._K = self.barrier.n_terms * self.barrier.width
+        self._K = self._barrier.n_terms * self._barrier.width
         self._k = int(base.neighbours)
         extra = self._K * (1 + self._k) + 1
         self._extra = extra
         # what the env offers (protocol: optional members), read once: its own B when it is the same barrier,
         # and its own verdict on the requirement (step)
-        self._env_barrier_value = self.barrier is base.barrier and hasattr(base, "barrier_value")
+        self._env_barrier_value = self._barrier is base.barrier and hasattr(base, "barrier_value")
         self._env_judges = callable(getattr(base, "requirement_met", None))
         # step the env through its array twin when this wrapper sits right on it (_move)
         self._array_step = env is base and callable(getattr(base, "step_array", None))
@@ -257,7 +257,7 @@ class CCBFShield(BaseParallelWrapper):
         self.episode += 1
         self._t = 0
         self._pose_epoch = getattr(self.env.unwrapped, "pose_epoch", None)
-        b = float(self.barrier.value(self.env.unwrapped.poses))
+        b = float(self._barrier.value(self.env.unwrapped.poses))
         est = self.core.estimates
         c = self.core.filter.dynamics.control_dim
         for a, info in infos.items():   # the keys and types of every step's infos (SHIELD_INFO_KEYS)
@@ -275,7 +275,7 @@ class CCBFShield(BaseParallelWrapper):
         res, obs, rewards, terms, truncs, infos, lost, age = self._step_composed(u_nom, base)
         est = self.core.estimates
         # B after the step, computed centrally for logging; the env's own value when it is the same barrier
-        b = float(base.barrier_value() if self._env_barrier_value else self.barrier.value(base.poses))
+        b = float(base.barrier_value() if self._env_barrier_value else self._barrier.value(base.poses))
         live = self.core.live
         if (self._last_failure is not None and self._recovered_at is None and live.any()
                 and est[live].min() >= 0.0):
@@ -301,12 +301,12 @@ class CCBFShield(BaseParallelWrapper):
             fallback, fallback_l = None, self._none_n
         if self.core.gain["capped_now"] and not self._warned_gain:
             self._warned_gain = True
-            g, kdt = self.core.gain, self.k_L * base.dt
+            g, kdt = self.core.gain, self._k_L * base.dt
             warnings.warn(f"CCBFShield step {self._t}: continuous mode runs eq. (16) with eq. (15)'s Euler "
                           f"weights k_L·dt = {kdt:.3g}, but on {g['capped_now']} links that exceeds the cap "
                           "1/(1 + max(deg_i, deg_j)) that keeps the mixing a convex combination; those links "
                           f"mix at the cap (effective k_L down to {g['min_k_L']:.3g} of the stated "
-                          f"{self.k_L:g}). "
+                          f"{self._k_L:g}). "
                           "shield.core.gain counts every step; lower k_L or dt to run the paper's gain "
                           "exactly.", GainWarning, stacklevel=2)
         live_est = est_l if self.core.all_live else est[live].tolist()
@@ -315,7 +315,7 @@ class CCBFShield(BaseParallelWrapper):
                         notable=not_ok or any(intervened_l))
         if self.core.hold_steps is not None:
             self.stats.holds += int(np.count_nonzero(self.core.held))
-        if self.mode != "off" and violated and not self._warned_violation:
+        if self._mode != "off" and violated and not self._warned_violation:
             self._warned_violation = True  # once per episode; every violation step is counted and logged
             dead = not self.core.all_live
             cause = ("robots have failed: if the last ones in range failed, no action restores the "
@@ -323,7 +323,7 @@ class CCBFShield(BaseParallelWrapper):
             warnings.warn(f"CCBFShield step {self._t}: the requirement is broken under the shield "
                           f"(B(x) = {b:.3g}); {cause} (README, Reliability; the log and the episode summary "
                           "count every step).", GuaranteeWarning, stacklevel=2)
-        if not self._warned and self.mode != "off" and not_ok and fallback.any():
+        if not self._warned and self._mode != "off" and not_ok and fallback.any():
             self._warned = True  # once per episode; every event is counted in the summary and the log
             names = [self._agents[i] for i in np.flatnonzero(fallback)[:10]]
             warnings.warn(f"CCBFShield step {self._t}: no admissible action for {names} "
@@ -362,7 +362,7 @@ class CCBFShield(BaseParallelWrapper):
         live = self.core.live
         met = getattr(base, "requirement_met", None)
         outside = (not met()) if callable(met) else bool(live.any() and est[live].min() < 0.0)
-        if self.mode != "off" and outside:
+        if self._mode != "off" and outside:
             warnings.warn(f"CCBFShield step {self._t + 1}: the poses assigned from outside the dynamics are "
                           "outside the safe set (the requirement is broken); the consensus was "
                           "re-synchronised but no action can undo a teleport. Assign safe poses, or start "

@@ -108,7 +108,7 @@ class ShieldCore:
                  exchange: str = "handshake", track_flows: bool = False, hold_steps: int | None = None,
                  noise_margin: float = 0.0, backend: str | Backend | None = None) -> None:
         self._backend = resolve_backend(backend)
-        self._compiled = self.backend.compiled   # (read per step)
+        self._compiled = self._backend.compiled   # (read per step)
         if not (noise_margin >= 0.0 and np.isfinite(noise_margin)):
             raise ConfigError(f"noise_margin (the margin for the message noise, shield_core.noise_margin) "
                               f"must be a finite number >= 0, got {noise_margin!r}: lower message_noise")
@@ -133,9 +133,9 @@ class ShieldCore:
         self._noise_margin = float(noise_margin)
         self.hold_steps = None if hold_steps is None else int(hold_steps)
         self.filter = SafetyFilter(barrier, dynamics, n_robots, gamma=gamma, dt=dt, mode=mode, solver=solver,
-                                   backend=self.backend)
+                                   backend=self._backend)
         self.consensus = ConsensusFilter(barrier, k_L=k_L, dt=dt, track_flows=track_flows,
-                                         backend=self.backend)
+                                         backend=self._backend)
         self.n = self._n0 = n_robots
         self._mode = mode
         # bounds of the observation fields (features, field_bounds): the barrier's box for y (or ±OBS_CLIP);
@@ -190,10 +190,10 @@ class ShieldCore:
     def reset_rows(self, x: States, rows) -> None:
         """Restart the robots ``rows`` (one finished swarm of a batch) at ``y_i = φ_i(x_i)``."""
         self.consensus.reset_rows(np.asarray(x, dtype=float), rows)
-        self._check_start(self.barrier.estimates(self.consensus.y[rows], self.n))
+        self._check_start(self._barrier.estimates(self.consensus.y[rows], self.n))
 
     def _check_start(self, est: FloatArray) -> None:
-        if self.mode != "off" and est.min() < 0.0:
+        if self._mode != "off" and est.min() < 0.0:
             where = np.flatnonzero(est < 0.0)
             warnings.warn(
                 f"the swarm starts outside B₊: robots {where.tolist()[:10]} have estimates Φ(n·y_i(0)) < 0 "
@@ -214,9 +214,9 @@ class ShieldCore:
             values, ok, age = delivery
             w = self.consensus.mix_received(edges, values, ok, self.exchange, age)
         self.t += 1
-        if self.mode == "continuous":
+        if self._mode == "continuous":
             self._weight_cap(edges, edge_mask)
-        z = self.consensus.y if self.mode == "continuous" else w
+        z = self.consensus.y if self._mode == "continuous" else w
         hold = None
         if self.hold_steps is not None:
             hold = self._hold(edges, edge_mask, delivery, z)
@@ -261,7 +261,7 @@ class ShieldCore:
         src = np.concatenate([e[ok[:, 0], 1], e[ok[:, 1], 0]])
         heard = self.hold_until.copy()            # (not sent_now's: that one stays as it was sent)
         np.maximum.at(heard, into, sent_until[src])
-        negative = self.live & (self.barrier.estimates(z, self.n) < 0.0)
+        negative = self.live & (self._barrier.estimates(z, self.n) < 0.0)
         heard[negative] = np.maximum(heard[negative], self.t + self.hold_steps * (1 + age))
         self._age = age
         self.hold_until = heard
@@ -388,4 +388,4 @@ class ShieldCore:
     @property
     def estimates(self) -> FloatArray:
         """``(n,)`` each robot's estimate ``Σ_m Φ_m(n·y_im)`` of B at the current instant."""
-        return self.barrier.estimates(self.consensus.y, self.n)
+        return self._barrier.estimates(self.consensus.y, self.n)

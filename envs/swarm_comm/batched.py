@@ -54,24 +54,24 @@ class BatchedSwarmComm:
             raise ValueError("BatchedSwarmComm simulates fault-free copies only; link drops, delays, noise "
                              "and failures are modelled by the dict env (swarm_comm_v0.parallel_env)")
         self._n_envs, self._n_robots = n_envs, cfg.n_robots
-        self.rows = self.n_envs * self.n_robots
+        self.rows = self._n_envs * self._n_robots
         self._dt, self._neighbours, self.max_cycles = cfg.dt, cfg.neighbours, cfg.max_cycles
         self._dynamics, self._barrier = make_dynamics(cfg), make_barrier(cfg)
         # immutable (ccbf_marl.validation.immutable): the compiled step reads its own copy (advance_params)
         self.base_station = immutable(np.array(cfg.base_station, dtype=np.float64))
         self.goal = immutable(np.array(cfg.goal, dtype=np.float64))
-        low, high = _float32_inside(self.dynamics.control_low, self.dynamics.control_high)
+        low, high = _float32_inside(self._dynamics.control_low, self._dynamics.control_high)
         self.action_space = spaces.Box(low, high, dtype=np.float32)
         self.observation_space = obs_mod.observation_space(cfg.neighbours, cfg.obs_clip)
-        self._effort_scale = self.dynamics.control_high.copy()
+        self._effort_scale = self._dynamics.control_high.copy()
         if cfg.dynamics == "single_integrator":
             self._effort_scale[:] = cfg.speed
         self.np_random, _ = seeding.np_random(None)
         self.poses: States = np.zeros((self.rows, 3))
-        self.t = np.zeros(self.n_envs, dtype=np.int64)
+        self.t = np.zeros(self._n_envs, dtype=np.int64)
         self._backend = resolve_backend(cfg.backend)     # (ccbf_marl.backend)
         # the compiled mirror for the graph, the observations and (for the Unicycle itself) the move
-        self._compiled = self.backend.compiled
+        self._compiled = self._backend.compiled
         self._frozen = np.zeros(self.rows, dtype=bool)   # no failures in the batch: nobody is frozen
         self._advance_params = world_kernels.advance_params(cfg, self.goal, self.base_station)
         self.render_mode = None  # SB3 asks; the batch does not render (use the dict env for that)
@@ -93,28 +93,29 @@ class BatchedSwarmComm:
         Returns ``(E·n, D)`` observations."""
         if seed is not None:
             self.np_random, _ = seeding.np_random(check_int("seed", seed, 0))
-        return self.reset_envs(np.ones(self.n_envs, dtype=bool))
+        return self.reset_envs(np.ones(self._n_envs, dtype=bool))
 
     def reset_envs(self, which: np.ndarray) -> np.ndarray:
         """Restart the copies where ``which`` (``(E,)`` bool) is True; returns all observations. Before the
         first :meth:`reset` (or :meth:`set_poses`) every copy must restart: the others have no state."""
         mask = np.asarray(which)
-        if mask.shape != (self.n_envs,) or mask.dtype != np.bool_:
-            raise ValueError(f"which must be a ({self.n_envs},) bool mask of the copies to restart, got "
+        if mask.shape != (self._n_envs,) or mask.dtype != np.bool_:
+            raise ValueError(f"which must be a ({self._n_envs},) bool mask of the copies to restart, got "
                              f"{mask.dtype} of shape {mask.shape}")
         which = mask
         if not self.started and not which.all():
             raise RuntimeError("BatchedSwarmComm.reset_envs() called before reset() with copies "
                                f"{np.flatnonzero(~which).tolist()} left out, which have no state yet; call "
                                "reset() (or set_poses()) first")
+        n = self._n_robots
         for e in np.flatnonzero(which):
-            self.poses[e * self.n_robots:(e + 1) * self.n_robots] = sample_start(self.np_random, self.config)
+            self.poses[e * n:(e + 1) * n] = sample_start(self.np_random, self._config)
         self.t[which] = 0
         self._update()
-        rows = np.repeat(which, self.n_robots)
+        rows = np.repeat(which, self._n_robots)
         if not hasattr(self, "_reached"):
             self._reached = np.zeros(self.rows, dtype=bool)
-        self._reached[rows] = (self._d_goal <= self.config.goal_radius)[rows]
+        self._reached[rows] = (self._d_goal <= self._config.goal_radius)[rows]
         self.started = True
         return self._observations()
 
@@ -126,23 +127,23 @@ class BatchedSwarmComm:
             raise ValueError(f"poses must be a finite ({self.rows}, 3) array, got shape {p.shape}")
         self.poses = p
         self._update()
-        self._reached = self._d_goal <= self.config.goal_radius
+        self._reached = self._d_goal <= self._config.goal_radius
         self.started = True
         return self._observations()
 
     def _update(self, terms: tuple | None = None) -> None:
         """Recompute what depends on the poses; ``terms`` (in the order of :func:`pose_terms`) when the
         compiled step already has them."""
-        p, cfg = self.poses, self.config
+        p, cfg = self.poses, self._config
         t = pose_terms(p, self.goal, self.base_station, cfg) if terms is None else terms
         self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = t
-        self._nb = k_nearest_batched(p[:, :2].reshape(self.n_envs, self.n_robots, 2), cfg.neighbours,
+        self._nb = k_nearest_batched(p[:, :2].reshape(self._n_envs, self._n_robots, 2), cfg.neighbours,
                                      cfg.neighbour_range, compiled=self._compiled)
         self._edges = None
 
     def _observations(self, out: np.ndarray | None = None) -> np.ndarray:
         return obs_mod.observe_all(self.poses, self._cos_sin, self.goal, self.base_station, self._link,
-                                   self._nb, self.config.obs_clip, out=out, compiled=self._compiled)
+                                   self._nb, self._config.obs_clip, out=out, compiled=self._compiled)
 
     def observe(self, extra: int = 0) -> np.ndarray:
         """``(E·n, D + extra)`` float32: the current observations in the first ``D`` columns, ``extra``
@@ -156,15 +157,15 @@ class BatchedSwarmComm:
         """Undirected edges of all copies, indices into the stacked rows (copies never connect)."""
         self._require_started("communication_edges()")
         if self._edges is None:
-            edges = edges_from_slots_batched(self._nb.slots, self._nb.mask, self.n_robots,
+            edges = edges_from_slots_batched(self._nb.slots, self._nb.mask, self._n_robots,
                                              compiled=self._compiled)
-            if self.config.graph == "knn_connected":  # per copy (copies never connect)
-                n = self.n_robots
+            if self._config.graph == "knn_connected":  # per copy (copies never connect)
+                n = self._n_robots
                 parts = []
-                for e in range(self.n_envs):
+                for e in range(self._n_envs):
                     sel = edges[(edges[:, 0] >= e * n) & (edges[:, 0] < (e + 1) * n)] - e * n
                     parts.append(connect_components(self.poses[e * n:(e + 1) * n, :2], sel,
-                                                    self.config.neighbour_range) + e * n)
+                                                    self._config.neighbour_range) + e * n)
                 edges = np.vstack(parts).astype(np.intp)
             self._edges = edges
         return self._edges
@@ -182,15 +183,15 @@ class BatchedSwarmComm:
     def barrier_values(self) -> FloatArray:
         """``(E,)`` the true B of every copy."""
         self._require_started("barrier_values()")
-        return self.barrier.swarm_values(self.poses, self.n_envs)
+        return self._barrier.swarm_values(self.poses, self._n_envs)
 
     def requirement_met(self) -> np.ndarray:
         """``(E,)`` the swarm requirement per copy (the env's cost is ``1 − met``)."""
         self._require_started("requirement_met()")
-        if self.config.comm_model == "disk":
-            return self._in_range.reshape(self.n_envs, -1).any(axis=1)
-        log_fail = np.log1p(-self._link).reshape(self.n_envs, -1).sum(axis=1)
-        return -np.expm1(log_fail) >= self.config.min_success
+        if self._config.comm_model == "disk":
+            return self._in_range.reshape(self._n_envs, -1).any(axis=1)
+        log_fail = np.log1p(-self._link).reshape(self._n_envs, -1).sum(axis=1)
+        return -np.expm1(log_fail) >= self._config.min_success
 
     # -- step ------------------------------------------------------------------------------------------
     def step(self, actions: np.ndarray, observe: bool = True
@@ -210,22 +211,22 @@ class BatchedSwarmComm:
         u = as_action_array(actions, "actions")
         if u.shape != (self.rows, 2):
             raise ValueError(f"actions must have shape ({self.rows}, 2), got {u.shape} (one row per robot: "
-                             f"row e·{self.n_robots} + i is robot i of copy e, {self.n_envs} copies)")
+                             f"row e·{self._n_robots} + i is robot i of copy e, {self._n_envs} copies)")
         if not np.isfinite(u).all():
             bad = int(np.flatnonzero(~np.isfinite(u).all(axis=1))[0])
-            raise ValueError(f"action of row {bad} (env {bad // self.n_robots}, robot "
-                             f"{bad % self.n_robots}) is not finite: {u[bad].tolist()}")
-        cfg = self.config
-        if self._compiled and type(self.dynamics) is Unicycle:
+            raise ValueError(f"action of row {bad} (env {bad // self._n_robots}, robot "
+                             f"{bad % self._n_robots}) is not finite: {u[bad].tolist()}")
+        cfg = self._config
+        if self._compiled and type(self._dynamics) is Unicycle:
             # the compiled mirror of dynamics.step + rewards.total (world_kernels), in one pass
             self.poses, terms, r, clipped = world_kernels.advance(self.poses, u, self._frozen, cfg,
                                                                   self._advance_params, self._d_goal,
                                                                   self._reached)
             self._update(terms)
         else:
-            u, clipped = self.dynamics.clip(u)
+            u, clipped = self._dynamics.clip(u)
             d_prev = self._d_goal
-            self.poses = self.dynamics.step(self.poses, u, self.dt)
+            self.poses = self._dynamics.step(self.poses, u, self._dt)
             self._update()
             r, self._reached = rew_mod.total(d_prev, self._d_goal, self._reached, u, self._effort_scale, cfg)
         self.t += 1

@@ -295,19 +295,19 @@ class SwarmCommEnv(ParallelEnv):
         self.possible_agents = [f"robot_{i}" for i in range(cfg.n_robots)]
         self.agents: list[str] = []
         self._agent_set = frozenset(self.possible_agents)
-        low, high = _float32_inside(self.dynamics.control_low, self.dynamics.control_high)
+        low, high = _float32_inside(self._dynamics.control_low, self._dynamics.control_high)
         self.action_spaces = {a: spaces.Box(low, high, dtype=np.float32) for a in self.possible_agents}
         space = obs_mod.observation_space(cfg.neighbours, cfg.obs_clip, failed_flag=cfg.failure_model)
         self.observation_spaces = {a: space for a in self.possible_agents}
         self.faults = Faults(cfg)
         self.state_space = obs_mod.state_space(cfg.n_robots, cfg.obs_clip)
-        self._effort_scale = self.dynamics.control_high.copy()
+        self._effort_scale = self._dynamics.control_high.copy()
         self._box = cfg.dynamics == "unicycle"
-        self._low, self._high = self.dynamics.control_low, self.dynamics.control_high
+        self._low, self._high = self._dynamics.control_low, self._dynamics.control_high
         self._no_clip = np.zeros(cfg.n_robots, dtype=bool)
         self._backend = resolve_backend(cfg.backend)     # (ccbf_marl.backend)
         # the compiled mirror for the graph, the observations and (for the Unicycle itself) the move
-        self._compiled = self.backend.compiled
+        self._compiled = self._backend.compiled
         self._any_faults, self._can_fail = cfg.faults, cfg.failure_model   # config is frozen: read once
         self._advance_params = world_kernels.advance_params(cfg, self.goal, self.base_station)
         if cfg.dynamics == "single_integrator":
@@ -368,9 +368,9 @@ class SwarmCommEnv(ParallelEnv):
 
     def _check_poses(self, value: Any, name: str) -> np.ndarray:
         p = np.array(as_action_array(value, name), dtype=np.float64)    # real numbers only, a fresh copy
-        if p.shape != (self.n_robots, 3) or not np.all(np.isfinite(p)):
-            bad = "" if p.shape != (self.n_robots, 3) else " with non-finite entries"
-            raise ValueError(f"{name} must be a finite ({self.n_robots}, 3) array of [x, y, θ], got shape "
+        if p.shape != (self._n_robots, 3) or not np.all(np.isfinite(p)):
+            bad = "" if p.shape != (self._n_robots, 3) else " with non-finite entries"
+            raise ValueError(f"{name} must be a finite ({self._n_robots}, 3) array of [x, y, θ], got shape "
                              f"{p.shape}{bad}")
         return p
 
@@ -385,17 +385,17 @@ class SwarmCommEnv(ParallelEnv):
     @property
     def can_fail(self) -> bool:
         """Whether robots can fail in this configuration (the shield then tracks flows to recover)."""
-        return self.config.failure_model
+        return self._config.failure_model
 
     @property
     def imperfect_channel(self) -> bool:
         """Whether messages can be lost, delayed or noisy (the shield then exchanges via ``deliver``)."""
-        return self.config.faults
+        return self._config.faults
 
     @property
     def message_noise(self) -> float:
         """The standard deviation of the noise on every received value (the shield sizes a margin for it)."""
-        return self.config.message_noise
+        return self._config.message_noise
 
     @property
     def failed(self) -> np.ndarray:
@@ -405,7 +405,7 @@ class SwarmCommEnv(ParallelEnv):
     def link_status(self) -> np.ndarray:
         """``(E, 2)`` bool for ``communication_edges()``: ``[:, 0]`` robot i hears j this step, ``[:, 1]``
         j hears i (all True without link drops)."""
-        if not self.config.faults:
+        if not self._config.faults:
             return np.ones((len(self.communication_edges()), 2), dtype=bool)
         return self.faults.link_ok
 
@@ -429,15 +429,15 @@ class SwarmCommEnv(ParallelEnv):
         edges = edges_from_slots(self._nb.slots, self._nb.mask, compiled=self._compiled)
         failed = self.faults.failed
         if not (self._can_fail and failed.any()):
-            if self.config.graph == "knn_connected":
-                edges = connect_components(self._poses[:, :2], edges, self.config.neighbour_range)
+            if self._config.graph == "knn_connected":
+                edges = connect_components(self._poses[:, :2], edges, self._config.neighbour_range)
             return edges
         edges = self.faults.live_edges(edges)            # a failed robot does not communicate
-        if self.config.graph == "knn_connected":         # reconnect the live robots among themselves
+        if self._config.graph == "knn_connected":         # reconnect the live robots among themselves
             live = np.flatnonzero(~failed)
-            index = np.full(self.n_robots, -1, dtype=np.intp)
+            index = np.full(self._n_robots, -1, dtype=np.intp)
             index[live] = np.arange(live.size)
-            sub = connect_components(self._poses[live, :2], index[edges], self.config.neighbour_range)
+            sub = connect_components(self._poses[live, :2], index[edges], self._config.neighbour_range)
             edges = live[sub]                             # (live is sorted: i < j and the order are kept)
         return edges
 
@@ -455,7 +455,7 @@ class SwarmCommEnv(ParallelEnv):
     def _update(self, terms: tuple | None = None) -> None:
         """Recompute everything that depends on the poses (once per reset/step); ``terms`` (in the order
         of :func:`~envs.swarm_comm.world.pose_terms`) when the compiled step already computed them."""
-        p, cfg = self._poses, self.config
+        p, cfg = self._poses, self._config
         p.setflags(write=False)   # (nothing writes poses in place; then the view `poses` cannot be flipped)
         t = pose_terms(p, self.goal, self.base_station, cfg) if terms is None else terms
         self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = t
@@ -467,17 +467,17 @@ class SwarmCommEnv(ParallelEnv):
             self._edges = self._graph_edges()
             self.faults.sample_links(len(self._edges), self.np_random)
         if not (self._can_fail and self.faults.failed.any()):
-            self._b = self.barrier.value_from_sq(self._sq_base)   # = barrier.value(p), from terms at hand
+            self._b = self._barrier.value_from_sq(self._sq_base)   # = barrier.value(p), from terms at hand
             self._met = requirement_met(self._in_range, self._link, cfg)
         else:  # the requirement counts the live robots only
             live = ~self.faults.failed
-            self._b = self.barrier.value(p[live]) if live.any() else -np.inf
+            self._b = self._barrier.value(p[live]) if live.any() else -np.inf
             self._met = requirement_met(self._in_range[live], self._link[live], cfg)
         self._cost = 0.0 if self._met else 1.0
 
     def _observation_array(self) -> np.ndarray:
         o = obs_mod.observe_all(self._poses, self._cos_sin, self.goal, self.base_station, self._link,
-                                self._nb, self.config.obs_clip, compiled=self._compiled)
+                                self._nb, self._config.obs_clip, compiled=self._compiled)
         if self._can_fail:
             o = np.concatenate([o, self.faults.failed[:, None].astype(np.float32)], axis=1)
         self.observation_array = o
@@ -487,7 +487,7 @@ class SwarmCommEnv(ParallelEnv):
         return dict(zip(self.agents, self._observation_array(), strict=True))
 
     def _infos(self, clipped: list[bool]) -> dict[str, dict[str, Any]]:
-        cost, goal = self._cost, self.config.goal_radius
+        cost, goal = self._cost, self._config.goal_radius
         failed = self.faults.failed.tolist()
         # (at_goal compared per agent as the dicts are built: cheaper than a numpy comparison at these sizes)
         return {a: {"cost": cost, "failed": f, "in_range": r, "link_probability": lp,
@@ -501,12 +501,12 @@ class SwarmCommEnv(ParallelEnv):
             unknown = sorted(str(k) for k in actions if k not in self._live)
             if unknown:
                 raise ValueError(f"{ENV_NAME}: actions for unknown or finished agent(s) {unknown}; "
-                                 f"live agents are robot_0 … robot_{self.n_robots - 1}")
+                                 f"live agents are robot_0 … robot_{self._n_robots - 1}")
             missing = [a for a in self.agents if a not in actions]
             raise ValueError(f"{ENV_NAME}: no action for live agent(s) {missing}; every live agent must act")
         try:  # fast path: one conversion of all rows (float32 → float64 is exact), real numbers only
             u = as_action_array([actions[a] for a in self.agents], f"{ENV_NAME}: actions",
-                                (self.n_robots, 2))
+                                (self._n_robots, 2))
         except ValueError as err:
             for a in self.agents:  # name the first robot whose action is bad
                 as_action_array(actions[a], f"{ENV_NAME}: action of {a}", (2,))
@@ -519,7 +519,7 @@ class SwarmCommEnv(ParallelEnv):
         """``dynamics.clip``; for the unicycle's box an in-bounds batch skips it (same result, faster)."""
         if self._box and (u >= self._low).all() and (u <= self._high).all():
             return u, self._no_clip
-        return self.dynamics.clip(u)
+        return self._dynamics.clip(u)
 
     # -- PettingZoo API ----------------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None
@@ -536,13 +536,13 @@ class SwarmCommEnv(ParallelEnv):
         self.num_moves = 0
         self.clip_count = 0
         self.pose_epoch += 1
-        self._poses = sample_start(self.np_random, self.config)
+        self._poses = sample_start(self.np_random, self._config)
         if start is not None:
             self._poses = start
         self.faults.reset(self.np_random)
         self._update()
-        self._reached = self._d_goal <= self.config.goal_radius
-        return self._observations(), self._infos([False] * self.n_robots)
+        self._reached = self._d_goal <= self._config.goal_radius
+        return self._observations(), self._infos([False] * self._n_robots)
 
     def step(self, actions: dict[str, Any]):
         """Advance all robots one period ``dt``; returns the PettingZoo 5-tuple of dicts."""
@@ -562,8 +562,8 @@ class SwarmCommEnv(ParallelEnv):
         """
         self._check_running()
         u = as_action_array(actions, _STEP_ARRAY_ACTIONS)
-        if u.shape != (self.n_robots, 2):
-            raise ValueError(f"{ENV_NAME}: step_array needs actions of shape ({self.n_robots}, 2), got "
+        if u.shape != (self._n_robots, 2):
+            raise ValueError(f"{ENV_NAME}: step_array needs actions of shape ({self._n_robots}, 2), got "
                              f"{u.shape}")
         self._require_finite(u)
         return self._step(u)
@@ -580,10 +580,10 @@ class SwarmCommEnv(ParallelEnv):
 
     def _step(self, u: np.ndarray):
         """The step on validated ``(n, 2)`` actions; observations as the ``(n, D)`` array."""
-        cfg = self.config
+        cfg = self._config
         if self._can_fail:
             self.faults.fail(self.num_moves, self.np_random)
-        if self._compiled and type(self.dynamics) is Unicycle:
+        if self._compiled and type(self._dynamics) is Unicycle:
             # the compiled mirror of dynamics.step + rewards.total (world_kernels), in one pass
             self._poses, terms, r, clipped = world_kernels.advance(self._poses, u, self.faults.failed, cfg,
                                                                   self._advance_params, self._d_goal,
@@ -594,7 +594,7 @@ class SwarmCommEnv(ParallelEnv):
             d_prev = self._d_goal
             if self.faults.failed.any():                 # a failed robot stops moving
                 u = np.where(self.faults.failed[:, None], 0.0, u)
-            self._poses = self.dynamics.step(self._poses, u, self.dt)
+            self._poses = self._dynamics.step(self._poses, u, self._dt)
             self._update()
             r, self._reached = rew_mod.total(d_prev, self._d_goal, self._reached, u, self._effort_scale, cfg)
         clipped = clipped.tolist()
@@ -619,7 +619,7 @@ class SwarmCommEnv(ParallelEnv):
     def state(self) -> np.ndarray:
         """The global state (``state_space``), for centralised critics."""
         return obs_mod.global_state(self.poses, self._cos_sin, self.goal, self.base_station,
-                                    self.config.obs_clip)
+                                    self._config.obs_clip)
 
     def render(self) -> np.ndarray | None:
         """A frame: ``(H, W, 3)`` uint8 for ``rgb_array``; draws a window and returns None for ``human``;
@@ -629,8 +629,8 @@ class SwarmCommEnv(ParallelEnv):
         if self._renderer is None:
             from envs.swarm_comm.render import SwarmRenderer
 
-            self._renderer = SwarmRenderer(self.render_mode, self.base_station, self.comm_radius,
-                                           self.goal, self.config.goal_radius,
+            self._renderer = SwarmRenderer(self.render_mode, self.base_station, self._comm_radius,
+                                           self.goal, self._config.goal_radius,
                                            fps=self.metadata["render_fps"])
         return self._renderer.draw(self._poses, self.communication_edges(), self._in_range,
                                    self.num_moves)
