@@ -36,6 +36,7 @@ _F64 = np.dtype(np.float64)
 # the native-order real dtypes of at most 8 bytes (the fast path's set test; anything else, e.g. a
 # big-endian '>f8' or a long double, takes the general path, which accepts it too where it is real)
 _FAST_DTYPES = frozenset(np.dtype(c) for c in "bhilqpBHILQPefd")
+_FAST_TYPES = frozenset({np.ndarray} | {d.type for d in _FAST_DTYPES})   # plain arrays and numpy scalars
 
 
 def is_real_scalar(x: Any) -> bool:
@@ -116,11 +117,11 @@ def _from_ndarray(a: np.ndarray, name: str, shown: Any) -> np.ndarray:
 
 
 def _from_rows(rows: list | tuple) -> np.ndarray | None:
-    """The fast path for a list of numpy arrays/scalars of real dtypes; None where it does not apply."""
-    try:
-        dtypes = set(map(_DTYPE, rows))
-    except (AttributeError, TypeError):  # some row is not a numpy array or scalar
+    """The fast path for a list of plain numpy arrays/scalars of real dtypes; None where it does not apply
+    (a subclass such as a masked array takes the slow path, which looks at it: its mask would be dropped)."""
+    if not set(map(type, rows)) <= _FAST_TYPES:
         return None
+    dtypes = set(map(_DTYPE, rows))
     if not dtypes or not dtypes <= _FAST_DTYPES:
         return None
     try:
@@ -139,17 +140,24 @@ def _slow(value: Any, name: str) -> np.ndarray:
         raise ValueError(f"{name} must be a rectangular (non-ragged) array of {EXPECTED}, got "
                          f"{_show(value)} ({err})") from None
     if a.dtype.kind in REAL_KINDS and isinstance(value, list | tuple):
-        _refuse_hidden_bools(value, name, value, ())   # numpy promoted any bool among the numbers
+        _refuse_hidden(value, name, value, ())   # numpy promoted any bool, and dropped any mask, inside
     return _from_ndarray(a, name, value)
 
 
-def _refuse_hidden_bools(seq: list | tuple, name: str, shown: Any, index: tuple[int, ...]) -> None:
+def _refuse_hidden(seq: list | tuple, name: str, shown: Any, index: tuple[int, ...]) -> None:
+    """Refuse what the conversion of a nested list hid: a bool among the numbers (Python, numpy, or an array
+    of any library, e.g. a torch bool tensor), and a masked array's masked entries."""
     for i, x in enumerate(seq):
         at = (*index, i)
-        if isinstance(x, bool | np.bool_) or (isinstance(x, np.ndarray) and x.dtype.kind == "b"):
-            raise _refused(name, f"{_show(x)} ({type(x).__name__}) at index {at} of {_show(shown)}")
         if isinstance(x, list | tuple):
-            _refuse_hidden_bools(x, name, shown, at)
+            _refuse_hidden(x, name, shown, at)
+            continue
+        if isinstance(x, np.ma.MaskedArray) and np.ma.is_masked(x):
+            raise ValueError(f"{name} must not have masked entries (the mask would be dropped), got "
+                             f"{_show(x)} at index {at} of {_show(shown)}")
+        array_like = isinstance(x, np.ndarray) or hasattr(x, "__array__")
+        if isinstance(x, bool | np.bool_) or (array_like and np.asarray(x).dtype.kind == "b"):
+            raise _refused(name, f"{_show(x)} ({type(x).__name__}) at index {at} of {_show(shown)}")
 
 
 def _from_objects(a: np.ndarray, name: str, shown: Any) -> np.ndarray:

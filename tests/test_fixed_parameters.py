@@ -55,3 +55,30 @@ def test_the_step_keeps_the_built_dt(backend):
     shield.step({a: np.array([0.1, 0.0]) for a in shield.agents})
     moved = np.hypot(*(np.array(env.poses) - before)[:, :2].T)
     np.testing.assert_allclose(moved, 0.1 * 0.05, rtol=1e-9)   # v·dt of the built dt, every robot
+
+
+@pytest.mark.parametrize("when", ["reset", "step", "set_poses", "reset_envs", "unpickled"])
+def test_the_batched_poses_are_a_read_only_view(when):
+    """Writing into ``world.poses`` was accepted and recomputed nothing: the graph, the requirement and a
+    ShieldCore's consensus went stale (the next decisions were taken on estimates of the old poses). Now the
+    view refuses writes and a flipped flag; ``set_poses`` places the robots."""
+    import pickle
+
+    world = BatchedSwarmComm(2, n_robots=4)
+    world.reset(seed=0)
+    if when == "step":
+        world.step(np.tile([0.05, 0.1], (world.rows, 1)))
+    elif when == "set_poses":
+        world.set_poses(np.asarray(world.poses) + 0.01)
+    elif when == "reset_envs":
+        world.reset_envs(np.array([True, False]))
+    elif when == "unpickled":
+        world = pickle.loads(pickle.dumps(world))
+    before = np.array(world.poses)
+    with pytest.raises(ValueError, match="WRITEABLE"):
+        world.poses.flags.writeable = True
+    with pytest.raises(ValueError, match="read-only"):
+        world.poses[0, 0] = 5.0
+    with pytest.raises(AttributeError, match=r"read-only: set_poses\(poses\) places the robots"):
+        world.poses = before + 1.0
+    np.testing.assert_array_equal(world.poses, before)

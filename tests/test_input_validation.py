@@ -130,6 +130,33 @@ def test_env_step_refuses_non_real_actions_naming_the_robot(value):
     assert env.num_moves == 0
 
 
+def _hidden_in_rows():
+    """Rows that the stacked fast path used to take as numbers: a masked row (its mask dropped) and bool
+    rows of another library (torch), which numpy's stacking turns into 1.0/0.0."""
+    torch = pytest.importorskip("torch")
+    return {"masked": (np.ma.masked_array([0.05, 0.1], mask=[True, False]), "must not have masked entries"),
+            "torch-bool": (torch.tensor([True, False]), "must be numeric"),
+            "torch-bool-scalar": ([torch.tensor(True), 0.1], "must be numeric")}
+
+
+@pytest.mark.parametrize("which", ["masked", "torch-bool", "torch-bool-scalar"])
+@pytest.mark.parametrize("shielded", [False, True])
+def test_a_bad_row_among_good_ones_is_refused_naming_the_robot(which, shielded):
+    from ccbf_marl import CCBFShield
+
+    value, why = _hidden_in_rows()[which]
+    env = swarm_comm_v0.parallel_env(n_robots=3)
+    env = CCBFShield(env) if shielded else env
+    env.reset(seed=0)
+    p0 = np.array(env.unwrapped.poses)
+    name = "CCBFShield" if shielded else "swarm_comm_v0"
+    with pytest.raises(ValueError, match=rf"{name}: action of robot_1 {why}"):
+        env.step({a: np.array([0.05, 0.1]) for a in env.agents} | {"robot_1": value})
+    np.testing.assert_array_equal(env.unwrapped.poses, p0)
+    with pytest.raises(ValueError, match=why):           # and the validator on the stacked rows
+        as_action_array([np.array([0.05, 0.1]), value], "u")
+
+
 @pytest.mark.parametrize("name", ["object-None", "str-array", "complex", "bool-array", "object-str"])
 def test_env_step_array_refuses_non_real_actions(name):
     env = _env()

@@ -67,7 +67,8 @@ class BatchedSwarmComm:
         if cfg.dynamics == "single_integrator":
             self._effort_scale[:] = cfg.speed
         self.np_random, _ = seeding.np_random(None)
-        self.poses: States = np.zeros((self.rows, 3))
+        self._poses: States = np.zeros((self.rows, 3))
+        self._poses_view: States | None = None
         self.t = np.zeros(self._n_envs, dtype=np.int64)
         self._backend = resolve_backend(cfg.backend)     # (ccbf_marl.backend)
         # the compiled mirror for the graph, the observations and (for the Unicycle itself) the move
@@ -77,10 +78,28 @@ class BatchedSwarmComm:
         self.render_mode = None  # SB3 asks; the batch does not render (use the dict env for that)
         self.started = False     # whether the copies have a state: reset() or set_poses() was called
 
+    @property
+    def poses(self) -> States:
+        """``(E·n, 3)`` the copies' poses stacked, a read-only view (writing into it would leave the graph,
+        the requirement, the observations and a ShieldCore's consensus stale): :meth:`set_poses` places the
+        robots."""
+        view = self._poses_view
+        if view is None or view.base is not self._poses:
+            view = self._poses_view = self._poses.view()
+            view.flags.writeable = False
+        return view
+
+    @poses.setter
+    def poses(self, value: States) -> None:
+        raise AttributeError("BatchedSwarmComm.poses is read-only: set_poses(poses) places the robots (and "
+                             "recomputes what depends on them)")
+
     def __setstate__(self, state: dict) -> None:
         """Unpickle; the goal and the base station immutable again (numpy unpickles arrays writable)."""
         self.__dict__.update(state)
         self.goal, self.base_station = immutable(self.goal), immutable(self.base_station)
+        self._poses.setflags(write=False)
+        self._poses_view = None
 
     def _require_started(self, method: str) -> None:
         if not self.started:
@@ -107,9 +126,10 @@ class BatchedSwarmComm:
             raise RuntimeError("BatchedSwarmComm.reset_envs() called before reset() with copies "
                                f"{np.flatnonzero(~which).tolist()} left out, which have no state yet; call "
                                "reset() (or set_poses()) first")
-        n = self._n_robots
+        n, p = self._n_robots, self._poses.copy()   # (a new array: the one handed out stays as it was)
         for e in np.flatnonzero(which):
-            self.poses[e * n:(e + 1) * n] = sample_start(self.np_random, self._config)
+            p[e * n:(e + 1) * n] = sample_start(self.np_random, self._config)
+        self._poses = p
         self.t[which] = 0
         self._update()
         rows = np.repeat(which, self._n_robots)
@@ -125,7 +145,7 @@ class BatchedSwarmComm:
         p = np.array(as_action_array(poses, "poses"))   # a copy: the caller keeps its array
         if p.shape != (self.rows, 3) or not np.all(np.isfinite(p)):
             raise ValueError(f"poses must be a finite ({self.rows}, 3) array, got shape {p.shape}")
-        self.poses = p
+        self._poses = p
         self._update()
         self._reached = self._d_goal <= self._config.goal_radius
         self.started = True
@@ -134,7 +154,8 @@ class BatchedSwarmComm:
     def _update(self, terms: tuple | None = None) -> None:
         """Recompute what depends on the poses; ``terms`` (in the order of :func:`pose_terms`) when the
         compiled step already has them."""
-        p, cfg = self.poses, self._config
+        p, cfg = self._poses, self._config
+        p.setflags(write=False)   # (nothing writes poses in place; then the view `poses` cannot be flipped)
         t = pose_terms(p, self.goal, self.base_station, cfg) if terms is None else terms
         self._cos_sin, self._d_goal, self._in_range, self._link, self._sq_base = t
         self._nb = k_nearest_batched(p[:, :2].reshape(self._n_envs, self._n_robots, 2), cfg.neighbours,
@@ -142,7 +163,7 @@ class BatchedSwarmComm:
         self._edges = None
 
     def _observations(self, out: np.ndarray | None = None) -> np.ndarray:
-        return obs_mod.observe_all(self.poses, self._cos_sin, self.goal, self.base_station, self._link,
+        return obs_mod.observe_all(self._poses, self._cos_sin, self.goal, self.base_station, self._link,
                                    self._nb, self._config.obs_clip, out=out, compiled=self._compiled)
 
     def observe(self, extra: int = 0) -> np.ndarray:
@@ -164,7 +185,7 @@ class BatchedSwarmComm:
                 parts = []
                 for e in range(self._n_envs):
                     sel = edges[(edges[:, 0] >= e * n) & (edges[:, 0] < (e + 1) * n)] - e * n
-                    parts.append(connect_components(self.poses[e * n:(e + 1) * n, :2], sel,
+                    parts.append(connect_components(self._poses[e * n:(e + 1) * n, :2], sel,
                                                     self._config.neighbour_range) + e * n)
                 edges = np.vstack(parts).astype(np.intp)
             self._edges = edges
@@ -183,7 +204,7 @@ class BatchedSwarmComm:
     def barrier_values(self) -> FloatArray:
         """``(E,)`` the true B of every copy."""
         self._require_started("barrier_values()")
-        return self._barrier.swarm_values(self.poses, self._n_envs)
+        return self._barrier.swarm_values(self._poses, self._n_envs)
 
     def requirement_met(self) -> np.ndarray:
         """``(E,)`` the swarm requirement per copy (the env's cost is ``1 − met``)."""
@@ -219,14 +240,14 @@ class BatchedSwarmComm:
         cfg = self._config
         if self._compiled and type(self._dynamics) is Unicycle:
             # the compiled mirror of dynamics.step + rewards.total (world_kernels), in one pass
-            self.poses, terms, r, clipped = world_kernels.advance(self.poses, u, self._frozen, cfg,
+            self._poses, terms, r, clipped = world_kernels.advance(self._poses, u, self._frozen, cfg,
                                                                   self._advance_params, self._d_goal,
                                                                   self._reached)
             self._update(terms)
         else:
             u, clipped = self._dynamics.clip(u)
             d_prev = self._d_goal
-            self.poses = self._dynamics.step(self.poses, u, self._dt)
+            self._poses = self._dynamics.step(self._poses, u, self._dt)
             self._update()
             r, self._reached = rew_mod.total(d_prev, self._d_goal, self._reached, u, self._effort_scale, cfg)
         self.t += 1
