@@ -33,6 +33,7 @@ from torchrl.envs import EnvBase
 
 from agents.vec_env import SwarmVecEnv
 from ccbf_marl.solvers import STATUS_NAMES, is_fallback
+from ccbf_marl.validation import as_action_array
 
 GROUP = "robot"
 
@@ -116,7 +117,9 @@ class SwarmTorchRLEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get((GROUP, "action"))
-        u = action.detach().to("cpu", torch.float64).numpy().reshape(self.vec.num_envs, -1)
+        # its own dtype, not cast first: a bool or complex action is refused by the validator, not made 1.0
+        u = as_action_array(action.detach().cpu().numpy(), "SwarmTorchRLEnv: the robots' action",
+                            (self.n_envs, self.n_robots, 2)).reshape(self.vec.num_envs, 2)
         obs, reward, cost, _, res = self.vec.step_copies(u)
         return self._pack(obs, reward, cost, self.vec.core.estimates, res.intervened, res.delta, res.status,
                           is_fallback(res.status), u, res.u)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ccbf_marl.errors import ConfigError, check_int
 from ccbf_marl.solvers import FALLBACK_STATUSES, INVALID_NOMINAL, STATUS_NAMES
 
 FIELDS = ("episode", "step", "robot", "barrier_true", "barrier_estimate", "status", "intervened", "delta_u",
@@ -105,6 +106,12 @@ class ViolationLog:
     episodes: list = field(default_factory=list)
     """the summary of every episode that ended (``{"episode": k, **EpisodeStats.summary()}``)"""
     _cols: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.log_all, bool | np.bool_):
+            raise ConfigError(f"log_all must be True or False, got {self.log_all!r}")
+        if self.max_rows is not None:
+            self.max_rows = check_int("max_rows (or None: unbounded)", self.max_rows, 0)
 
     def _reserve(self, extra: int) -> None:
         need = self.rows + extra

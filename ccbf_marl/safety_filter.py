@@ -241,7 +241,7 @@ class SafetyFilter:
         status[~ok] = INFEASIBLE
         status[~ok & failed] = SOLVER_FAILED
         status[~valid] = INVALID_NOMINAL
-        delta = np.where(valid, np.linalg.norm(u - u_c, axis=1), 0.0)
+        delta = np.where(valid, np.hypot.reduce(u - u_c, axis=1), 0.0)   # (a norm that cannot underflow)
         intervened = valid & (delta > 0.0)
         estimate = self._barrier.estimates(z, self.n)
         return FilterResult(u, status, intervened, clipped, delta, estimate)

@@ -452,3 +452,16 @@ def test_a_tensor_that_needs_grad_is_a_value_error_not_a_runtime_error():
     with pytest.raises(ValueError, match="u must be"):
         as_action_array(torch.zeros(2, requires_grad=True), "u")
     np.testing.assert_array_equal(as_action_array(torch.zeros(2), "u"), np.zeros(2))
+
+
+@pytest.mark.parametrize("kw", [{"log_all": "no"}, {"log_all": 1}, {"max_rows": -1}, {"max_rows": 2.5}])
+def test_the_log_options_are_checked(kw):
+    """``log_all="no"`` is truthy and used to switch full logging on."""
+    from ccbf_marl import CCBFShield
+    from ccbf_marl.log import ViolationLog
+
+    with pytest.raises(ConfigError, match=rf"{next(iter(kw))}.* must be"):
+        ViolationLog(**kw)
+    if "log_all" in kw:
+        with pytest.raises(ConfigError, match="log_all must be True or False"):
+            CCBFShield(swarm_comm_v0.parallel_env(), **kw)

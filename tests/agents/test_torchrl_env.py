@@ -134,6 +134,19 @@ def test_a_nan_action_never_reaches_the_world():
         env._step(TensorDict({("robot", "action"): torch.zeros(2, 2, 2)}, batch_size=[2]))
 
 
+@pytest.mark.parametrize("dtype", [torch.bool, torch.complex64])
+def test_a_bool_or_complex_action_is_refused_not_cast(dtype):
+    """A cast to float64 before the check made True 1.0 (and dropped an imaginary part with only torch's
+    warning): the validator sees the tensor's own dtype."""
+    env = SwarmTorchRLEnv(2, n_robots=3, seed=0)
+    td = env.reset()
+    before = np.array(env.vec.world.poses)
+    td["robot", "action"] = torch.ones(2, 3, 2, dtype=dtype)
+    with pytest.raises(ValueError, match="SwarmTorchRLEnv: the robots' action must be numeric"):
+        env.step(td)
+    np.testing.assert_array_equal(env.vec.world.poses, before)
+
+
 def test_seeding_makes_runs_repeatable():
     def run(seed):
         env = SwarmTorchRLEnv(2, n_robots=3, max_cycles=8)

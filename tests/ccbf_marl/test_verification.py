@@ -229,3 +229,16 @@ def test_the_built_in_barriers_arrays_cannot_be_made_writable(make, copy_by):
     for r in results[1:]:
         np.testing.assert_allclose(r.u, results[0].u, atol=1e-10)
         np.testing.assert_array_equal(r.status, results[0].status)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_a_tiny_change_of_the_action_still_counts_as_an_intervention(backend):
+    """‖Δu‖ squared underflowed to 0 in the numpy filter for a change below ~1e-154, which then reported no
+    intervention where the compiled filter (|Δv|) did: both report it, with its size."""
+    if backend == "numba" and not HAVE_NUMBA:
+        pytest.skip("needs numba")
+    barrier = or_constraint((0.0, 0.0), 0.5)
+    x = np.array([[0.45, 0.0, 0.0]])
+    z = barrier.phi(x) - 1.0                      # a negative estimate: only the fallback (v = 0) is safe
+    res = SafetyFilter(barrier, Unicycle(), 8, backend=backend)(x, z, np.array([[1e-170, 0.5]]))
+    assert res.u[0, 0] == 0.0 and res.intervened[0] and res.delta[0] == 1e-170
