@@ -109,6 +109,11 @@ class SwarmVecEnv(VecEnv):
 
     # -- SB3 API -----------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
+        given = [o for o in self._options if o]
+        if given:   # (SB3's set_options: a per-slot dict, which one batched world cannot honour; not ignored)
+            self._reset_options()
+            raise ValueError(f"SwarmVecEnv.reset takes no options, got the keys {sorted(given[0])} "
+                             "(set_options); place the robots with set_poses(poses) instead")
         seed = self._seeds[0] if self._seeds[0] is not None else self._seed
         self._seed = None
         self.world.reset(seed=seed)

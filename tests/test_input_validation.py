@@ -465,3 +465,45 @@ def test_the_log_options_are_checked(kw):
     if "log_all" in kw:
         with pytest.raises(ConfigError, match="log_all must be True or False"):
             CCBFShield(swarm_comm_v0.parallel_env(), **kw)
+
+
+def test_what_the_vec_env_cannot_honour_is_refused_not_ignored():
+    """SB3's set_options was stored and ignored at reset, and a render_mode was accepted and rendered
+    nothing."""
+    venv = SwarmVecEnv(n_envs=E, n_robots=N, seed=0)
+    venv.reset()
+    venv.set_options({"poses": np.zeros((E * N, 3))})
+    with pytest.raises(ValueError, match=r"SwarmVecEnv.reset takes no options.*set_poses"):
+        venv.reset()
+    venv.reset()                                   # (the options were dropped with the error)
+    with pytest.raises(ValueError, match="BatchedSwarmComm does not render"):
+        SwarmVecEnv(n_envs=E, n_robots=N, render_mode="rgb_array")
+
+
+@pytest.mark.parametrize("where", ["setter", "reset", "batched"])
+def test_poses_beyond_the_position_limit_are_refused(where):
+    """Finite but huge positions (1e200) made the squared distances overflow: the numpy k-NN then listed a
+    robot as its own neighbour, and the backends' observations differed."""
+    from envs.swarm_comm.config import POSE_LIMIT
+
+    p = np.zeros((4, 3))
+    p[:, 1] = [0.0, 0.1, 0.2, 0.3]
+    p[0, 0] = 1e200
+    match = r"holds a position coordinate of 1e\+200 m: positions must be within ±" + re.escape(
+        f"{POSE_LIMIT:g}")
+    if where == "batched":
+        world = BatchedSwarmComm(1, n_robots=4)
+        with pytest.raises(ValueError, match=match):
+            world.set_poses(p)
+        return
+    env = swarm_comm_v0.parallel_env(n_robots=4)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=match):
+        if where == "setter":
+            env.poses = p
+        else:
+            env.reset(options={"poses": p})
+    p[0, 0] = POSE_LIMIT                      # the limit itself is accepted, and the graph stays sound
+    env.poses = p
+    own = np.arange(4)[:, None] == env.neighbour_slots
+    assert not (own & env.neighbour_mask).any()          # nobody is its own (real) neighbour

@@ -22,7 +22,7 @@ from ccbf_marl.validation import as_action_array, immutable
 from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm import world_kernels
-from envs.swarm_comm.config import FIELDS, SwarmCommConfig, make_config
+from envs.swarm_comm.config import FIELDS, SwarmCommConfig, check_poses, make_config
 from envs.swarm_comm.env import _float32_inside
 from envs.swarm_comm.graph import connect_components, edges_from_slots_batched, k_nearest_batched
 from envs.swarm_comm.world import make_barrier, make_dynamics, pose_terms, sample_start
@@ -53,6 +53,9 @@ class BatchedSwarmComm:
         if cfg.faults:
             raise ValueError("BatchedSwarmComm simulates fault-free copies only; link drops, delays, noise "
                              "and failures are modelled by the dict env (swarm_comm_v0.parallel_env)")
+        if cfg.render_mode is not None:   # (it would be accepted and then do nothing)
+            raise ValueError(f"BatchedSwarmComm does not render (render_mode={cfg.render_mode!r}): render "
+                             "the dict env (swarm_comm_v0.parallel_env(render_mode=...)) instead")
         self._n_envs, self._n_robots = n_envs, cfg.n_robots
         self.rows = self._n_envs * self._n_robots
         self._dt, self._neighbours, self.max_cycles = cfg.dt, cfg.neighbours, cfg.max_cycles
@@ -142,10 +145,7 @@ class BatchedSwarmComm:
     def set_poses(self, poses: States) -> np.ndarray:
         """Place every robot (``(E·n, 3)`` real numbers) and recompute what depends on the poses; returns
         observations."""
-        p = np.array(as_action_array(poses, "poses"))   # a copy: the caller keeps its array
-        if p.shape != (self.rows, 3) or not np.all(np.isfinite(p)):
-            raise ValueError(f"poses must be a finite ({self.rows}, 3) array, got shape {p.shape}")
-        self._poses = p
+        self._poses = check_poses(poses, self.rows, "poses")   # a copy: the caller keeps its array
         self._update()
         self._reached = self._d_goal <= self._config.goal_radius
         self.started = True

@@ -25,6 +25,7 @@ from ccbf_marl.errors import (
     check_positive,
     real_number,
 )
+from ccbf_marl.validation import as_action_array
 
 ENV_NAME = "swarm_comm_v0"
 COMM_MODELS = ("disk", "probability")
@@ -65,6 +66,26 @@ def _check_point(name: str, value: Any) -> tuple[float, float]:
     if xy is None or None in xy or not all(math.isfinite(v) for v in xy):
         raise ConfigError(f"{name} must be a finite (x, y) pair, got {value!r}")
     return (xy[0], xy[1])
+
+
+# the largest |x|, |y| of a pose set from outside: two robots' squared offset then stays finite in float64
+# (Δx² + Δy² ≤ 8·POSE_LIMIT² ≈ 8e300), so the k-NN keys, φ and the link model never meet an overflow
+POSE_LIMIT = 1e150
+
+
+def check_poses(value: Any, rows: int, name: str) -> np.ndarray:
+    """Poses set from outside the dynamics (``env.poses = …``, ``reset(options={"poses": …})``,
+    ``BatchedSwarmComm.set_poses``): a fresh float64 ``(rows, 3)`` copy of real numbers, finite, with
+    positions within ``±POSE_LIMIT``; else ``ValueError`` naming what is wrong."""
+    p = np.array(as_action_array(value, name), dtype=np.float64)    # real numbers only, a fresh copy
+    if p.shape != (rows, 3) or not np.all(np.isfinite(p)):
+        bad = "" if p.shape != (rows, 3) else " with non-finite entries"
+        raise ValueError(f"{name} must be a finite ({rows}, 3) array of [x, y, θ], got shape {p.shape}{bad}")
+    far = np.abs(p[:, :2]).max(initial=0.0)
+    if far > POSE_LIMIT:
+        raise ValueError(f"{name} holds a position coordinate of {far:.3g} m: positions must be within "
+                         f"±{POSE_LIMIT:g} m, where the squared distances between robots stay finite")
+    return p
 
 
 def _check_finite_nonneg(name: str, value: Any) -> float:

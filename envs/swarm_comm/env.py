@@ -240,7 +240,7 @@ from ccbf_marl.validation import as_action_array, immutable
 from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm import world_kernels
-from envs.swarm_comm.config import ENV_NAME, SwarmCommConfig, make_config
+from envs.swarm_comm.config import ENV_NAME, SwarmCommConfig, check_poses, make_config
 from envs.swarm_comm.faults import Faults
 from envs.swarm_comm.graph import Neighbours, connect_components, edges_from_slots, k_nearest
 from envs.swarm_comm.world import make_barrier, make_dynamics, pose_terms, requirement_met, sample_start
@@ -367,12 +367,7 @@ class SwarmCommEnv(ParallelEnv):
         self._update()
 
     def _check_poses(self, value: Any, name: str) -> np.ndarray:
-        p = np.array(as_action_array(value, name), dtype=np.float64)    # real numbers only, a fresh copy
-        if p.shape != (self._n_robots, 3) or not np.all(np.isfinite(p)):
-            bad = "" if p.shape != (self._n_robots, 3) else " with non-finite entries"
-            raise ValueError(f"{name} must be a finite ({self._n_robots}, 3) array of [x, y, θ], got shape "
-                             f"{p.shape}{bad}")
-        return p
+        return check_poses(value, self._n_robots, name)
 
     def barrier_value(self) -> float:
         """The true ``B(x) = barrier.value(poses)`` at the current poses."""
