@@ -13,5 +13,5 @@ FINGERPRINTS = {
     "envs.swarm_comm.rewards": "a5995c4678a3983f",
     "envs.swarm_comm.observations": "8d976d30170174de",
     "envs.swarm_comm.world": "1d7c050e6af28f57",
-    "envs.swarm_comm.graph": "10804dec936aa849",
+    "envs.swarm_comm.graph": "34a58c83abc63b04",
 }

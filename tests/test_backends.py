@@ -53,8 +53,9 @@ FAULTS = {"none": {}, "link_drop": {"link_drop": 0.2}, "failure": {"failures": {
           "delay": {"message_delay": 2}}
 
 
-def _episode(case: dict, which: str, steps: int = 60):
-    """Per step: poses, y, statuses, the env's cost (the safety verdict) and the rewards."""
+def _episode(case: dict, which: str, steps: int = 60, start: np.ndarray | None = None):
+    """Per step: poses, y, statuses, the env's cost (the safety verdict) and the rewards (from ``start``,
+    if given, else a seeded random start)."""
     kw = dict(n_robots=case["n_robots"], comm_model=case["comm_model"], dynamics=case["dynamics"],
               max_cycles=steps, **FAULTS[case["faults"]])
     if case["mode"] == "continuous":
@@ -63,7 +64,7 @@ def _episode(case: dict, which: str, steps: int = 60):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")     # GuaranteeWarnings of the adversarial runs (both backends alike)
         env = CCBFShield(swarm_comm_v0.parallel_env(backend=which, **kw), mode=case["mode"], gamma=2.0)
-        env.reset(seed=3)
+        env.reset(seed=3, options=None if start is None else {"poses": start})
         rng = np.random.default_rng(7)
         base = env.unwrapped
         lo, hi = base.dynamics.control_low, base.dynamics.control_high
@@ -83,12 +84,31 @@ def test_the_compiled_mirror_computes_what_the_reference_computes(case):
     fast_env, fast = _episode(case, "numba")
     ref_env, ref = _episode(case, "numpy")
     assert fast_env.backend.name == "numba" and ref_env.backend.name == "numpy"
+    _check_agree(fast, ref)
+
+
+def _check_agree(fast, ref):
+    """Two runs' per-step records (:func:`_episode`) agree: the equality contract."""
     for t, (a, b) in enumerate(zip(fast, ref, strict=True)):
         assert np.max(np.abs(a[0] - b[0])) <= TOL, f"poses differ at step {t}"
         assert np.max(np.abs(a[1] - b[1])) <= TOL, f"consensus states differ at step {t}"
         assert a[2] == b[2], f"statuses differ at step {t}"
         assert a[3] == b[3], f"safety verdicts (cost) differ at step {t}"
         np.testing.assert_allclose(a[4], b[4], rtol=0, atol=1e-9, err_msg=f"rewards at step {t}")
+
+
+@needs_numba
+@pytest.mark.parametrize("comm_model", ["disk", "probability"])
+def test_the_backends_agree_from_a_lattice_start(comm_model):
+    """A lattice start ties every robot's neighbour distances exactly; above BRUTE_MAX the reference's KD-tree
+    broke the ties as it found them and the compiled grid by index, so the graphs differed and the runs
+    split (0.24 m after 150 steps at n = 100)."""
+    g = np.arange(10) * 0.04 - 0.18
+    x, y = np.meshgrid(g, g)
+    start = np.c_[x.ravel(), y.ravel(), np.arctan2(y.ravel(), x.ravel())]
+    case = dict(n_robots=100, comm_model=comm_model, dynamics="unicycle", mode="sampled", faults="none")
+    fast, ref = (_episode(case, which, steps=80, start=start)[1] for which in ("numba", "numpy"))
+    _check_agree(fast, ref)
 
 
 @needs_numba

@@ -8,9 +8,8 @@ a range cut every robot has degree ≥ ``min(k, n − 1)``.
 The reference searches by brute-force squared distances for ``n ≤ BRUTE_MAX`` and with
 :class:`scipy.spatial.cKDTree` above. The compiled mirror (the numba backend,
 :mod:`envs.swarm_comm.graph_kernels`) runs the same brute force compiled and, above ``BRUTE_MAX``, an exact
-cell-grid search (its speed against the KD-tree: the ``k-NN`` rows of ``scripts/bench_speed.py``). The
-paths agree except at exact distance ties, which the reference breaks by index in the brute force and as
-the tree finds them above it.
+cell-grid search (its speed against the KD-tree: the ``k-NN`` rows of ``scripts/bench_speed.py``). All
+paths select by the same key, ``(squared distance, index)``, exact ties included (:func:`_tree`).
 """
 
 from __future__ import annotations
@@ -24,6 +23,8 @@ from ccbf_marl.types import BoolArray, Edges, FloatArray, IntArray, Positions
 from envs.swarm_comm import graph_kernels
 
 BRUTE_MAX = 64
+TREE_SPARE = 2      # candidates the KD-tree returns beyond the k needed, to rank exact ties (_tree)
+TIE_SLACK = 1e-9    # relative: a distance this close to the k-th may be a tie the tree's rounding split
 
 
 class Neighbours(NamedTuple):
@@ -57,14 +58,34 @@ def _brute(p: FloatArray, k_eff: int) -> tuple[IntArray, FloatArray, FloatArray]
 
 
 def _tree(p: Positions, k_eff: int) -> tuple[IntArray, FloatArray, FloatArray]:
-    """:func:`_brute` for one large swarm ``(n, 2)`` with :class:`scipy.spatial.cKDTree` (``(n, k_eff)``)."""
-    own = np.arange(p.shape[0])[:, None]
-    _, found = cKDTree(p).query(p, k=k_eff + 1)
-    keep = found != own                       # the robot itself (not always first: coincident robots)
-    keep[keep.all(axis=1), -1] = False        # where it is not among them, the farthest goes
-    cand = found[keep].reshape(-1, k_eff)
-    rel = p[cand] - p[:, None, :]
-    return cand, _sq(rel), rel
+    """:func:`_brute` for one large swarm ``(n, 2)`` with :class:`scipy.spatial.cKDTree` (``(n, k_eff)``), in
+    the same ``(distance, index)`` order, exact ties included (a lattice start has them everywhere).
+
+    The tree breaks ties as it finds them, so it is asked for ``TREE_SPARE`` candidates more than needed
+    and they are ranked by the reference's key (``_sq`` of the offsets, then the index). Where the
+    candidates' last distance is within rounding of the k-th (ties may reach past what the tree returned),
+    every robot within that distance is fetched and ranked the same way."""
+    n = p.shape[0]
+    tree = cKDTree(p)
+    m = min(k_eff + 1 + TREE_SPARE, n)
+    _, found = tree.query(p, k=m)
+    cand, d2, rel = _ranked(p, found.reshape(n, m), np.arange(n), k_eff)
+    reach = d2[:, -1] * (1.0 + TIE_SLACK)                 # the k-th key, widened by the rounding
+    last = _sq(p[found[:, -1]] - p)                       # the farthest candidate the tree returned
+    for i in np.flatnonzero((last <= reach) & (m < n)):   # (ties may continue past it: rare, a lattice)
+        near = np.asarray(tree.query_ball_point(p[i], np.sqrt(reach[i]) * (1.0 + TIE_SLACK)), dtype=np.intp)
+        cand[i], d2[i], rel[i] = (a[0] for a in _ranked(p, near[None], np.array([i]), k_eff))
+    return cand, d2, rel
+
+
+def _ranked(p: Positions, found: IntArray, rows: IntArray, k_eff: int):
+    """Of each row's candidates ``found`` ``(r, m)`` (the robot itself possibly among them), the ``k_eff``
+    first by ``(squared distance, index)``: ``(cand, d2, rel)``, each ``(r, k_eff[, 2])``."""
+    rel = p[found] - p[rows][:, None, :]
+    d2 = np.where(found == rows[:, None], np.inf, _sq(rel))   # (not itself: coincident robots tie with it)
+    order = np.lexsort((found, d2), axis=1)[:, :k_eff]
+    cand = np.take_along_axis(found, order, 1)
+    return cand, np.take_along_axis(d2, order, 1), np.take_along_axis(rel, order[..., None], 1)
 
 
 def _slots(cand: IntArray, d2: FloatArray, rel: FloatArray, k: int, neighbour_range: float | None):

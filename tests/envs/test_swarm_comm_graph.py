@@ -7,6 +7,7 @@ import pytest
 
 from ccbf_marl.consensus import degrees
 from envs import swarm_comm_v0
+from envs.swarm_comm import graph_kernels
 from envs.swarm_comm.graph import edges_from_slots, k_nearest
 
 
@@ -64,14 +65,42 @@ def test_brute_and_kdtree_identical(rng_range):
 
 
 def test_coincident_robots_kdtree():
-    """Exact ties may pick different (equally near) robots on the two paths; never the robot itself."""
+    """Exact ties at distance 0: the same robots on both paths (by index); never the robot itself."""
     p = np.zeros((100, 2))
     p[50:] = 1.0
     tree, brute = k_nearest(p, 3, method="kdtree"), k_nearest(p, 3, method="brute")
     assert np.all(tree.slots != np.arange(100)[:, None])
     assert np.all(tree.mask)
-    np.testing.assert_array_equal(tree.rel, brute.rel)
+    np.testing.assert_array_equal(tree.slots, brute.slots)
     np.testing.assert_array_equal(tree.rel, 0.0)
+
+
+def _tie_heavy():
+    g = np.arange(12) * 0.04 - 0.22
+    x, y = np.meshgrid(g, g)
+    rng = np.random.default_rng(5)
+    return {"lattice": np.c_[x.ravel(), y.ravel()],                       # 4 equal neighbours everywhere
+            "coincident groups": np.repeat(rng.uniform(-1, 1, (30, 2)), 5, axis=0),   # ties past k + spare
+            "line": np.c_[np.arange(100) * 0.1, np.zeros(100)],           # left and right tie
+            "rings": np.concatenate([np.c_[np.cos(t), np.sin(t)] * r for r in (0.2, 0.4, 0.6)
+                                     for t in [np.linspace(0, 2 * np.pi, 30, endpoint=False)]])}
+
+
+@pytest.mark.parametrize("case", ["lattice", "coincident groups", "line", "rings"])
+@pytest.mark.parametrize(("k", "rng_range"), [(3, None), (4, 0.05), (8, None)])
+def test_every_k_nn_path_breaks_exact_ties_by_index(case, k, rng_range):
+    """Above BRUTE_MAX the reference's KD-tree broke exact ties as it found them, and the compiled grid by
+    index: from a lattice start (n = 100) the two backends built different graphs and ended 0.24 m apart.
+    Brute force, tree and grid now pick the same robots."""
+    p = _tie_heavy()[case]
+    brute = k_nearest(p, k, rng_range, method="brute")
+    paths = {"kdtree": k_nearest(p, k, rng_range, method="kdtree")}
+    if graph_kernels.HAVE_NUMBA:
+        paths["grid"] = k_nearest(p, k, rng_range, method="grid", compiled=True)
+    for name, nb in paths.items():
+        for field in ("slots", "mask", "rel"):
+            np.testing.assert_array_equal(getattr(nb, field), getattr(brute, field),
+                                          err_msg=f"{name} {field}")
 
 
 def test_neighbour_range_cuts_long_links():
