@@ -5,7 +5,7 @@ Written by ``python -m ccbf_marl.refresh_mirrors``; do not edit by hand.
 
 FINGERPRINTS = {
     "ccbf_marl.consensus": "b92d11c55fb40c40",
-    "ccbf_marl.safety_filter": "0c3bfce36d0f8d53",
+    "ccbf_marl.safety_filter": "04e5773568ef93b5",
     "ccbf_marl.solvers": "72fba2ac5a892e27",
     "ccbf_marl.dynamics": "a126eb3502c2a112",
     "ccbf_marl.barriers.builtin": "f1b295ba9ae9b801",

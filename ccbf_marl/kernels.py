@@ -32,7 +32,6 @@ try:  # optional compiled path
 except ImportError:  # pragma: no cover - exercised where numba is absent
     numba = None
 
-
 OFF, SAMPLED, CONTINUOUS = 0, 1, 2
 MODE_CODES = {"off": OFF, "sampled": SAMPLED, "continuous": CONTINUOUS}   # the filter's mode names → codes
 
@@ -183,27 +182,29 @@ def _phi_rows(x, P, out):
 
 def _run(x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status, out_est, out_delta,
          out_clipped, out_intervened):
-    """Every row through :func:`_robot` (``w``, ``phi`` ``(N, 1, 1)``)."""
+    """Every row through :func:`_robot`; returns how many rows have a non-finite state or value (skipped)."""
+    bad = 0
     for i in range(x.shape[0]):
+        if not (math.isfinite(x[i, 0]) and math.isfinite(x[i, 1]) and math.isfinite(x[i, 2])
+                and math.isfinite(w[i, 0, 0])):
+            bad += 1
+            continue
         v, om, st, est, dv, cl, _, _ = _robot(x[i, 0], x[i, 1], x[i, 2], w[i, 0, 0], phi[i, 0, 0], u[i, 0],
                                               u[i, 1], n, rho, gamma, dt, vmax, wmax, P, mode)
-        out_u[i, 0] = v
-        out_u[i, 1] = om
-        out_status[i] = st
-        out_est[i] = est
-        out_delta[i] = dv
-        out_clipped[i] = cl
-        out_intervened[i] = dv > 0.0 and st != INVALID_NOMINAL
+        out_u[i, 0], out_u[i, 1], out_status[i], out_est[i], out_delta[i] = v, om, st, est, dv
+        out_clipped[i], out_intervened[i] = cl, dv > 0.0 and st != INVALID_NOMINAL
+    return bad
 
 
 def _run_blocks(blocks, x, w, phi, u, n, rho, gamma, dt, vmax, wmax, P, mode, out_u, out_status, out_est,
                 out_delta, out_clipped, out_intervened):
     """:func:`_run` on ``blocks`` contiguous blocks of rows, one per thread (:mod:`ccbf_marl.threads`)."""
-    size = -(-x.shape[0] // blocks)
+    size, bad = -(-x.shape[0] // blocks), 0
     for b in numba.prange(blocks):
         r = slice(b * size, (b + 1) * size)
-        _run(x[r], w[r], phi[r], u[r], n, rho, gamma, dt, vmax, wmax, P, mode, out_u[r], out_status[r],
-             out_est[r], out_delta[r], out_clipped[r], out_intervened[r])
+        bad += _run(x[r], w[r], phi[r], u[r], n, rho, gamma, dt, vmax, wmax, P, mode, out_u[r], out_status[r],
+                    out_est[r], out_delta[r], out_clipped[r], out_intervened[r])
+    return bad
 
 
 # the unicycle's formulas, the reference's own functions (compiled below): the filter predicts with
@@ -235,17 +236,15 @@ def sampled_unicycle_radial(x, w, phi, u, n, rho, dt, vmax, wmax, params, mode=S
     if numba is None:
         raise ImportError("the compiled filter needs numba: pip install 'ccbf-marl[fast]'")
     N = x.shape[0]
-    out_u = np.empty((N, 2))
-    out_status = np.empty(N, dtype=np.int8)
-    out_est = np.empty(N)
-    out_delta = np.empty(N)
-    out_clipped, out_intervened = np.empty(N, dtype=np.bool_), np.empty(N, dtype=np.bool_)
+    out_u, out_status, out_est = np.empty((N, 2)), np.empty(N, dtype=np.int8), np.empty(N)
+    out_delta, out_clipped, out_intervened = np.empty(N), np.empty(N, dtype=np.bool_), np.empty(N, np.bool_)
     args = (np.ascontiguousarray(x, dtype=np.float64),   # (read-only poses: a type of its own, compiled once)
             np.ascontiguousarray(w, dtype=np.float64),
             np.ascontiguousarray(phi, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
             float(n), float(rho), float(gamma), float(dt), float(vmax), float(wmax), params, int(mode), out_u,
             out_status, out_est, out_delta, out_clipped, out_intervened)
-    threads.run(_run, _run_blocks, N, args)
+    if threads.run(_run, _run_blocks, N, args):   # (numba's threads cannot raise: the count comes back)
+        raise ValueError("a non-finite state or consensus value")   # (SafetyFilter names the robot)
     return out_u, out_status, out_est, out_delta, out_clipped, out_intervened
 
 

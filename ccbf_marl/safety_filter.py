@@ -104,6 +104,15 @@ class FilterResult(NamedTuple):
     estimate: FloatArray
 
 
+def _not_finite(x: States, z: Locals) -> ValueError:
+    """The error for a non-finite state or consensus value, naming the first such robot (the filter needs
+    both finite: a NaN nominal gets the fallback, but a NaN state has no admissible action to speak of)."""
+    bad = ~(np.isfinite(x).all(axis=1) & np.isfinite(z.reshape(len(z), -1)).all(axis=1))
+    i = int(np.flatnonzero(bad)[0]) if bad.any() else 0
+    return ValueError(f"SafetyFilter: robot {i}'s state x = {x[i].tolist()} and consensus value "
+                      f"z = {z[i].ravel().tolist()} must be finite")
+
+
 class SafetyFilter:
     """Eq. (16) for all robots of a swarm (module docstring).
 
@@ -211,11 +220,16 @@ class SafetyFilter:
         held = hold is not None and bool(np.any(hold))
         if self._fused and not held and not self._kernel_stale():   # (a hold is rare: after a fault)
             phi = self._barrier.phi(x) if phi is None else phi
-            u, status, est, delta, clipped, intervened = kernels.sampled_unicycle_radial(
-                x, z, phi, u_nom, self.n, self.rho, self._dt, self._dynamics.v_max,
-                self._dynamics.w_max, self._barrier.radial_params, mode=kernels.MODE_CODES[self._mode],
-                gamma=self._gamma)
+            try:    # (the kernel checks every row's state and value as it goes: no extra pass here)
+                u, status, est, delta, clipped, intervened = kernels.sampled_unicycle_radial(
+                    x, z, phi, u_nom, self.n, self.rho, self._dt, self._dynamics.v_max,
+                    self._dynamics.w_max, self._barrier.radial_params, mode=kernels.MODE_CODES[self._mode],
+                    gamma=self._gamma)
+            except ValueError:
+                raise _not_finite(x, z) from None
             return FilterResult(u, status, intervened, clipped, delta, est)
+        if not (np.isfinite(x).all() and np.isfinite(z).all()):
+            raise _not_finite(x, z)
         rho = np.where(hold, 1.0, self.rho) if held else self.rho
         gamma = np.where(hold, 0.0, self._gamma) if held else self._gamma
         rows = x.shape[0]

@@ -55,15 +55,14 @@ def launched() -> None:
         _state["off"] = _state["off"] or _state["layer"] == "workqueue"
 
 
-def run(serial, threaded, rows: int, args: tuple) -> None:
+def run(serial, threaded, rows: int, args: tuple):
     """``serial(*args)`` over ``rows`` rows, or ``threaded(blocks, *args)`` (the same loop in blocks of rows
-    under ``numba.prange``) where :func:`blocks` gives more than one."""
+    under ``numba.prange``) where :func:`blocks` gives more than one; returns what the loop returns."""
     if rows < MIN_ROWS:                   # (the usual small call: no second Python frame)
-        serial(*args)
-        return
+        return serial(*args)
     count = blocks(rows)
     if count == 1:
-        serial(*args)
-        return
-    threaded(count, *args)
+        return serial(*args)
+    out = threaded(count, *args)
     launched()
+    return out

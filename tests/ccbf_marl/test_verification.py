@@ -242,3 +242,30 @@ def test_a_tiny_change_of_the_action_still_counts_as_an_intervention(backend):
     z = barrier.phi(x) - 1.0                      # a negative estimate: only the fallback (v = 0) is safe
     res = SafetyFilter(barrier, Unicycle(), 8, backend=backend)(x, z, np.array([[1e-170, 0.5]]))
     assert res.u[0, 0] == 0.0 and res.intervened[0] and res.delta[0] == 1e-170
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+@pytest.mark.parametrize("mode", ["sampled", "continuous", "off"])
+@pytest.mark.parametrize("n", [6, 600])   # (600: the compiled loop on numba's threads, which cannot raise)
+@pytest.mark.parametrize("bad", ["nan heading", "inf position", "nan value"])
+def test_a_non_finite_state_or_value_is_refused_naming_the_robot(backend, mode, n, bad):
+    """The filter took them: the compiled kernel reported ``ok`` for a NaN heading and numpy
+    ``infeasible``, without an error on either (a NaN nominal gets the fallback; a NaN state cannot)."""
+    if backend == "numba" and not HAVE_NUMBA:
+        pytest.skip("needs numba")
+    barrier = or_constraint((0.0, 0.0), 0.5)
+    rng = np.random.default_rng(2)
+    x = swarm_near(rng, n, (0.0, 0.0), radius=0.4)
+    z = np.repeat(barrier.phi(x).mean(axis=0, keepdims=True), n, axis=0)
+    u = rng.uniform([0.0, -1.0], [0.1, 1.0], (n, 2))
+    robot = n - 2
+    if bad == "nan heading":
+        x[robot, 2] = np.nan
+    elif bad == "inf position":
+        x[robot, 0] = np.inf
+    else:
+        z[robot] = np.nan
+    f = SafetyFilter(barrier, Unicycle(), n, mode=mode, dt=0.05 if mode != "continuous" else 1e-4,
+                     backend=backend)
+    with pytest.raises(ValueError, match=rf"SafetyFilter: robot {robot}'s state x = .* must be finite"):
+        f(x, z, u)
