@@ -197,3 +197,13 @@ def is_immutable(a) -> bool:
             return False
         a = a.base
     return isinstance(a, bytes)
+
+
+def read_only_view(array: np.ndarray, cached: np.ndarray | None) -> np.ndarray:
+    """A read-only view of ``array``: ``cached`` if it is already one of this very array, else a new one
+    (the envs hand out their poses so, one view per pose array; a view of a read-only array cannot have its
+    flag set back)."""
+    if cached is None or cached.base is not array:
+        cached = array.view()
+        cached.flags.writeable = False
+    return cached

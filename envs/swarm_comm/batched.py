@@ -18,7 +18,7 @@ from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.dynamics import Unicycle
 from ccbf_marl.errors import check_int, fixed
 from ccbf_marl.types import Edges, FloatArray, States
-from ccbf_marl.validation import as_action_array, immutable
+from ccbf_marl.validation import as_action_array, immutable, read_only_view
 from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm import world_kernels
@@ -86,11 +86,8 @@ class BatchedSwarmComm:
         """``(E·n, 3)`` the copies' poses stacked, a read-only view (writing into it would leave the graph,
         the requirement, the observations and a ShieldCore's consensus stale): :meth:`set_poses` places the
         robots."""
-        view = self._poses_view
-        if view is None or view.base is not self._poses:
-            view = self._poses_view = self._poses.view()
-            view.flags.writeable = False
-        return view
+        self._poses_view = read_only_view(self._poses, self._poses_view)
+        return self._poses_view
 
     @poses.setter
     def poses(self, value: States) -> None:

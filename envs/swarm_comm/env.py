@@ -236,7 +236,7 @@ from ccbf_marl.backend import resolve as resolve_backend
 from ccbf_marl.dynamics import Unicycle
 from ccbf_marl.errors import fixed
 from ccbf_marl.types import Edges, States
-from ccbf_marl.validation import as_action_array, immutable
+from ccbf_marl.validation import as_action_array, immutable, read_only_view
 from envs.swarm_comm import observations as obs_mod
 from envs.swarm_comm import rewards as rew_mod
 from envs.swarm_comm import world_kernels
@@ -354,11 +354,8 @@ class SwarmCommEnv(ParallelEnv):
         consensus stale); assigning it recomputes them all."""
         if self._poses is None:
             raise RuntimeError(f"{ENV_NAME}: no poses before reset(); call reset() first")
-        view = self._poses_view            # (one view per pose array: the shield reads it twice a step)
-        if view is None or view.base is not self._poses:
-            view = self._poses_view = self._poses.view()
-            view.flags.writeable = False
-        return view
+        self._poses_view = read_only_view(self._poses, self._poses_view)   # (read twice a step)
+        return self._poses_view
 
     @poses.setter
     def poses(self, value: States) -> None:
