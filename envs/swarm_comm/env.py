@@ -359,12 +359,9 @@ class SwarmCommEnv(ParallelEnv):
 
     @poses.setter
     def poses(self, value: States) -> None:
-        self._poses = self._check_poses(value, "poses")
+        self._poses = check_poses(value, self._n_robots, "poses")
         self.pose_epoch += 1          # a shield re-synchronises its consensus to poses set from outside
         self._update()
-
-    def _check_poses(self, value: Any, name: str) -> np.ndarray:
-        return check_poses(value, self._n_robots, name)
 
     def barrier_value(self) -> float:
         """The true ``B(x) = barrier.value(poses)`` at the current poses."""
@@ -519,8 +516,8 @@ class SwarmCommEnv(ParallelEnv):
         """Start an episode; ``seed`` reseeds the env's generator. ``options={"poses": (n, 3) array}``
         starts the robots there instead of at random (the start is still drawn, so the random stream
         is the same either way); other keys are ignored (PettingZoo's API test passes its own)."""
-        start = None if not options or options.get("poses") is None else self._check_poses(
-            options["poses"], 'reset(options={"poses": ...})')
+        start = None if not options or options.get("poses") is None else check_poses(
+            options["poses"], self._n_robots, 'reset(options={"poses": ...})')
         if seed is not None or self.np_random is None:
             self.np_random, self.np_random_seed = seeding.np_random(seed)
         self.agents = self.possible_agents[:]
